@@ -1,0 +1,53 @@
+//! `wam`: the WAM-TTT workstation and its tools, one subcommand per verb.
+
+mod bench;
+mod data_cmd;
+mod sim_cmd;
+
+use anyhow::Result;
+use clap::{Parser, Subcommand};
+
+/// The WAM-TTT workstation: steer a robot by showing it human videos.
+///
+/// Every subcommand works on the built-in simulated world (MuJoCo tabletop, bimanual robot,
+/// human hand avatar). Run `wam <command> --help` for each command's options and an example.
+#[derive(Parser)]
+#[command(name = "wam", version, about, long_about = None, propagate_version = true)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Render one camera frame of a scene to a PNG.
+    Render(sim_cmd::RenderArgs),
+    /// Run a scripted expert (robot or human) and save its episode as an mp4.
+    Demo(sim_cmd::DemoArgs),
+    /// List the tasks, their variants and instructions.
+    Tasks,
+    /// Generate a paired robot + human dataset in the LeRobot v3.0 layout.
+    Datagen(data_cmd::DatagenArgs),
+    /// Inspect datasets.
+    #[command(subcommand)]
+    Data(data_cmd::DataCommand),
+    /// Measure speed on this machine.
+    #[command(subcommand)]
+    Bench(bench::BenchCommand),
+}
+
+fn main() -> Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()))
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Render(a) => sim_cmd::render(a),
+        Command::Demo(a) => sim_cmd::demo(a),
+        Command::Tasks => sim_cmd::tasks(),
+        Command::Datagen(a) => data_cmd::datagen(a),
+        Command::Data(c) => data_cmd::run(c),
+        Command::Bench(c) => bench::run(c),
+    }
+}

@@ -1,0 +1,125 @@
+//! `wam render`, `wam demo`, `wam tasks`: look at the simulated world.
+
+use anyhow::{Context, Result};
+use clap::Args;
+use std::path::PathBuf;
+use wam_core::sim::expert::{self, Episode, RecordOptions};
+use wam_core::sim::{Embodiment, SceneSpec, Setting, Task, World};
+use wam_core::video;
+
+/// Which scene: task, variant, setting, embodiment, seed, resolution.
+#[derive(Args, Debug, Clone)]
+pub struct SceneArgs {
+    /// Task (see `wam tasks`).
+    #[arg(long, default_value = "transfer-bottle")]
+    pub task: Task,
+    /// Variant, by name or index (see `wam tasks`).
+    #[arg(long, default_value = "0")]
+    pub variant: String,
+    /// Setting: orig (cubicle) or new (household).
+    #[arg(long, default_value = "orig")]
+    pub setting: Setting,
+    /// Embodiment on camera: robot or human.
+    #[arg(long, default_value = "robot")]
+    pub embodiment: Embodiment,
+    /// Scene seed.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Camera resolution (square).
+    #[arg(long, default_value_t = wam_core::sim::DEFAULT_RESOLUTION)]
+    pub resolution: u32,
+}
+
+impl SceneArgs {
+    fn spec(&self) -> SceneSpec {
+        SceneSpec { task: self.task, setting: self.setting, embodiment: self.embodiment, seed: self.seed, resolution: self.resolution }
+    }
+    fn variant(&self) -> Result<usize> {
+        Ok(self.task.variant(&self.variant)?)
+    }
+}
+
+/// Render one frame of a scene.
+///
+/// Example: `wam render --task stamp-paper --setting new --embodiment human --out frame.png`
+#[derive(Args, Debug)]
+pub struct RenderArgs {
+    #[command(flatten)]
+    scene: SceneArgs,
+    /// Render after this many expert steps (0: the initial scene).
+    #[arg(long, default_value_t = 0)]
+    step: usize,
+    /// Output PNG.
+    #[arg(long, default_value = "frame.png")]
+    out: PathBuf,
+}
+
+pub fn render(a: RenderArgs) -> Result<()> {
+    let img = if a.step == 0 {
+        World::new(a.scene.spec())?.render()?
+    } else {
+        let ep = run_expert(&a.scene, RecordOptions { render: true, max_steps: a.step + 1 })?;
+        ep.steps.last().and_then(|s| s.image.clone()).context("the episode recorded no frame")?
+    };
+    video::write_png(&a.out, &img)?;
+    println!("wrote {} ({}×{})", a.out.display(), img.width, img.height);
+    Ok(())
+}
+
+fn run_expert(s: &SceneArgs, opts: RecordOptions) -> Result<Episode> {
+    let v = s.variant()?;
+    Ok(match s.embodiment {
+        Embodiment::Robot => expert::robot_episode(s.spec(), v, opts)?,
+        Embodiment::Human => expert::human_episode(s.spec(), v, s.seed, opts)?,
+    })
+}
+
+/// Run a scripted expert and save the episode as a video.
+///
+/// Example: `wam demo --task deliver-drink --variant right --setting new --out rollout.mp4`
+#[derive(Args, Debug)]
+pub struct DemoArgs {
+    #[command(flatten)]
+    scene: SceneArgs,
+    /// Output mp4.
+    #[arg(long, default_value = "rollout.mp4")]
+    out: PathBuf,
+    /// Also print the rubric's milestones as JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn demo(a: DemoArgs) -> Result<()> {
+    let ep = run_expert(&a.scene, RecordOptions::default())?;
+    let frames: Vec<_> = ep.steps.iter().filter_map(|s| s.image.clone()).collect();
+    if let Some(dir) = a.out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    video::encode_mp4(&a.out, &frames, wam_core::sim::CONTROL_HZ as f64)?;
+    println!(
+        "{} {} / {} / {} / seed {}: {} steps, progress {:.2}",
+        a.scene.embodiment,
+        a.scene.task,
+        a.scene.task.variants()[ep.variant],
+        a.scene.setting,
+        a.scene.seed,
+        ep.steps.len(),
+        ep.score.progress
+    );
+    for m in &ep.score.milestones {
+        let at = m.reached_at.map(|t| format!("step {t}")).unwrap_or_else(|| "not reached".into());
+        println!("  [{}] {:.2}  {:<60} {at}", if m.reached_at.is_some() { "x" } else { " " }, m.weight, m.name);
+    }
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&ep.score)?);
+    }
+    println!("wrote {}", a.out.display());
+    Ok(())
+}
+
+pub fn tasks() -> Result<()> {
+    for t in Task::ALL {
+        println!("{t}\n  instruction: {}\n  variants:    {}", t.instruction(), t.variants().join(", "));
+    }
+    Ok(())
+}
