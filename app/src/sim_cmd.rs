@@ -87,6 +87,9 @@ pub struct DemoArgs {
     /// Also print the rubric's milestones as JSON.
     #[arg(long)]
     json: bool,
+    /// Also write a contact sheet: 8 evenly spaced frames in one PNG.
+    #[arg(long)]
+    sheet: Option<PathBuf>,
 }
 
 pub fn demo(a: DemoArgs) -> Result<()> {
@@ -109,6 +112,11 @@ pub fn demo(a: DemoArgs) -> Result<()> {
     for m in &ep.score.milestones {
         let at = m.reached_at.map(|t| format!("step {t}")).unwrap_or_else(|| "not reached".into());
         println!("  [{}] {:.2}  {:<60} {at}", if m.reached_at.is_some() { "x" } else { " " }, m.weight, m.name);
+    }
+    if let Some(sheet) = &a.sheet {
+        let picks: Vec<_> = (0..8).map(|i| frames[i * (frames.len() - 1) / 7].clone()).collect();
+        video::write_png(sheet, &video::montage(&picks, 4)?)?;
+        println!("wrote {}", sheet.display());
     }
     if a.json {
         println!("{}", serde_json::to_string_pretty(&ep.score)?);

@@ -3,5 +3,6 @@
 #![deny(missing_docs)]
 #![cfg_attr(not(test), warn(clippy::unwrap_used))]
 
+pub mod data;
 pub mod sim;
 pub mod video;

@@ -63,6 +63,8 @@ pub struct DecodeOptions {
     pub max_frames: Option<usize>,
     /// Frame rate assumed for an image folder.
     pub folder_fps: Option<f64>,
+    /// Source frames to skip before decoding starts (an episode inside a longer file).
+    pub skip: usize,
 }
 
 const IMAGE_EXTS: [&str; 4] = ["png", "jpg", "jpeg", "bmp"];
@@ -95,7 +97,11 @@ pub fn decode(path: &Path, opts: &DecodeOptions) -> Result<Video, VideoError> {
         if mat.empty() {
             break;
         }
-        if keep(i) {
+        if i < opts.skip {
+            i += 1;
+            continue;
+        }
+        if keep(i - opts.skip) {
             frames.push(to_image(&mat, opts.size)?);
             if opts.max_frames.is_some_and(|m| frames.len() >= m) {
                 break;
@@ -135,7 +141,7 @@ fn decode_folder(dir: &Path, opts: &DecodeOptions) -> Result<Video, VideoError> 
     let source_fps = opts.folder_fps.unwrap_or(10.0);
     let (keep, fps) = subsampler(source_fps, opts.fps);
     let mut frames = Vec::new();
-    for (i, f) in files.iter().enumerate() {
+    for (i, f) in files.iter().skip(opts.skip).enumerate() {
         if !keep(i) {
             continue;
         }
@@ -180,30 +186,69 @@ fn to_bgr(img: &Image) -> Result<Mat, VideoError> {
     Ok(bgr)
 }
 
-/// Encodes frames as an H.264 mp4 (falling back to MPEG-4 part 2 where H.264 is missing).
-/// The parent folder must exist.
+/// A streaming mp4 encoder: H.264 where the FFmpeg build has it, else MPEG-4 part 2.
+pub struct Mp4Writer {
+    path: PathBuf,
+    writer: videoio::VideoWriter,
+    size: (u32, u32),
+    frames: usize,
+}
+
+impl Mp4Writer {
+    /// Opens `path` for frames of `width × height` at `fps`. The parent folder must exist.
+    pub fn create(path: &Path, width: u32, height: u32, fps: f64) -> Result<Mp4Writer, VideoError> {
+        if width == 0 || height == 0 || fps <= 0.0 || !fps.is_finite() {
+            return Err(VideoError::Invalid(format!("cannot encode {width}×{height} frames at {fps} fps")));
+        }
+        let size = Size::new(width as i32, height as i32);
+        let name = path.to_string_lossy();
+        for cc in [['a', 'v', 'c', '1'], ['m', 'p', '4', 'v']] {
+            let fourcc = videoio::VideoWriter::fourcc(cc[0], cc[1], cc[2], cc[3])?;
+            let w = videoio::VideoWriter::new_with_backend(&*name, videoio::CAP_FFMPEG, fourcc, fps, size, true)?;
+            if w.is_opened()? {
+                return Ok(Mp4Writer { path: path.into(), writer: w, size: (width, height), frames: 0 });
+            }
+        }
+        Err(VideoError::Write(path.into(), "no mp4 encoder could be opened (does the folder exist?)".into()))
+    }
+
+    /// Appends a frame.
+    pub fn write(&mut self, img: &Image) -> Result<(), VideoError> {
+        if (img.width, img.height) != self.size {
+            return Err(VideoError::Invalid(format!(
+                "{}: frame of {}×{} in a {}×{} video",
+                self.path.display(),
+                img.width,
+                img.height,
+                self.size.0,
+                self.size.1
+            )));
+        }
+        self.writer.write(&to_bgr(img)?)?;
+        self.frames += 1;
+        Ok(())
+    }
+
+    /// Frames written so far.
+    pub fn frames(&self) -> usize {
+        self.frames
+    }
+
+    /// Flushes and closes the file.
+    pub fn finish(mut self) -> Result<(), VideoError> {
+        self.writer.release()?;
+        Ok(())
+    }
+}
+
+/// Encodes frames as an mp4 (see [`Mp4Writer`]).
 pub fn encode_mp4(path: &Path, frames: &[Image], fps: f64) -> Result<(), VideoError> {
     let first = frames.first().ok_or_else(|| VideoError::Invalid("no frames to encode".into()))?;
-    if frames.iter().any(|f| f.width != first.width || f.height != first.height) {
-        return Err(VideoError::Invalid("all frames of a video must have the same size".into()));
-    }
-    let size = Size::new(first.width as i32, first.height as i32);
-    let name = path.to_string_lossy();
-    let mut writer = None;
-    for cc in [['a', 'v', 'c', '1'], ['m', 'p', '4', 'v']] {
-        let fourcc = videoio::VideoWriter::fourcc(cc[0], cc[1], cc[2], cc[3])?;
-        let w = videoio::VideoWriter::new_with_backend(&*name, videoio::CAP_FFMPEG, fourcc, fps, size, true)?;
-        if w.is_opened()? {
-            writer = Some(w);
-            break;
-        }
-    }
-    let mut writer = writer.ok_or_else(|| VideoError::Write(path.into(), "no mp4 encoder could be opened".into()))?;
+    let mut w = Mp4Writer::create(path, first.width, first.height, fps)?;
     for f in frames {
-        writer.write(&to_bgr(f)?)?;
+        w.write(f)?;
     }
-    writer.release()?;
-    Ok(())
+    w.finish()
 }
 
 /// Writes a PNG.

@@ -70,11 +70,11 @@ impl<'a> LayoutBuilder<'a> {
 pub fn build_layout(task: Task, b: &mut LayoutBuilder) {
     match task {
         Task::TransferBottle => {
-            let (r, len) = (b.size(0.022), b.size(0.15));
+            let (r, len) = (b.size(0.022), b.size(0.12));
             let g = len * 0.33;
             b.object("bottle", Shape::Bottle { r, len }, [0.2, 0.6, 0.3, 1.0], -0.14, 0.04, vec![[-g, 0.0, 0.0], [g, 0.0, 0.0]]);
-            b.fixture("near_box", FixtureKind::Bin, 0.17, -0.07, [0.1, 0.055], 0.05, [0.55, 0.35, 0.2, 1.0]);
-            b.fixture("far_box", FixtureKind::Bin, 0.17, 0.14, [0.1, 0.055], 0.05, [0.3, 0.3, 0.6, 1.0]);
+            b.fixture("near_box", FixtureKind::Bin, 0.17, -0.07, [0.12, 0.055], 0.05, [0.55, 0.35, 0.2, 1.0]);
+            b.fixture("far_box", FixtureKind::Bin, 0.17, 0.14, [0.12, 0.055], 0.05, [0.3, 0.3, 0.6, 1.0]);
         }
         Task::TableBussing => {
             let (cr, ch) = (b.size(0.026), b.size(0.07));
