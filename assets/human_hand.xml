@@ -4,8 +4,9 @@
      "end effector" the rubric scores. Geoms are visual only (class human). -->
 <body name="{P}hand" mocap="true" pos="{BASE}">
   <site name="{P}pinch" pos="0 0 0" size="0.006" rgba="1 0 0 0"/>
-  <geom class="human" type="ellipsoid" size="0.034 0.045 0.014" pos="{S}0.012 -0.045 0.035" euler="20 0 0"/>
-  <geom class="human" type="capsule" fromto="{S}0.015 -0.08 0.05 {S}0.11 -0.33 0.2" size="0.028" rgba="0.8 0.6 0.48 1"/>
+  <geom class="human" type="ellipsoid" size="0.038 0.05 0.016" pos="{S}0.012 -0.045 0.035" euler="20 0 0"/>
+  <geom class="human" type="capsule" fromto="{S}0.015 -0.08 0.05 {S}0.035 -0.13 0.075" size="0.022"/>
+  <geom class="human" type="capsule" fromto="{S}0.035 -0.13 0.075 {S}0.11 -0.33 0.2" size="0.026" rgba="0.18 0.24 0.45 1"/>
   <geom class="human" type="capsule" fromto="{S}0.03 -0.015 0.03 {S}0.045 0.02 0.02" size="0.008"/>
   <geom class="human" type="capsule" fromto="{S}0.015 -0.01 0.034 {S}0.02 0.025 0.025" size="0.008"/>
   <body name="{P}thumb" pos="{N}0.03 -0.04 0.02">

@@ -1,1 +1,35 @@
-//! Integration tests live in `tests/*.rs`; this crate has no library code of its own.
+//! Helpers shared by the end-to-end tests in `tests/*.rs`.
+
+use std::path::PathBuf;
+use wam_core::sim::math::V3;
+use wam_core::sim::rubric::{Frame, Pose};
+use wam_core::sim::scene::Layout;
+
+/// The `wam` binary of the same build as the running test (built by `cargo build -p wam`, which
+/// the README's test command runs first).
+pub fn wam_bin() -> PathBuf {
+    let exe = std::env::current_exe().expect("test executable path");
+    // target/<profile>/deps/<test> → target/<profile>/wam
+    let dir = exe.parent().and_then(|d| d.parent()).expect("target profile folder");
+    let bin = dir.join("wam");
+    assert!(bin.exists(), "{} is missing: build it first with `cargo build --release -p wam`", bin.display());
+    bin
+}
+
+/// A hand-built rubric frame: both end effectors, grippers, and object positions (upright).
+pub fn frame(ee: [V3; 2], grip: [f64; 2], objects: &[V3]) -> Frame {
+    Frame { ee, grip, objects: objects.iter().map(|p| Pose { pos: *p, quat: [1.0, 0.0, 0.0, 0.0] }).collect() }
+}
+
+/// Far from everything, gripper open.
+pub const AWAY: V3 = [0.0, -0.6, 2.0];
+
+/// `p + (dx, dy, dz)`.
+pub fn off(p: V3, dx: f64, dy: f64, dz: f64) -> V3 {
+    [p[0] + dx, p[1] + dy, p[2] + dz]
+}
+
+/// The initial positions of a layout's objects.
+pub fn initial(l: &Layout) -> Vec<V3> {
+    l.objects.iter().map(|o| o.pos).collect()
+}

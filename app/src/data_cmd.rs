@@ -9,7 +9,7 @@ use wam_core::data::lerobot::Dataset;
 use wam_core::data::paired::{self, DatagenConfig, PairedDataset};
 use wam_core::sim::{Setting, Task};
 
-/// Generate a paired robot + human dataset with the scripted experts.
+/// Generate a paired robot + human dataset in the LeRobot v3.0 layout.
 ///
 /// Writes OUT/robot and OUT/human (LeRobot v3.0 datasets; human episodes have no `action`),
 /// OUT/pairs.json (robot episode → human episodes of the same task and variant) and

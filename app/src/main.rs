@@ -12,7 +12,7 @@ use clap::{Parser, Subcommand};
 /// Every subcommand works on the built-in simulated world (MuJoCo tabletop, bimanual robot,
 /// human hand avatar). Run `wam <command> --help` for each command's options and an example.
 #[derive(Parser)]
-#[command(name = "wam", version, about, long_about = None, propagate_version = true)]
+#[command(name = "wam", version, propagate_version = true, arg_required_else_help = true)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -20,13 +20,11 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Render one camera frame of a scene to a PNG.
     Render(sim_cmd::RenderArgs),
-    /// Run a scripted expert (robot or human) and save its episode as an mp4.
     Demo(sim_cmd::DemoArgs),
+    Gallery(sim_cmd::GalleryArgs),
     /// List the tasks, their variants and instructions.
     Tasks,
-    /// Generate a paired robot + human dataset in the LeRobot v3.0 layout.
     Datagen(data_cmd::DatagenArgs),
     /// Inspect datasets.
     #[command(subcommand)]
@@ -45,6 +43,7 @@ fn main() -> Result<()> {
     match cli.command {
         Command::Render(a) => sim_cmd::render(a),
         Command::Demo(a) => sim_cmd::demo(a),
+        Command::Gallery(a) => sim_cmd::gallery(a),
         Command::Tasks => sim_cmd::tasks(),
         Command::Datagen(a) => data_cmd::datagen(a),
         Command::Data(c) => data_cmd::run(c),

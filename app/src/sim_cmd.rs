@@ -39,7 +39,7 @@ impl SceneArgs {
     }
 }
 
-/// Render one frame of a scene.
+/// Render one camera frame of a scene to a PNG.
 ///
 /// Example: `wam render --task stamp-paper --setting new --embodiment human --out frame.png`
 #[derive(Args, Debug)]
@@ -52,6 +52,9 @@ pub struct RenderArgs {
     /// Output PNG.
     #[arg(long, default_value = "frame.png")]
     out: PathBuf,
+    /// Also print the frame in the terminal (half blocks, 24-bit colour).
+    #[arg(long)]
+    show: bool,
 }
 
 pub fn render(a: RenderArgs) -> Result<()> {
@@ -62,6 +65,9 @@ pub fn render(a: RenderArgs) -> Result<()> {
         ep.steps.last().and_then(|s| s.image.clone()).context("the episode recorded no frame")?
     };
     video::write_png(&a.out, &img)?;
+    if a.show {
+        print!("{}", wam_ui::halfblocks(&img, 64));
+    }
     println!("wrote {} ({}×{})", a.out.display(), img.width, img.height);
     Ok(())
 }
@@ -74,7 +80,7 @@ fn run_expert(s: &SceneArgs, opts: RecordOptions) -> Result<Episode> {
     })
 }
 
-/// Run a scripted expert and save the episode as a video.
+/// Run a scripted expert (robot or human) and save its episode as a video.
 ///
 /// Example: `wam demo --task deliver-drink --variant right --setting new --out rollout.mp4`
 #[derive(Args, Debug)]
@@ -98,7 +104,7 @@ pub fn demo(a: DemoArgs) -> Result<()> {
     if let Some(dir) = a.out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
-    video::encode_mp4(&a.out, &frames, wam_core::sim::CONTROL_HZ as f64)?;
+    video::encode(&a.out, &frames, wam_core::sim::CONTROL_HZ as f64)?;
     println!(
         "{} {} / {} / {} / seed {}: {} steps, progress {:.2}",
         a.scene.embodiment,
@@ -129,5 +135,40 @@ pub fn tasks() -> Result<()> {
     for t in Task::ALL {
         println!("{t}\n  instruction: {}\n  variants:    {}", t.instruction(), t.variants().join(", "));
     }
+    Ok(())
+}
+
+/// Render a gallery: one row per task, columns robot/orig, robot/new, human/new, each frame taken
+/// part-way through the scripted expert's episode.
+///
+/// Example: `wam gallery --out docs/scenes.png`
+#[derive(Args, Debug)]
+pub struct GalleryArgs {
+    /// Output PNG.
+    #[arg(long, default_value = "scenes.png")]
+    out: PathBuf,
+    /// Resolution of each frame.
+    #[arg(long, default_value_t = 128)]
+    resolution: u32,
+    /// Scene seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Where in the episode to take the frame (0 = start, 1 = end).
+    #[arg(long, default_value_t = 0.4)]
+    at: f64,
+}
+
+pub fn gallery(a: GalleryArgs) -> Result<()> {
+    let mut frames = Vec::new();
+    for task in Task::ALL {
+        for (setting, embodiment) in [(Setting::Orig, Embodiment::Robot), (Setting::New, Embodiment::Robot), (Setting::New, Embodiment::Human)] {
+            let s = SceneArgs { task, variant: "0".into(), setting, embodiment, seed: a.seed, resolution: a.resolution };
+            let ep = run_expert(&s, RecordOptions::default())?;
+            let k = ((ep.steps.len() - 1) as f64 * a.at.clamp(0.0, 1.0)).round() as usize;
+            frames.push(ep.steps[k].image.clone().context("no frame")?);
+        }
+    }
+    video::write_png(&a.out, &video::montage(&frames, 3)?)?;
+    println!("wrote {}: rows {}, columns robot/orig, robot/new, human/new", a.out.display(), Task::ALL.map(|t| t.name()).join(", "));
     Ok(())
 }

@@ -186,30 +186,43 @@ fn to_bgr(img: &Image) -> Result<Mat, VideoError> {
     Ok(bgr)
 }
 
-/// A streaming mp4 encoder: H.264 where the FFmpeg build has it, else MPEG-4 part 2.
-pub struct Mp4Writer {
+/// Codecs to try for a container, best first.
+fn codecs_for(path: &Path) -> Result<&'static [[char; 4]], VideoError> {
+    let ext = path.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase()).unwrap_or_default();
+    Ok(match ext.as_str() {
+        "mp4" | "m4v" | "mov" => &[['a', 'v', 'c', '1'], ['m', 'p', '4', 'v']],
+        "avi" => &[['M', 'J', 'P', 'G'], ['F', 'F', 'V', '1']],
+        "webm" => &[['V', 'P', '8', '0'], ['V', 'P', '9', '0']],
+        "mkv" => &[['F', 'F', 'V', '1'], ['M', 'J', 'P', 'G']],
+        _ => return Err(VideoError::Invalid(format!("{}: write .mp4, .avi, .webm or .mkv", path.display()))),
+    })
+}
+
+/// A streaming video encoder. The container follows the extension: .mp4 (H.264 where the FFmpeg
+/// build has it, else MPEG-4 part 2), .avi (MJPEG), .webm (VP8), .mkv (FFV1, lossless).
+pub struct VideoWriter {
     path: PathBuf,
     writer: videoio::VideoWriter,
     size: (u32, u32),
     frames: usize,
 }
 
-impl Mp4Writer {
+impl VideoWriter {
     /// Opens `path` for frames of `width × height` at `fps`. The parent folder must exist.
-    pub fn create(path: &Path, width: u32, height: u32, fps: f64) -> Result<Mp4Writer, VideoError> {
+    pub fn create(path: &Path, width: u32, height: u32, fps: f64) -> Result<VideoWriter, VideoError> {
         if width == 0 || height == 0 || fps <= 0.0 || !fps.is_finite() {
             return Err(VideoError::Invalid(format!("cannot encode {width}×{height} frames at {fps} fps")));
         }
         let size = Size::new(width as i32, height as i32);
         let name = path.to_string_lossy();
-        for cc in [['a', 'v', 'c', '1'], ['m', 'p', '4', 'v']] {
+        for cc in codecs_for(path)? {
             let fourcc = videoio::VideoWriter::fourcc(cc[0], cc[1], cc[2], cc[3])?;
             let w = videoio::VideoWriter::new_with_backend(&*name, videoio::CAP_FFMPEG, fourcc, fps, size, true)?;
             if w.is_opened()? {
-                return Ok(Mp4Writer { path: path.into(), writer: w, size: (width, height), frames: 0 });
+                return Ok(VideoWriter { path: path.into(), writer: w, size: (width, height), frames: 0 });
             }
         }
-        Err(VideoError::Write(path.into(), "no mp4 encoder could be opened (does the folder exist?)".into()))
+        Err(VideoError::Write(path.into(), "no encoder could be opened (does the folder exist?)".into()))
     }
 
     /// Appends a frame.
@@ -241,10 +254,10 @@ impl Mp4Writer {
     }
 }
 
-/// Encodes frames as an mp4 (see [`Mp4Writer`]).
-pub fn encode_mp4(path: &Path, frames: &[Image], fps: f64) -> Result<(), VideoError> {
+/// Encodes frames to a video file (see [`VideoWriter`] for the containers).
+pub fn encode(path: &Path, frames: &[Image], fps: f64) -> Result<(), VideoError> {
     let first = frames.first().ok_or_else(|| VideoError::Invalid("no frames to encode".into()))?;
-    let mut w = Mp4Writer::create(path, first.width, first.height, fps)?;
+    let mut w = VideoWriter::create(path, first.width, first.height, fps)?;
     for f in frames {
         w.write(f)?;
     }

@@ -17,7 +17,7 @@
 
 use super::DataError;
 use crate::sim::world::Image;
-use crate::video::{self, DecodeOptions, Mp4Writer};
+use crate::video::{self, DecodeOptions, VideoWriter};
 use arrow::array::{
     Array, ArrayRef, FixedSizeListArray, Float32Array, Float64Array, Int64Array, ListArray, RecordBatch, StringArray,
 };
@@ -185,7 +185,7 @@ fn read_parquet(path: &Path) -> Result<Vec<RecordBatch>, DataError> {
 pub struct DatasetWriter {
     root: PathBuf,
     spec: DatasetSpec,
-    video: Mp4Writer,
+    video: VideoWriter,
     tasks: Vec<String>,
     episodes: Vec<EpisodeMeta>,
     states: Vec<Vec<f32>>,
@@ -205,7 +205,7 @@ impl DatasetWriter {
         let vpath = root.join(fill(VIDEO_PATH, IMAGE_KEY, 0, 0));
         let vdir = vpath.parent().unwrap_or(root);
         std::fs::create_dir_all(vdir).map_err(io(vdir))?;
-        let video = Mp4Writer::create(&vpath, spec.image_size.0, spec.image_size.1, spec.fps as f64)?;
+        let video = VideoWriter::create(&vpath, spec.image_size.0, spec.image_size.1, spec.fps as f64)?;
         Ok(DatasetWriter {
             root: root.into(),
             spec,

@@ -1,0 +1,55 @@
+#!/usr/bin/env bash
+# Sets up this machine for the WAM-TTT workstation and builds it (release).
+#
+#   1. Debian packages: OpenCV (dev), clang/libclang (OpenCV's bindings), pkg-config,
+#      EGL + Mesa (offscreen MuJoCo rendering without a GPU or X server).
+#   2. MuJoCo 3.17.0: the shared library from the PyPI wheel, into .deps/mujoco (no download at
+#      build time; mujoco-rs 7.0.0 binds exactly this version).
+#   3. cargo build --release -p wam, into $CARGO_TARGET_DIR (default ~/.cache/wam-target, so
+#      several clones share one build).
+#
+# Idempotent: each step is skipped when its result is already there, so a second run takes
+# seconds. Needs root (or sudo) only when Debian packages are missing.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+ROOT=$PWD
+say() { printf '\033[1msetup:\033[0m %s\n' "$*"; }
+
+APT_PACKAGES=(libopencv-dev clang libclang-dev pkg-config libegl1 libegl-mesa0 libgl1 libgl1-mesa-dri libopengl0)
+# pip fetches the MuJoCo wheel; any python3 with pip will do (Debian's or another).
+python3 -m pip --version >/dev/null 2>&1 || APT_PACKAGES+=(python3 python3-pip)
+missing=()
+for p in "${APT_PACKAGES[@]}"; do
+  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
+done
+if ((${#missing[@]})); then
+  say "installing Debian packages: ${missing[*]}"
+  SUDO=""
+  if [ "$(id -u)" != 0 ]; then
+    command -v sudo >/dev/null || { echo "setup: need root or sudo to install: ${missing[*]}" >&2; exit 1; }
+    SUDO=sudo
+  fi
+  $SUDO apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends "${missing[@]}"
+else
+  say "Debian packages present"
+fi
+
+MJ_VERSION=3.17.0
+MJ_DIR=.deps/mujoco
+if [ ! -f "$MJ_DIR/mujoco/libmujoco.so.$MJ_VERSION" ]; then
+  say "installing MuJoCo $MJ_VERSION (PyPI wheel) into $MJ_DIR"
+  rm -rf "$MJ_DIR"
+  python3 -m pip install --quiet --disable-pip-version-check --no-deps --target "$MJ_DIR" "mujoco==$MJ_VERSION"
+else
+  say "MuJoCo $MJ_VERSION present"
+fi
+mkdir -p "$MJ_DIR/lib"
+ln -sfn "../mujoco/libmujoco.so.$MJ_VERSION" "$MJ_DIR/lib/libmujoco.so"
+ln -sfn "../mujoco/libmujoco.so.$MJ_VERSION" "$MJ_DIR/lib/libmujoco.so.$MJ_VERSION"
+
+command -v cargo >/dev/null || { echo "setup: cargo not found: install a Rust toolchain (rustup) first" >&2; exit 1; }
+export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/wam-target}"
+say "building (release) into $CARGO_TARGET_DIR"
+cargo build --release --locked -p wam
+say "ready: scripts/wam --help   (binary: $CARGO_TARGET_DIR/release/wam)"

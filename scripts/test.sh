@@ -1,0 +1,16 @@
+#!/usr/bin/env bash
+# Sets up (idempotent) and runs the whole test suite, in the release profile that the app uses
+# (one build for both). The end-to-end tests call the wam binary, which setup builds.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bash scripts/setup.sh
+export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/wam-target}"
+log=$(mktemp)
+trap 'rm -f "$log"' EXIT
+status=0
+cargo test --release --locked --workspace 2>&1 | tee "$log" || status=$?
+# cargo prints one summary per test binary (doc tests last, often empty): add them up.
+passed=$(grep -o '[0-9]* passed' "$log" | awk '{s += $1} END {print s + 0}')
+failed=$(grep -o '[0-9]* failed' "$log" | awk '{s += $1} END {print s + 0}')
+echo "tests: $passed passed, $failed failed"
+exit "$status"

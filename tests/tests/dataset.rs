@@ -1,0 +1,127 @@
+//! LeRobot v3.0 round trip, refusal of broken datasets, and the paired dataset of `datagen`.
+use std::sync::atomic::AtomicBool;
+use wam_core::data::lerobot::{Dataset, IMAGE_KEY};
+use wam_core::data::paired::{self, DatagenConfig, PairedDataset};
+use wam_core::data::{phase_sync_all, DataError};
+use wam_core::sim::expert::{human_episode, robot_episode, RecordOptions};
+use wam_core::sim::{Embodiment, SceneSpec, Setting, Task};
+
+fn small(out: &std::path::Path) -> paired::Manifest {
+    let cfg = DatagenConfig {
+        tasks: vec![Task::DeliverDrink, Task::StampPaper],
+        variants: vec!["left".into(), "right".into(), "left-mark".into()],
+        settings: vec![Setting::Orig, Setting::New],
+        episodes: 1,
+        seed: 40,
+        resolution: 48,
+        workers: 2,
+    };
+    paired::generate(&cfg, out, &mut |_| {}, &AtomicBool::new(false)).unwrap()
+}
+
+#[test]
+fn datagen_round_trips_through_the_reader() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("paired");
+    let m = small(&out);
+    assert_eq!(m.robot_episodes, 6); // (left, right, left-mark) × (orig, new)
+    let p = PairedDataset::open(&out).unwrap();
+    assert!(p.robot.info.has_action() && !p.human.info.has_action());
+    assert_eq!(p.pairs.len(), 6);
+    assert_eq!(p.robot.info.codebase_version, "v3.0");
+
+    // Episode 3 in job order is deliver-drink / right / new, seed 40: regenerate it and compare.
+    let pair = &p.pairs[3];
+    assert_eq!((pair.task.as_str(), pair.variant.as_str(), pair.setting.as_str()), ("deliver-drink", "right", "new"));
+    let o = RecordOptions { render: true, max_steps: 400 };
+    let spec = SceneSpec { task: Task::DeliverDrink, setting: Setting::New, embodiment: Embodiment::Robot, seed: 40, resolution: 48 };
+    let want = robot_episode(spec, 2, o).unwrap();
+    let got = p.robot.episode(pair.robot).unwrap();
+    assert_eq!(got.states.len(), want.steps.len());
+    for (g, w) in got.states.iter().zip(&want.steps) {
+        assert_eq!(g.as_slice(), w.state.as_slice(), "states are stored exactly");
+    }
+    for (g, w) in got.actions.as_ref().unwrap().iter().zip(&want.steps) {
+        assert_eq!(g.as_slice(), w.action.unwrap().as_slice(), "actions are stored exactly");
+    }
+    let frames = p.robot.frames(pair.robot, IMAGE_KEY).unwrap();
+    assert_eq!(frames.len(), want.steps.len());
+    for (g, w) in frames.iter().zip(&want.steps) {
+        let w = w.image.as_ref().unwrap();
+        let mad = g.rgb.iter().zip(&w.rgb).map(|(a, b)| (*a as f64 - *b as f64).abs()).sum::<f64>() / g.rgb.len() as f64;
+        assert!(mad < 6.0, "frames within codec tolerance (mean abs diff {mad})");
+    }
+    let info = got.meta.info.unwrap();
+    assert_eq!((info.variant.as_str(), info.embodiment.as_str(), info.progress), ("right", "robot", 1.0));
+
+    // Its human pair: same task and variant, no actions, phase-synchronisable.
+    let h = p.human.episode(pair.human[0]).unwrap();
+    assert!(h.actions.is_none());
+    let hi = h.meta.info.unwrap();
+    assert_eq!((hi.task_name.as_str(), hi.variant.as_str(), hi.embodiment.as_str()), ("deliver-drink", "right", "human"));
+    let sync = phase_sync_all(got.states.len(), h.states.len());
+    assert_eq!(sync[0], 0);
+    assert!(sync.windows(2).all(|w| w[0] <= w[1]) && *sync.last().unwrap() < h.states.len());
+    let hspec = SceneSpec { embodiment: Embodiment::Human, ..spec };
+    assert_eq!(h.states.len(), human_episode(hspec, 2, 40, o).unwrap().steps.len());
+    // Every pair lists only human episodes of its own task and variant.
+    for pr in &p.pairs {
+        for &hi in &pr.human {
+            let i = p.human.episodes[hi].info.as_ref().unwrap();
+            assert_eq!((&i.task_name, &i.variant), (&pr.task, &pr.variant));
+        }
+    }
+    let rows = paired::summarize(&p.robot);
+    assert_eq!(rows.len(), 6);
+    assert!(rows.iter().all(|r| r.episodes == 1 && r.frames > 20));
+}
+
+#[test]
+fn reader_refuses_broken_datasets_with_clear_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("paired");
+    small(&out);
+    let robot = out.join("robot");
+    let info = robot.join("meta/info.json");
+    let good = std::fs::read_to_string(&info).unwrap();
+
+    std::fs::write(&info, "{ not json").unwrap();
+    let e = Dataset::open(&robot).unwrap_err();
+    assert!(matches!(e, DataError::Invalid(..)) && e.to_string().contains("info.json"), "{e}");
+
+    std::fs::write(&info, good.replace("\"v3.0\"", "\"v2.1\"")).unwrap();
+    let e = Dataset::open(&robot).unwrap_err();
+    assert!(e.to_string().contains("v2.1"), "{e}");
+
+    std::fs::write(&info, good.replace("\"fps\": 10", "\"fps\": \"ten\"")).unwrap();
+    assert!(Dataset::open(&robot).unwrap_err().to_string().contains("fps"));
+
+    std::fs::write(&info, &good).unwrap();
+    Dataset::open(&robot).unwrap();
+    let video = robot.join(format!("videos/{IMAGE_KEY}/chunk-000/file-000.mp4"));
+    std::fs::remove_file(&video).unwrap();
+    let e = Dataset::open(&robot).unwrap_err();
+    assert!(matches!(e, DataError::Missing(..)) && e.to_string().contains("file-000.mp4"), "{e}");
+
+    let e = Dataset::open(&dir.path().join("nowhere")).unwrap_err();
+    assert!(e.to_string().contains("LeRobot dataset"), "{e}");
+
+    // Writing over an existing dataset is refused.
+    let e = paired::generate(
+        &DatagenConfig { tasks: vec![Task::SwapPlace], variants: vec![], settings: vec![Setting::Orig], episodes: 1, seed: 0, resolution: 32, workers: 1 },
+        &out,
+        &mut |_| {},
+        &AtomicBool::new(false),
+    )
+    .unwrap_err();
+    assert!(matches!(e, DataError::Exists(_)), "{e}");
+    // An unknown variant name is refused before anything runs.
+    let e = paired::generate(
+        &DatagenConfig { tasks: vec![Task::SwapPlace], variants: vec!["far-box".into()], settings: vec![Setting::Orig], episodes: 1, seed: 0, resolution: 32, workers: 1 },
+        &dir.path().join("other"),
+        &mut |_| {},
+        &AtomicBool::new(false),
+    )
+    .unwrap_err();
+    assert!(e.to_string().contains("far-box"), "{e}");
+}
