@@ -52,4 +52,7 @@ command -v cargo >/dev/null || { echo "setup: cargo not found: install a Rust to
 export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/wam-target}"
 say "building (release) into $CARGO_TARGET_DIR"
 cargo build --release --locked -p wam
+# A copy of the library beside the binaries (see scripts/rpath.rs).
+mkdir -p "$CARGO_TARGET_DIR/release/mujoco-lib"
+cp -f "$MJ_DIR/mujoco/libmujoco.so.$MJ_VERSION" "$CARGO_TARGET_DIR/release/mujoco-lib/"
 say "ready: scripts/wam --help   (binary: $CARGO_TARGET_DIR/release/wam)"

@@ -45,9 +45,9 @@ pub struct DatagenArgs {
 }
 
 /// Parses a comma-separated list, `all` giving every value.
-pub fn parse_list<T: std::str::FromStr>(s: &str, all: &[T]) -> Result<Vec<T>>
+pub fn parse_list<T>(s: &str, all: &[T]) -> Result<Vec<T>>
 where
-    T: Clone,
+    T: std::str::FromStr + Clone,
     T::Err: std::error::Error + Send + Sync + 'static,
 {
     if s == "all" {

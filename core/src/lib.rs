@@ -4,5 +4,6 @@
 #![cfg_attr(not(test), warn(clippy::unwrap_used))]
 
 pub mod data;
+pub mod model;
 pub mod sim;
 pub mod video;

@@ -12,7 +12,7 @@ fn frames(n: usize, w: u32, h: u32) -> Vec<Image> {
             for y in 0..h {
                 for x in 0..w {
                     let k = ((y * w + x) * 3) as usize;
-                    let inside = x >= (i as u32 * 2) % w && x < (i as u32 * 2) % w + 8 && y >= 8 && y < 16;
+                    let inside = x >= (i as u32 * 2) % w && x < (i as u32 * 2) % w + 8 && (8..16).contains(&y);
                     rgb[k] = if inside { 250 } else { (x * 4) as u8 };
                     rgb[k + 1] = if inside { 250 } else { (y * 4) as u8 };
                     rgb[k + 2] = 60;

@@ -56,6 +56,7 @@ impl<'a> LayoutBuilder<'a> {
         self.objects.push(Object { name: name.into(), shape, rgba, pos, grasp });
     }
     /// Adds a fixture at (x, y) (no jitter: fixtures are the landmarks variants refer to).
+    #[allow(clippy::too_many_arguments)] // one call per fixture reads best as one line
     fn fixture(&mut self, name: &str, kind: FixtureKind, x: f64, y: f64, half: [f64; 2], height: f64, rgba: [f32; 4]) {
         let pos = [x, y, self.table_h];
         self.fixtures.push(Fixture { name: name.into(), kind, pos, half, height, rgba });

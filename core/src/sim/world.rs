@@ -330,9 +330,8 @@ impl World {
         let (jacp, jacr) = self.ik_data.jac_site(true, true, a.site);
         let nv = self.model.ffi().nv as usize;
         let dq = ik::dls_step(&jacp, &jacr, nv, &a.dofs, &err, 0.3);
-        for k in 0..5 {
-            let [lo, hi] = a.range[k];
-            self.q_target[arm][k] = (self.q_target[arm][k] + dq[k]).clamp(lo, hi);
+        for ((q, step), [lo, hi]) in self.q_target[arm].iter_mut().zip(&dq).zip(a.range) {
+            *q = (*q + step).clamp(lo, hi);
         }
     }
 

@@ -1,0 +1,256 @@
+//! Fast-weight TTT layers (paper eqs. 1–4, DESIGN §5.1).
+//!
+//! A TTT layer has slow projections θ_K, θ_V, θ_Q (D → H·d) and θ_O (H·d → D) and a per-head
+//! fast network f_W with initial weights W_init. Keys and values come from context (human)
+//! tokens, queries from the current video tokens; the layer adds θ_O f_W(θ_Q z) to the video
+//! stream only (eq. 1–2). Fast weights are adapted by SGD on
+//! L_adapt = L_vg + λ Σ_ℓ L_KVM^(ℓ), with L_KVM = ‖f_W(K) − V‖² / (B·L_h·d) (eq. 3).
+//!
+//! Conventions: tokens are row vectors; per-head tensors are `[B, H, L, d]`; fast weights carry
+//! a batch dimension (one memory per example in meta-training; one memory for all the videos at
+//! test time, which is the same as concatenating their tokens along L with B = 1). The norm
+//! sums over heads, so L_KVM of an example is its total squared error over (L_h·d).
+//!
+//! The fast network is either linear, f_W(x) = x W (the witness of appendix A), or a residual
+//! MLP, f_W(x) = x + gelu(x W₁) W₂ (TTT-MLP without its LayerNorm, which keeps the analytic
+//! gradient short). GELU is composed from primitive ops so that every path stays
+//! differentiable (candle's fused ops drop gradients, NOTES-sim.md).
+
+use candle_core::{DType, Result, Tensor, D};
+use candle_nn::{Init, VarBuilder};
+
+/// Which fast network.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum FastKind {
+    /// f_W(x) = x W, W: d × d per head.
+    Linear,
+    /// f_W(x) = x + gelu(x W₁) W₂, W₁: d × f_h, W₂: f_h × d per head.
+    Mlp,
+}
+
+/// Sizes of a TTT layer.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct TttConfig {
+    /// Model width D of the video stream.
+    pub dim: usize,
+    /// Heads H.
+    pub heads: usize,
+    /// Head dimension d (paper: 48).
+    pub head_dim: usize,
+    /// Hidden width f_h of the fast MLP (paper: 128).
+    pub fast_hidden: usize,
+    /// The fast network.
+    pub kind: FastKind,
+}
+
+impl TttConfig {
+    /// H · d.
+    pub fn inner(&self) -> usize {
+        self.heads * self.head_dim
+    }
+}
+
+/// Fast weights of one layer, one memory per batch element.
+#[derive(Debug, Clone)]
+pub struct FastWeights {
+    /// Linear: W `[B, H, d, d]`; MLP: W₁ `[B, H, d, f_h]`.
+    pub w1: Tensor,
+    /// MLP only: W₂ `[B, H, f_h, d]`.
+    pub w2: Option<Tensor>,
+}
+
+impl FastWeights {
+    /// `self − η · grad`, elementwise per tensor (eq. 4).
+    pub fn sgd(&self, grad: &FastWeights, eta: f64) -> Result<FastWeights> {
+        let w1 = (&self.w1 - (&grad.w1 * eta)?)?;
+        let w2 = match (&self.w2, &grad.w2) {
+            (Some(a), Some(g)) => Some((a - (g * eta)?)?),
+            _ => None,
+        };
+        Ok(FastWeights { w1, w2 })
+    }
+
+    /// `self + other`.
+    pub fn add(&self, other: &FastWeights) -> Result<FastWeights> {
+        let w2 = match (&self.w2, &other.w2) {
+            (Some(a), Some(b)) => Some((a + b)?),
+            _ => None,
+        };
+        Ok(FastWeights { w1: (&self.w1 + &other.w1)?, w2 })
+    }
+
+    /// A copy cut from the autodiff graph (test time: the adapted memory is a plain value).
+    pub fn detach(&self) -> FastWeights {
+        FastWeights { w1: self.w1.detach(), w2: self.w2.as_ref().map(|t| t.detach()) }
+    }
+
+    /// The tensors, W₁ first.
+    pub fn tensors(&self) -> Vec<&Tensor> {
+        std::iter::once(&self.w1).chain(self.w2.iter()).collect()
+    }
+}
+
+/// √(2/π), for the tanh form of GELU.
+const GELU_C: f64 = 0.797_884_560_802_865_4;
+
+/// GELU (tanh form), from primitive ops: 0.5 x (1 + tanh(c (x + 0.044715 x³))).
+pub fn gelu(x: &Tensor) -> Result<Tensor> {
+    let inner = ((x + (x.powf(3.0)? * 0.044715)?)? * GELU_C)?;
+    (x * ((inner.tanh()? + 1.0)? * 0.5)?)?.contiguous()
+}
+
+/// d gelu / dx for the tanh form, from primitive ops.
+pub fn gelu_grad(x: &Tensor) -> Result<Tensor> {
+    let x2 = x.sqr()?;
+    let inner = ((x + (x.powf(3.0)? * 0.044715)?)? * GELU_C)?;
+    let t = inner.tanh()?;
+    let sech2 = (1.0 - t.sqr()?)?;
+    let dinner = (((x2 * (3.0 * 0.044715))? + 1.0)? * GELU_C)?;
+    // d/dx [0.5 x (1 + t)] = 0.5 (1 + t) + 0.5 x sech²(inner) inner'
+    ((t + 1.0)? * 0.5)? + (((x * sech2)? * dinner)? * 0.5)?
+}
+
+/// Slow parameters of one TTT layer.
+#[derive(Debug, Clone)]
+pub struct TttLayer {
+    /// Sizes.
+    pub cfg: TttConfig,
+    /// θ_K `[D, H·d]`.
+    pub theta_k: Tensor,
+    /// θ_V `[D, H·d]`.
+    pub theta_v: Tensor,
+    /// θ_Q `[D, H·d]`.
+    pub theta_q: Tensor,
+    /// θ_O `[H·d, D]`.
+    pub theta_o: Tensor,
+    /// W_init: W `[H, d, d]` (linear) or W₁ `[H, d, f_h]` (MLP).
+    pub w1_init: Tensor,
+    /// W₂,init `[H, f_h, d]` (MLP only).
+    pub w2_init: Option<Tensor>,
+}
+
+impl TttLayer {
+    /// Creates (or loads, through the VarBuilder) the layer's slow parameters. Names are stable:
+    /// `theta_k`, `theta_v`, `theta_q`, `theta_o`, `w1_init`, `w2_init`.
+    pub fn new(cfg: TttConfig, vb: VarBuilder) -> Result<TttLayer> {
+        let (dm, hd, h, d, f) = (cfg.dim, cfg.inner(), cfg.heads, cfg.head_dim, cfg.fast_hidden);
+        let proj = |name: &str, a: usize, b: usize| vb.get_with_hints((a, b), name, Init::Randn { mean: 0.0, stdev: (1.0 / a as f64).sqrt() });
+        let theta_k = proj("theta_k", dm, hd)?;
+        let theta_v = proj("theta_v", dm, hd)?;
+        let theta_q = proj("theta_q", dm, hd)?;
+        // θ_O starts at zero, so a freshly attached TTT branch leaves the WAM's output unchanged.
+        let theta_o = vb.get_with_hints((hd, dm), "theta_o", Init::Const(0.0))?;
+        let (w1_init, w2_init) = match cfg.kind {
+            FastKind::Linear => {
+                let eye = Tensor::eye(d, vb.dtype(), vb.device())?.broadcast_as((h, d, d))?.contiguous()?;
+                (vb.get_with_hints((h, d, d), "w1_init", Init::Const(0.0))?.broadcast_add(&eye)?, None)
+            }
+            FastKind::Mlp => (
+                vb.get_with_hints((h, d, f), "w1_init", Init::Randn { mean: 0.0, stdev: (1.0 / d as f64).sqrt() })?,
+                Some(vb.get_with_hints((h, f, d), "w2_init", Init::Randn { mean: 0.0, stdev: 0.02 })?),
+            ),
+        };
+        Ok(TttLayer { cfg, theta_k, theta_v, theta_q, theta_o, w1_init, w2_init })
+    }
+
+    /// W_0 = W_init for a batch of `b` memories (differentiable w.r.t. W_init).
+    pub fn init_fast(&self, b: usize) -> Result<FastWeights> {
+        let rep = |t: &Tensor| -> Result<Tensor> {
+            let dims = t.dims();
+            t.unsqueeze(0)?.broadcast_as((b, dims[0], dims[1], dims[2]))?.contiguous()
+        };
+        Ok(FastWeights { w1: rep(&self.w1_init)?, w2: self.w2_init.as_ref().map(rep).transpose()? })
+    }
+
+    /// `[B, L, D]` tokens through a projection `[D, H·d]`, split into heads `[B, H, L, d]`.
+    pub fn heads(&self, x: &Tensor, theta: &Tensor) -> Result<Tensor> {
+        let (b, l, _) = x.dims3()?;
+        x.broadcast_matmul(theta)?.reshape((b, l, self.cfg.heads, self.cfg.head_dim))?.transpose(1, 2)?.contiguous()
+    }
+
+    /// Keys and values of context tokens `h` `[B, L_h, D]`.
+    pub fn keys_values(&self, h: &Tensor) -> Result<(Tensor, Tensor)> {
+        Ok((self.heads(h, &self.theta_k)?, self.heads(h, &self.theta_v)?))
+    }
+
+    /// f_W(x) for per-head inputs `[B, H, L, d]`.
+    pub fn apply(&self, fast: &FastWeights, x: &Tensor) -> Result<Tensor> {
+        match (&self.cfg.kind, &fast.w2) {
+            (FastKind::Linear, _) => x.matmul(&fast.w1),
+            (FastKind::Mlp, Some(w2)) => x + gelu(&x.matmul(&fast.w1)?)?.matmul(w2)?,
+            (FastKind::Mlp, None) => candle_core::bail!("MLP fast weights need W2"),
+        }
+    }
+
+    /// Eq. 3 per example: L_KVM = ‖f_W(K) − V‖² / (L_h · d), summed over heads; `[B]`.
+    pub fn kvm_loss(&self, fast: &FastWeights, k: &Tensor, v: &Tensor) -> Result<Tensor> {
+        let (_, _, l, d) = k.dims4()?;
+        let r = (self.apply(fast, k)? - v)?;
+        // eq. 3: L_KVM = ‖f_W(K_h) − V_h‖² / (B·L_h·d), one memory per example (B = 1 each)
+        r.sqr()?.sum((1, 2, 3))? / (l * d) as f64
+    }
+
+    /// The analytic gradient of [`TttLayer::kvm_loss`] w.r.t. the fast weights, written with
+    /// tensor ops so that it is itself differentiable w.r.t. K, V and W (the outer gradient of
+    /// meta-training flows through it with first-order autodiff alone).
+    pub fn kvm_grad(&self, fast: &FastWeights, k: &Tensor, v: &Tensor) -> Result<FastWeights> {
+        let (_, _, l, d) = k.dims4()?;
+        let scale = 2.0 / (l * d) as f64;
+        let kt = k.transpose(2, 3)?.contiguous()?;
+        match (&self.cfg.kind, &fast.w2) {
+            (FastKind::Linear, _) => {
+                // L = ‖K W − V‖² / (L d):  ∂L/∂W = (2 / (L d)) Kᵀ (K W − V)
+                let r = (k.matmul(&fast.w1)? - v)?;
+                Ok(FastWeights { w1: (kt.matmul(&r)? * scale)?, w2: None })
+            }
+            (FastKind::Mlp, Some(w2)) => {
+                let z = k.matmul(&fast.w1)?;
+                let a = gelu(&z)?;
+                let r = ((k + a.matmul(w2)?)? - v)?;
+                let g = (r * scale)?; // ∂L/∂f
+                let gw2 = a.transpose(2, 3)?.contiguous()?.matmul(&g)?; // aᵀ g
+                let ga = g.matmul(&w2.transpose(2, 3)?.contiguous()?)?; // g W₂ᵀ
+                let gz = (ga * gelu_grad(&z)?)?;
+                Ok(FastWeights { w1: kt.matmul(&gz)?, w2: Some(gw2) })
+            }
+            (FastKind::Mlp, None) => candle_core::bail!("MLP fast weights need W2"),
+        }
+    }
+
+    /// The residual the layer adds to the video stream (eq. 2): θ_O f_W(θ_Q z), `[B, L, D]`.
+    pub fn readout(&self, fast: &FastWeights, z: &Tensor) -> Result<Tensor> {
+        let (b, l, _) = z.dims3()?;
+        let q = self.heads(z, &self.theta_q)?;
+        let y = self.apply(fast, &q)?.transpose(1, 2)?.contiguous()?.reshape((b, l, self.cfg.inner()))?;
+        y.broadcast_matmul(&self.theta_o)
+    }
+
+    /// The slow parameters, for optimisers and gradient checks.
+    pub fn slow_params(&self) -> Vec<&Tensor> {
+        let mut v = vec![&self.theta_k, &self.theta_v, &self.theta_q, &self.theta_o, &self.w1_init];
+        v.extend(self.w2_init.iter());
+        v
+    }
+}
+
+/// `n` inner SGD steps on λ·L_KVM alone (eq. 4 with the L_vg term left to the caller), from `w0`.
+/// The result stays differentiable w.r.t. W_init, θ_K and θ_V through the analytic gradient.
+pub fn adapt_kvm(layer: &TttLayer, w0: &FastWeights, k: &Tensor, v: &Tensor, steps: usize, eta: f64, lambda: f64) -> Result<FastWeights> {
+    let mut w = w0.clone();
+    for _ in 0..steps {
+        let g = layer.kvm_grad(&w, k, v)?;
+        w = w.sgd(&g, eta * lambda)?;
+    }
+    Ok(w)
+}
+
+/// Mean over the batch of a per-example loss `[B]`, as a scalar.
+pub fn batch_mean(per_example: &Tensor) -> Result<Tensor> {
+    per_example.mean(D::Minus1)
+}
+
+/// Whether a dtype is a float type the analytic paths support.
+pub fn supported(dtype: DType) -> bool {
+    matches!(dtype, DType::F32 | DType::F64)
+}
