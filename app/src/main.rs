@@ -2,6 +2,7 @@
 
 mod bench;
 mod data_cmd;
+mod model_cmd;
 mod sim_cmd;
 
 use anyhow::Result;
@@ -26,6 +27,7 @@ enum Command {
     /// List the tasks, their variants and instructions.
     Tasks,
     Datagen(data_cmd::DatagenArgs),
+    TrainAe(model_cmd::TrainAeArgs),
     /// Inspect datasets.
     #[command(subcommand)]
     Data(data_cmd::DataCommand),
@@ -47,6 +49,7 @@ fn main() -> Result<()> {
         Command::Tasks => sim_cmd::tasks(),
         Command::Datagen(a) => data_cmd::datagen(a),
         Command::Data(c) => data_cmd::run(c),
+        Command::TrainAe(a) => model_cmd::train_ae(a),
         Command::Bench(c) => bench::run(c),
     }
 }

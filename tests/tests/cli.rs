@@ -12,7 +12,7 @@ fn wam(args: &[&str]) -> (bool, String, String) {
 fn help_lists_every_subcommand_with_its_purpose() {
     let (ok, out, _) = wam(&["--help"]);
     assert!(ok);
-    for (cmd, words) in [("render", "PNG"), ("demo", "expert"), ("tasks", "variants"), ("datagen", "LeRobot"), ("data", "Inspect"), ("bench", "speed")] {
+    for (cmd, words) in [("render", "PNG"), ("demo", "expert"), ("tasks", "variants"), ("datagen", "LeRobot"), ("data", "Inspect"), ("bench", "speed"), ("train-ae", "autoencoder")] {
         let line = out.lines().find(|l| l.trim_start().starts_with(&format!("{cmd} "))).unwrap_or_else(|| panic!("{cmd} missing from\n{out}"));
         assert!(line.contains(words), "{line}");
     }
@@ -57,6 +57,16 @@ fn datagen_then_inspect() {
     let v: serde_json::Value = serde_json::from_str(&out).unwrap();
     assert_eq!(v[0]["has_action"], false);
     assert_eq!(v[0]["episodes"], 1);
+
+    // A few autoencoder steps on it write a checkpoint that loads.
+    let ck = dir.path().join("ae.safetensors");
+    let (ok, out, err) = wam(&["train-ae", "--data", d.to_str().unwrap(), "--steps", "3", "--batch", "4", "--width", "8", "--out", ck.to_str().unwrap()]);
+    assert!(ok, "{err}");
+    assert!(out.contains("fingerprint"), "{out}");
+    let m = wam_core::model::ae::TrainedAe::load(&ck, &wam_core::model::candle_core::Device::Cpu).unwrap();
+    assert_eq!(m.ae.cfg.resolution, 32);
+    let (ok, _, err) = wam(&["train-ae", "--data", dir.path().join("missing").to_str().unwrap(), "--out", ck.to_str().unwrap()]);
+    assert!(!ok && err.contains("missing"), "{err}");
 }
 
 #[test]

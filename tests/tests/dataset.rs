@@ -51,6 +51,9 @@ fn datagen_round_trips_through_the_reader() {
         let mad = g.rgb.iter().zip(&w.rgb).map(|(a, b)| (*a as f64 - *b as f64).abs()).sum::<f64>() / g.rgb.len() as f64;
         assert!(mad < 6.0, "frames within codec tolerance (mean abs diff {mad})");
     }
+    let all = p.robot.all_frames(IMAGE_KEY).unwrap();
+    assert_eq!(all.len(), p.robot.episodes.len());
+    assert_eq!(all[pair.robot], frames, "one pass over the file gives the same frames");
     let info = got.meta.info.unwrap();
     assert_eq!((info.variant.as_str(), info.embodiment.as_str(), info.progress), ("right", "robot", 1.0));
 

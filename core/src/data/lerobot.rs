@@ -658,6 +658,29 @@ impl Dataset {
         Ok(EpisodeData { meta: e, states, actions, timestamps, frame_index })
     }
 
+    /// Decodes the camera frames of every episode, each video file once (reading episodes one by
+    /// one with [`Dataset::frames`] decodes each file from its start every time).
+    pub fn all_frames(&self, key: &str) -> Result<Vec<Vec<Image>>, DataError> {
+        let mut by_file: std::collections::BTreeMap<(usize, usize), Vec<usize>> = std::collections::BTreeMap::new();
+        for (i, e) in self.episodes.iter().enumerate() {
+            by_file.entry(e.video_file).or_default().push(i);
+        }
+        let mut out = vec![Vec::new(); self.episodes.len()];
+        for eps in by_file.values() {
+            let path = self.video_file(&self.episodes[eps[0]], key);
+            let v = video::decode(&path, &DecodeOptions::default())?;
+            for &i in eps {
+                let e = &self.episodes[i];
+                let start = (e.from_timestamp * self.info.fps as f64).round() as usize;
+                let frames = v.frames.get(start..start + e.length).ok_or_else(|| {
+                    DataError::Invalid(path.clone(), format!("episode {} needs frames {start}..{} of {}", e.index, start + e.length, v.frames.len()))
+                })?;
+                out[i] = frames.to_vec();
+            }
+        }
+        Ok(out)
+    }
+
     /// Decodes an episode's camera frames.
     pub fn frames(&self, i: usize, key: &str) -> Result<Vec<Image>, DataError> {
         let e = self.episodes.get(i).ok_or(DataError::NoEpisode(i, self.episodes.len()))?;

@@ -6,7 +6,40 @@
 //! the linear witness of appendix A. The MM-DiT around it, the autoencoder and the training
 //! commands build on this module.
 
+pub mod ae;
+pub mod checkpoint;
+pub mod train;
 pub mod ttt;
+pub mod wam;
 
 pub use candle_core;
 pub use candle_nn;
+
+use candle_core::{Result, Tensor};
+use candle_nn::VarMap;
+use rand::SeedableRng;
+use rand_distr::{Distribution, Normal};
+
+/// Overwrites every variable of a VarMap with normal draws from a seeded RNG, in name order, with
+/// the standard deviation `std(name, dims)` (0 gives zeros). Candle's own initialisers draw
+/// from an unseeded RNG; this keeps "same seed, same model" true.
+pub fn seeded_init(varmap: &VarMap, seed: u64, std: impl Fn(&str, &[usize]) -> f64) -> Result<()> {
+    let data = varmap.data().lock().map_err(|_| candle_core::Error::Msg("variable map lock poisoned".into()))?;
+    let mut names: Vec<&String> = data.keys().collect();
+    names.sort();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    for name in names {
+        let var = &data[name];
+        let dims = var.dims().to_vec();
+        let s = std(name, &dims);
+        let n: usize = dims.iter().product();
+        let vals: Vec<f32> = if s > 0.0 {
+            let d = Normal::new(0.0, s).map_err(|e| candle_core::Error::Msg(e.to_string()))?;
+            (0..n).map(|_| d.sample(&mut rng) as f32).collect()
+        } else {
+            vec![0.0; n]
+        };
+        var.set(&Tensor::from_vec(vals, dims.as_slice(), var.device())?.to_dtype(var.dtype())?)?;
+    }
+    Ok(())
+}

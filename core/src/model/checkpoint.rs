@@ -1,0 +1,137 @@
+//! Checkpoints: tensors in one safetensors file, with the kind of model, its configuration
+//! (JSON) and a fingerprint in the header. The fingerprint is a hash of the configuration and
+//! every tensor's bytes, so a memory or a later stage can name exactly the model it belongs to.
+//! Writes are atomic (temporary file, fsync, rename): a crash never leaves half a checkpoint.
+
+use candle_core::{DType, Device, Tensor};
+use sha2::{Digest, Sha256};
+use std::collections::{BTreeMap, HashMap};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// Errors reading or writing checkpoints.
+#[derive(Debug, thiserror::Error)]
+pub enum CheckpointError {
+    /// The file is missing or unreadable.
+    #[error("{0}: {1}")]
+    Io(PathBuf, std::io::Error),
+    /// Not a safetensors file, or truncated.
+    #[error("{0}: not a readable checkpoint ({1})")]
+    Corrupt(PathBuf, String),
+    /// A checkpoint of another kind (e.g. a memory where a model was expected).
+    #[error("{0}: this is a {found:?} checkpoint, expected {expected:?}", found = .1, expected = .2)]
+    WrongKind(PathBuf, String, String),
+    /// A tensor the model needs is missing or has another shape.
+    #[error("{0}: {1}")]
+    Mismatch(PathBuf, String),
+    /// Tensor library.
+    #[error(transparent)]
+    Candle(#[from] candle_core::Error),
+}
+
+/// What a checkpoint's header says.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Header {
+    /// The kind of model (`wam-autoencoder`, …).
+    pub kind: String,
+    /// The configuration, as JSON.
+    pub config: String,
+    /// The fingerprint (16 hex digits).
+    pub fingerprint: String,
+    /// Any other metadata.
+    pub extra: BTreeMap<String, String>,
+}
+
+/// Fingerprint of a configuration and named tensors (sorted by name).
+pub fn fingerprint(config: &str, tensors: &HashMap<String, Tensor>) -> Result<String, CheckpointError> {
+    let mut h = Sha256::new();
+    h.update(config.as_bytes());
+    let mut names: Vec<&String> = tensors.keys().collect();
+    names.sort();
+    for n in names {
+        let t = tensors[n].to_dtype(DType::F32)?.flatten_all()?.to_vec1::<f32>()?;
+        h.update(n.as_bytes());
+        for v in t {
+            h.update(v.to_le_bytes());
+        }
+    }
+    Ok(h.finalize().iter().take(8).map(|b| format!("{b:02x}")).collect())
+}
+
+/// Writes a checkpoint atomically; returns its fingerprint.
+pub fn save(path: &Path, kind: &str, config: &str, tensors: &HashMap<String, Tensor>, extra: &BTreeMap<String, String>) -> Result<String, CheckpointError> {
+    let fp = fingerprint(config, tensors)?;
+    let mut meta: HashMap<String, String> = extra.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+    meta.insert("kind".into(), kind.into());
+    meta.insert("config".into(), config.into());
+    meta.insert("fingerprint".into(), fp.clone());
+    let mut owned: Vec<(String, Vec<u8>, Vec<usize>)> = Vec::new();
+    let mut names: Vec<&String> = tensors.keys().collect();
+    names.sort();
+    for n in names {
+        let t = tensors[n].to_dtype(DType::F32)?.contiguous()?;
+        let v = t.flatten_all()?.to_vec1::<f32>()?;
+        owned.push((n.clone(), v.iter().flat_map(|x| x.to_le_bytes()).collect(), t.dims().to_vec()));
+    }
+    let views: Vec<(String, safetensors::tensor::TensorView)> = owned
+        .iter()
+        .map(|(n, b, s)| {
+            safetensors::tensor::TensorView::new(safetensors::Dtype::F32, s.clone(), b)
+                .map(|v| (n.clone(), v))
+                .map_err(|e| CheckpointError::Corrupt(path.into(), e.to_string()))
+        })
+        .collect::<Result<_, _>>()?;
+    let bytes = safetensors::serialize(views, Some(meta)).map_err(|e| CheckpointError::Corrupt(path.into(), e.to_string()))?;
+    atomic_write(path, &bytes)?;
+    Ok(fp)
+}
+
+/// Writes bytes to `path` through a temporary file in the same folder, fsync and rename.
+pub fn atomic_write(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
+    let io = |e| CheckpointError::Io(path.into(), e);
+    let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    std::fs::create_dir_all(dir).map_err(io)?;
+    let tmp = dir.join(format!(".{}.tmp-{}", path.file_name().and_then(|n| n.to_str()).unwrap_or("ckpt"), std::process::id()));
+    {
+        let mut f = std::fs::File::create(&tmp).map_err(io)?;
+        f.write_all(bytes).map_err(io)?;
+        f.sync_all().map_err(io)?;
+    }
+    std::fs::rename(&tmp, path).map_err(io)?;
+    if let Ok(d) = std::fs::File::open(dir) {
+        let _ = d.sync_all();
+    }
+    Ok(())
+}
+
+/// Reads a checkpoint of `kind`: its header and tensors (on `device`, as `dtype`).
+pub fn load(path: &Path, kind: &str, device: &Device, dtype: DType) -> Result<(Header, HashMap<String, Tensor>), CheckpointError> {
+    let bytes = std::fs::read(path).map_err(|e| CheckpointError::Io(path.into(), e))?;
+    let corrupt = |e: String| CheckpointError::Corrupt(path.into(), e);
+    let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| corrupt(e.to_string()))?;
+    let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| corrupt(e.to_string()))?;
+    let m = meta.metadata().clone().unwrap_or_default();
+    let found = m.get("kind").cloned().unwrap_or_default();
+    if found != kind {
+        return Err(CheckpointError::WrongKind(path.into(), found, kind.into()));
+    }
+    let mut tensors = HashMap::new();
+    for (name, view) in st.tensors() {
+        if view.dtype() != safetensors::Dtype::F32 {
+            return Err(corrupt(format!("tensor {name} is {:?}, expected F32", view.dtype())));
+        }
+        let data: Vec<f32> = view.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+        tensors.insert(name.clone(), Tensor::from_vec(data, view.shape(), device)?.to_dtype(dtype)?);
+    }
+    let header = Header {
+        kind: found,
+        config: m.get("config").cloned().unwrap_or_default(),
+        fingerprint: m.get("fingerprint").cloned().unwrap_or_default(),
+        extra: m.into_iter().filter(|(k, _)| !["kind", "config", "fingerprint"].contains(&k.as_str())).collect(),
+    };
+    let fp = fingerprint(&header.config, &tensors)?;
+    if fp != header.fingerprint {
+        return Err(corrupt(format!("fingerprint {} does not match the contents ({fp})", header.fingerprint)));
+    }
+    Ok((header, tensors))
+}

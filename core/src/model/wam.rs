@@ -1,0 +1,468 @@
+//! The world-action model: an MM-DiT in the shape of LDA (DESIGN §5, paper §3.1).
+//!
+//! Two token streams — video (latent patches of context and future frames) and action (a
+//! proprioception token and an action chunk) — each with its own expert (norm modulation,
+//! projections, MLP), coupled by joint attention over the concatenated tokens. Every block is
+//! conditioned by AdaLN-Zero on c = time embedding + goal (task) embedding + mode embedding.
+//! Flow matching on both streams: x_t = t·x₁ + (1 − t)·ε, the network predicts the velocity
+//! x₁ − ε. In *video generation* mode the action stream is absent (what human videos train).
+//!
+//! TTT blocks add θ_O f_W(θ_Q z^(ℓ)) to the video stream after the block (eq. 1–2); keys and
+//! values come from context tokens given to [`Wam::forward`] per block (e.g. the human video's
+//! tokens at that block), and the action stream is never touched by the residual.
+
+use super::ttt::{FastWeights, TttConfig, TttLayer};
+use candle_core::{Result, Tensor, D};
+use candle_nn::VarBuilder;
+use serde::{Deserialize, Serialize};
+
+/// Sizes of the WAM.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct WamConfig {
+    /// Hidden width D.
+    pub dim: usize,
+    /// Blocks L.
+    pub blocks: usize,
+    /// Attention heads.
+    pub heads: usize,
+    /// MLP hidden width as a multiple of D.
+    pub mlp_ratio: usize,
+    /// Latent channels c of the autoencoder.
+    pub latent_channels: usize,
+    /// Latent grid size (square).
+    pub latent_grid: usize,
+    /// Patch size over the latent grid (tokens per frame = (grid / patch)²).
+    pub patch: usize,
+    /// Observed (context) frames.
+    pub context_frames: usize,
+    /// Predicted future frames.
+    pub future_frames: usize,
+    /// Action dimension.
+    pub action_dim: usize,
+    /// Action chunk length k.
+    pub chunk: usize,
+    /// Proprioception dimension.
+    pub state_dim: usize,
+    /// Number of goals (task instructions) in the embedding table.
+    pub goals: usize,
+    /// The TTT branch, if any: its sizes and the blocks that carry it.
+    pub ttt: Option<(TttConfig, Vec<usize>)>,
+}
+
+impl WamConfig {
+    /// Tokens per frame.
+    pub fn tokens_per_frame(&self) -> usize {
+        (self.latent_grid / self.patch).pow(2)
+    }
+    /// Values per video token (c · p²).
+    pub fn token_dim(&self) -> usize {
+        self.latent_channels * self.patch * self.patch
+    }
+    /// Video tokens in a sequence (context + future).
+    pub fn video_tokens(&self) -> usize {
+        (self.context_frames + self.future_frames) * self.tokens_per_frame()
+    }
+    /// A test-sized model.
+    pub fn tiny() -> WamConfig {
+        WamConfig {
+            dim: 16,
+            blocks: 2,
+            heads: 2,
+            mlp_ratio: 2,
+            latent_channels: 2,
+            latent_grid: 4,
+            patch: 2,
+            context_frames: 1,
+            future_frames: 1,
+            action_dim: 3,
+            chunk: 4,
+            state_dim: 3,
+            goals: 2,
+            ttt: Some((TttConfig { dim: 16, heads: 2, head_dim: 4, fast_hidden: 6, kind: super::ttt::FastKind::Mlp }, vec![1])),
+        }
+    }
+}
+
+/// Which streams run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Mode {
+    /// Video and action streams (the robot policy).
+    Policy,
+    /// Video stream only (video generation; what human videos train).
+    VideoGen,
+}
+
+/// A linear map `[.., in] → [.., out]` with weight `[in, out]` (named `weight`, `bias`).
+#[derive(Debug, Clone)]
+pub struct Lin {
+    w: Tensor,
+    b: Tensor,
+}
+
+impl Lin {
+    /// Creates or loads the layer.
+    pub fn new(i: usize, o: usize, vb: VarBuilder) -> Result<Lin> {
+        Ok(Lin { w: vb.get((i, o), "weight")?, b: vb.get(o, "bias")? })
+    }
+    /// Applies it.
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        x.broadcast_matmul(&self.w)?.broadcast_add(&self.b)
+    }
+}
+
+/// LayerNorm without affine parameters, from primitive ops (candle's fused one has no backward).
+pub fn layer_norm(x: &Tensor) -> Result<Tensor> {
+    let mean = x.mean_keepdim(D::Minus1)?;
+    let xc = x.broadcast_sub(&mean)?;
+    let var = xc.sqr()?.mean_keepdim(D::Minus1)?;
+    xc.broadcast_div(&(var + 1e-6)?.sqrt()?)
+}
+
+fn gelu(x: &Tensor) -> Result<Tensor> {
+    super::ttt::gelu(x)
+}
+
+/// One stream's expert inside a block.
+#[derive(Debug, Clone)]
+struct Expert {
+    ada: Lin,
+    qkv: Lin,
+    proj: Lin,
+    fc1: Lin,
+    fc2: Lin,
+}
+
+impl Expert {
+    fn new(cfg: &WamConfig, vb: VarBuilder) -> Result<Expert> {
+        let d = cfg.dim;
+        Ok(Expert {
+            ada: Lin::new(d, 6 * d, vb.pp("ada"))?,
+            qkv: Lin::new(d, 3 * d, vb.pp("qkv"))?,
+            proj: Lin::new(d, d, vb.pp("proj"))?,
+            fc1: Lin::new(d, cfg.mlp_ratio * d, vb.pp("fc1"))?,
+            fc2: Lin::new(cfg.mlp_ratio * d, d, vb.pp("fc2"))?,
+        })
+    }
+    /// The six AdaLN-Zero modulations `[B, 1, D]` each: shift, scale, gate (attention), and the
+    /// same for the MLP.
+    fn modulation(&self, c: &Tensor) -> Result<Vec<Tensor>> {
+        self.ada.forward(&c.silu()?)?.unsqueeze(1)?.chunk(6, D::Minus1)
+    }
+}
+
+fn modulate(x: &Tensor, shift: &Tensor, scale: &Tensor) -> Result<Tensor> {
+    layer_norm(x)?.broadcast_mul(&(scale + 1.0)?)?.broadcast_add(shift)
+}
+
+/// An MM-DiT block: a video expert and an action expert coupled by joint attention.
+#[derive(Debug, Clone)]
+pub struct Block {
+    heads: usize,
+    video: Expert,
+    action: Expert,
+    /// The TTT branch on the video stream, if this block has one.
+    pub ttt: Option<TttLayer>,
+}
+
+impl Block {
+    fn new(cfg: &WamConfig, index: usize, vb: VarBuilder) -> Result<Block> {
+        let ttt = match &cfg.ttt {
+            Some((tc, blocks)) if blocks.contains(&index) => Some(TttLayer::new(*tc, vb.pp("ttt"))?),
+            _ => None,
+        };
+        Ok(Block { heads: cfg.heads, video: Expert::new(cfg, vb.pp("video"))?, action: Expert::new(cfg, vb.pp("action"))?, ttt })
+    }
+
+    /// Joint attention over the concatenation of the streams' tokens.
+    fn attention(&self, parts: &[(Tensor, &Expert)]) -> Result<Vec<Tensor>> {
+        let mut qs = Vec::new();
+        let mut ks = Vec::new();
+        let mut vs = Vec::new();
+        let mut lens = Vec::new();
+        for (h, e) in parts {
+            let qkv = e.qkv.forward(h)?;
+            let (b, l, d3) = qkv.dims3()?;
+            let d = d3 / 3;
+            let split = |i: usize| -> Result<Tensor> {
+                qkv.narrow(2, i * d, d)?.reshape((b, l, self.heads, d / self.heads))?.transpose(1, 2)?.contiguous()
+            };
+            qs.push(split(0)?);
+            ks.push(split(1)?);
+            vs.push(split(2)?);
+            lens.push(l);
+        }
+        let q = Tensor::cat(&qs, 2)?;
+        let k = Tensor::cat(&ks, 2)?;
+        let v = Tensor::cat(&vs, 2)?;
+        let hd = q.dim(D::Minus1)?;
+        let att = (q.matmul(&k.transpose(2, 3)?.contiguous()?)? / (hd as f64).sqrt())?;
+        let att = candle_nn::ops::softmax(&att, D::Minus1)?;
+        let o = att.matmul(&v)?.transpose(1, 2)?.contiguous()?;
+        let (b, l, h, dh) = o.dims4()?;
+        let o = o.reshape((b, l, h * dh))?;
+        let mut out = Vec::new();
+        let mut start = 0;
+        for ((_, e), len) in parts.iter().zip(lens) {
+            out.push(e.proj.forward(&o.narrow(1, start, len)?)?);
+            start += len;
+        }
+        Ok(out)
+    }
+
+    /// One block: `z` video tokens `[B, Lv, D]`, `x` action tokens `[B, La, D]` (absent in video
+    /// generation), `c` conditioning `[B, D]`. Returns (ẑ, x̂) before any TTT residual.
+    fn forward_base(&self, z: &Tensor, x: Option<&Tensor>, c: &Tensor) -> Result<(Tensor, Option<Tensor>)> {
+        let mv = self.video.modulation(c)?;
+        let hv = modulate(z, &mv[0], &mv[1])?;
+        let (mut parts, ma) = (vec![(hv, &self.video)], match x {
+            Some(x) => {
+                let ma = self.action.modulation(c)?;
+                Some((modulate(x, &ma[0], &ma[1])?, ma))
+            }
+            None => None,
+        });
+        if let Some((ha, _)) = &ma {
+            parts.push((ha.clone(), &self.action));
+        }
+        let att = self.attention(&parts)?;
+        let z = (z + att[0].broadcast_mul(&mv[2])?)?;
+        let z = (&z + self.video.fc2.forward(&gelu(&self.video.fc1.forward(&modulate(&z, &mv[3], &mv[4])?)?)?)?.broadcast_mul(&mv[5])?)?;
+        let x = match (x, ma) {
+            (Some(x), Some((_, ma))) => {
+                let x = (x + att[1].broadcast_mul(&ma[2])?)?;
+                Some((&x + self.action.fc2.forward(&gelu(&self.action.fc1.forward(&modulate(&x, &ma[3], &ma[4])?)?)?)?.broadcast_mul(&ma[5])?)?)
+            }
+            _ => None,
+        };
+        Ok((z, x))
+    }
+}
+
+/// Sinusoidal embedding of diffusion times `[B]` → `[B, dim]`.
+pub fn time_embedding(t: &Tensor, dim: usize) -> Result<Tensor> {
+    let half = dim / 2;
+    let freqs: Vec<f32> = (0..half).map(|i| (-(1000f32.ln()) * i as f32 / half as f32).exp() * 100.0).collect();
+    let f = Tensor::new(freqs.as_slice(), t.device())?.to_dtype(t.dtype())?;
+    let a = t.unsqueeze(1)?.broadcast_mul(&f.unsqueeze(0)?)?;
+    Tensor::cat(&[a.sin()?, a.cos()?], 1)
+}
+
+/// Inputs of one forward pass.
+pub struct WamInput<'a> {
+    /// Video tokens `[B, Lv, token_dim]`: context frames clean, future frames noised.
+    pub video: &'a Tensor,
+    /// Proprioception `[B, state_dim]` (policy mode).
+    pub state: Option<&'a Tensor>,
+    /// Noised action chunk `[B, k, action_dim]` (policy mode).
+    pub actions: Option<&'a Tensor>,
+    /// Diffusion time `[B]` in [0, 1].
+    pub t: &'a Tensor,
+    /// Goal indices `[B]` (u32).
+    pub goal: &'a Tensor,
+    /// Mode.
+    pub mode: Mode,
+}
+
+/// Per TTT block: the fast weights to use and the context tokens' keys/values source.
+pub struct TttState {
+    /// Fast weights per TTT block, in block order.
+    pub fast: Vec<FastWeights>,
+}
+
+/// What a forward pass returns.
+pub struct WamOutput {
+    /// Predicted velocity of every video token `[B, Lv, token_dim]` (only the future ones are
+    /// trained).
+    pub video: Tensor,
+    /// Predicted velocity of the action chunk `[B, k, action_dim]` (policy mode).
+    pub actions: Option<Tensor>,
+    /// The video stream's input to every block `[B, Lv, D]` (for keys/values of TTT layers
+    /// when this pass runs on context video).
+    pub block_inputs: Vec<Tensor>,
+    /// The action stream's input to every block, and its final output (policy mode).
+    pub action_inputs: Vec<Tensor>,
+}
+
+/// The world-action model.
+#[derive(Debug, Clone)]
+pub struct Wam {
+    /// Sizes.
+    pub cfg: WamConfig,
+    video_in: Lin,
+    state_in: Lin,
+    action_in: Lin,
+    video_pos: Tensor,
+    action_pos: Tensor,
+    time: Lin,
+    time2: Lin,
+    goal: Tensor,
+    mode: Tensor,
+    /// The blocks.
+    pub blocks: Vec<Block>,
+    video_out: Lin,
+    action_out: Lin,
+}
+
+impl Wam {
+    /// Creates or loads the model.
+    pub fn new(cfg: WamConfig, vb: VarBuilder) -> Result<Wam> {
+        let d = cfg.dim;
+        Ok(Wam {
+            video_in: Lin::new(cfg.token_dim(), d, vb.pp("video_in"))?,
+            state_in: Lin::new(cfg.state_dim, d, vb.pp("state_in"))?,
+            action_in: Lin::new(cfg.action_dim, d, vb.pp("action_in"))?,
+            video_pos: vb.get((cfg.video_tokens(), d), "video_pos")?,
+            action_pos: vb.get((cfg.chunk + 1, d), "action_pos")?,
+            time: Lin::new(d, d, vb.pp("time"))?,
+            time2: Lin::new(d, d, vb.pp("time2"))?,
+            goal: vb.get((cfg.goals, d), "goal_emb")?,
+            mode: vb.get((2, d), "mode_emb")?,
+            blocks: (0..cfg.blocks).map(|i| Block::new(&cfg, i, vb.pp(format!("block{i}")))).collect::<Result<_>>()?,
+            video_out: Lin::new(d, cfg.token_dim(), vb.pp("video_out"))?,
+            action_out: Lin::new(d, cfg.action_dim, vb.pp("action_out"))?,
+            cfg,
+        })
+    }
+
+    /// The standard deviation each parameter starts from (for [`super::seeded_init`]):
+    /// AdaLN modulations, output heads and θ_O at zero (AdaLN-Zero: each block starts as the
+    /// identity and a fresh TTT branch adds nothing), embeddings small, weights He-normal.
+    pub fn init_std(name: &str, dims: &[usize]) -> f64 {
+        if name.ends_with("bias") || name.contains(".ada.") || name.contains("_out.") || name.ends_with("theta_o") {
+            0.0
+        } else if name.ends_with("_pos") || name.ends_with("_emb") {
+            0.02
+        } else if name.ends_with("w2_init") {
+            0.02
+        } else {
+            (1.0 / dims[0] as f64).sqrt()
+        }
+    }
+
+    /// Indices of the blocks with a TTT branch.
+    pub fn ttt_blocks(&self) -> Vec<usize> {
+        self.blocks.iter().enumerate().filter(|(_, b)| b.ttt.is_some()).map(|(i, _)| i).collect()
+    }
+
+    /// W_init of every TTT block, for `b` memories.
+    pub fn init_fast(&self, b: usize) -> Result<Vec<FastWeights>> {
+        self.blocks.iter().filter_map(|bl| bl.ttt.as_ref()).map(|t| t.init_fast(b)).collect()
+    }
+
+    /// One forward pass. `fast` gives the fast weights of each TTT block (in block order);
+    /// `None` runs the WAM without its TTT residuals.
+    pub fn forward(&self, inp: &WamInput, fast: Option<&[FastWeights]>) -> Result<WamOutput> {
+        let c = self.conditioning(inp.t, inp.goal, inp.mode)?;
+        let mut z = self.video_in.forward(inp.video)?.broadcast_add(&self.video_pos)?;
+        let mut x = match inp.mode {
+            Mode::Policy => {
+                let (Some(s), Some(a)) = (inp.state, inp.actions) else {
+                    candle_core::bail!("policy mode needs the state and the noised action chunk")
+                };
+                let tokens = Tensor::cat(&[self.state_in.forward(s)?.unsqueeze(1)?, self.action_in.forward(a)?], 1)?;
+                Some(tokens.broadcast_add(&self.action_pos)?)
+            }
+            Mode::VideoGen => None,
+        };
+        let mut block_inputs = Vec::with_capacity(self.blocks.len());
+        let mut action_inputs = Vec::new();
+        let mut ti = 0;
+        for b in &self.blocks {
+            block_inputs.push(z.clone());
+            action_inputs.extend(x.iter().cloned());
+            let (zh, xh) = b.forward_base(&z, x.as_ref(), &c)?;
+            z = match (&b.ttt, fast) {
+                // eq. 1–2: z^(ℓ+1) = ẑ^(ℓ+1) + θ_O f_W(θ_Q z^(ℓ)); x^(ℓ+1) = x̂^(ℓ+1)
+                (Some(t), Some(f)) => {
+                    let w = f.get(ti).ok_or_else(|| candle_core::Error::Msg("fewer fast weights than TTT blocks".into()))?;
+                    (zh + t.readout(w, &block_inputs[block_inputs.len() - 1])?)?
+                }
+                _ => zh,
+            };
+            if b.ttt.is_some() {
+                ti += 1;
+            }
+            x = xh;
+        }
+        let video = self.video_out.forward(&layer_norm(&z)?)?;
+        action_inputs.extend(x.iter().cloned());
+        let actions = match x {
+            Some(x) => Some(self.action_out.forward(&layer_norm(&x.narrow(1, 1, self.cfg.chunk)?)?)?),
+            None => None,
+        };
+        Ok(WamOutput { video, actions, block_inputs, action_inputs })
+    }
+
+    fn conditioning(&self, t: &Tensor, goal: &Tensor, mode: Mode) -> Result<Tensor> {
+        let te = self.time2.forward(&self.time.forward(&time_embedding(t, self.cfg.dim)?)?.silu()?)?;
+        let g = self.goal.index_select(goal, 0)?;
+        let m = self.mode.narrow(0, if mode == Mode::Policy { 0 } else { 1 }, 1)?;
+        (te + g)?.broadcast_add(&m)
+    }
+}
+
+/// Draws standard normal values from a seeded RNG into a tensor (candle's CPU `randn` is not
+/// seeded).
+pub fn randn(shape: &[usize], rng: &mut impl rand::Rng, device: &candle_core::Device) -> Result<Tensor> {
+    use rand_distr::{Distribution, StandardNormal};
+    let n: usize = shape.iter().product();
+    let v: Vec<f32> = (0..n).map(|_| StandardNormal.sample(rng)).collect();
+    Tensor::from_vec(v, shape, device)
+}
+
+/// Latents `[B, F, g, g, c]` (channels-last, as the autoencoder gives them) → tokens
+/// `[B, F·(g/p)², c·p²]`.
+pub fn patchify(lat: &Tensor, p: usize) -> Result<Tensor> {
+    let (b, f, g, _, c) = lat.dims5()?;
+    let n = g / p;
+    lat.reshape((b * f, n, p, n, p, c))?.permute((0, 1, 3, 2, 4, 5))?.contiguous()?.reshape((b, f * n * n, p * p * c))
+}
+
+/// The inverse of [`patchify`]: tokens → latents `[B, F, g, g, c]`.
+pub fn unpatchify(tokens: &Tensor, frames: usize, g: usize, p: usize) -> Result<Tensor> {
+    let (b, _, pc) = tokens.dims3()?;
+    let (n, c) = (g / p, pc / (p * p));
+    tokens.reshape((b * frames, n, n, p, p, c))?.permute((0, 1, 3, 2, 4, 5))?.contiguous()?.reshape((b, frames, g, g, c))
+}
+
+/// A training example for the flow-matching losses.
+pub struct FlowBatch<'a> {
+    /// Clean video tokens `[B, Lv, token_dim]` (context then future frames).
+    pub video: &'a Tensor,
+    /// Proprioception `[B, state_dim]` (policy mode).
+    pub state: Option<&'a Tensor>,
+    /// Clean action chunk `[B, k, action_dim]` (policy mode).
+    pub actions: Option<&'a Tensor>,
+    /// Goal indices `[B]` (u32).
+    pub goal: &'a Tensor,
+}
+
+/// The flow-matching losses of a batch: (video, action) mean squared velocity errors, the
+/// video loss over future tokens only. Times and noise come from `rng`.
+pub fn flow_loss(wam: &Wam, batch: &FlowBatch, mode: Mode, fast: Option<&[FastWeights]>, rng: &mut impl rand::Rng) -> Result<(Tensor, Option<Tensor>)> {
+    let dev = batch.video.device();
+    let (b, lv, td) = batch.video.dims3()?;
+    let ctx = wam.cfg.context_frames * wam.cfg.tokens_per_frame();
+    let tv: Vec<f32> = (0..b).map(|_| rng.gen_range(0.0..1.0)).collect();
+    let t = Tensor::new(tv.as_slice(), dev)?;
+    let tb = t.reshape((b, 1, 1))?;
+    let future = batch.video.narrow(1, ctx, lv - ctx)?;
+    let eps = randn(&[b, lv - ctx, td], rng, dev)?;
+    // x_t = t·x₁ + (1 − t)·ε, velocity target x₁ − ε
+    let noised = (future.broadcast_mul(&tb)? + eps.broadcast_mul(&(1.0 - &tb)?)?)?;
+    let video_in = Tensor::cat(&[batch.video.narrow(1, 0, ctx)?, noised], 1)?;
+    let (act_in, act_target) = match (mode, batch.actions) {
+        (Mode::Policy, Some(a)) => {
+            let e = randn(a.dims(), rng, dev)?;
+            ((Some((a.broadcast_mul(&tb)? + e.broadcast_mul(&(1.0 - &tb)?)?)?)), Some((a - e)?))
+        }
+        _ => (None, None),
+    };
+    let out = wam.forward(&WamInput { video: &video_in, state: batch.state, actions: act_in.as_ref(), t: &t, goal: batch.goal, mode }, fast)?;
+    let lv_loss = (out.video.narrow(1, ctx, lv - ctx)? - (future - eps)?)?.sqr()?.mean_all()?;
+    let la = match (out.actions, act_target) {
+        (Some(p), Some(tgt)) => Some((p - tgt)?.sqr()?.mean_all()?),
+        _ => None,
+    };
+    Ok((lv_loss, la))
+}

@@ -1,0 +1,151 @@
+//! The MM-DiT world-action model: shapes in both modes, gradients reach every parameter, the
+//! TTT residual touches the video stream only, a tiny model overfits, and seeds reproduce.
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use wam_core::model::candle_core::{DType, Device, Tensor};
+use wam_core::model::candle_nn::{AdamW, Optimizer, ParamsAdamW, VarBuilder, VarMap};
+use wam_core::model::ttt::FastWeights;
+use wam_core::model::wam::{flow_loss, patchify, randn, unpatchify, FlowBatch, Mode, Wam, WamConfig, WamInput};
+
+fn model(seed: u64, all_random: bool) -> (VarMap, Wam) {
+    let vm = VarMap::new();
+    let w = Wam::new(WamConfig::tiny(), VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu)).unwrap();
+    if all_random {
+        wam_core::model::seeded_init(&vm, seed, |_, _| 0.2).unwrap();
+    } else {
+        wam_core::model::seeded_init(&vm, seed, Wam::init_std).unwrap();
+    }
+    (vm, w)
+}
+
+struct Data {
+    video: Tensor,
+    state: Tensor,
+    actions: Tensor,
+    goal: Tensor,
+}
+
+fn data(seed: u64) -> Data {
+    let c = WamConfig::tiny();
+    let mut r = ChaCha8Rng::seed_from_u64(seed);
+    let d = &Device::Cpu;
+    Data {
+        video: randn(&[2, c.video_tokens(), c.token_dim()], &mut r, d).unwrap(),
+        state: randn(&[2, c.state_dim], &mut r, d).unwrap(),
+        actions: randn(&[2, c.chunk, c.action_dim], &mut r, d).unwrap(),
+        goal: Tensor::new(&[0u32, 1], d).unwrap(),
+    }
+}
+
+fn flat(t: &Tensor) -> Vec<f32> {
+    t.flatten_all().unwrap().to_vec1::<f32>().unwrap()
+}
+
+fn input<'a>(d: &'a Data, t: &'a Tensor, mode: Mode) -> WamInput<'a> {
+    WamInput { video: &d.video, state: Some(&d.state), actions: Some(&d.actions), t, goal: &d.goal, mode }
+}
+
+#[test]
+fn shapes_in_both_modes_and_patchify_round_trip() {
+    let (_, w) = model(0, false);
+    let c = w.cfg.clone();
+    let d = data(1);
+    let t = Tensor::new(&[0.3f32, 0.8], &Device::Cpu).unwrap();
+    let out = w.forward(&input(&d, &t, Mode::Policy), None).unwrap();
+    assert_eq!(out.video.dims(), &[2, c.video_tokens(), c.token_dim()]);
+    assert_eq!(out.actions.unwrap().dims(), &[2, c.chunk, c.action_dim]);
+    let vg = w.forward(&WamInput { state: None, actions: None, ..input(&d, &t, Mode::VideoGen) }, None).unwrap();
+    assert!(vg.actions.is_none() && vg.action_inputs.is_empty());
+    assert!(w.forward(&WamInput { state: None, ..input(&d, &t, Mode::Policy) }, None).is_err(), "policy mode needs a state");
+    let lat = randn(&[2, 3, 4, 4, 2], &mut ChaCha8Rng::seed_from_u64(2), &Device::Cpu).unwrap();
+    let tok = patchify(&lat, 2).unwrap();
+    assert_eq!(tok.dims(), &[2, 12, 8]);
+    assert_eq!(flat(&unpatchify(&tok, 3, 4, 2).unwrap()), flat(&lat));
+}
+
+#[test]
+fn every_parameter_gets_a_finite_nonzero_gradient() {
+    let (vm, w) = model(3, true);
+    let d = data(4);
+    let mut r = ChaCha8Rng::seed_from_u64(5);
+    // Fast weights adapted on context tokens, so θ_K, θ_V and W_init are on the path too.
+    let ctx = w.forward(&WamInput { state: None, actions: None, ..input(&d, &Tensor::new(&[1f32, 1.0], &Device::Cpu).unwrap(), Mode::VideoGen) }, None).unwrap();
+    let fast: Vec<FastWeights> = w
+        .ttt_blocks()
+        .iter()
+        .zip(w.init_fast(2).unwrap())
+        .map(|(&bi, w0)| {
+            let layer = w.blocks[bi].ttt.as_ref().unwrap();
+            let (k, v) = layer.keys_values(&ctx.block_inputs[bi]).unwrap();
+            wam_core::model::ttt::adapt_kvm(layer, &w0, &k, &v, 1, 0.1, 1.0).unwrap()
+        })
+        .collect();
+    let batch = FlowBatch { video: &d.video, state: Some(&d.state), actions: Some(&d.actions), goal: &d.goal };
+    let (lv, la) = flow_loss(&w, &batch, Mode::Policy, Some(&fast), &mut r).unwrap();
+    let grads = (lv + la.unwrap()).unwrap().backward().unwrap();
+    let data = vm.data().lock().unwrap();
+    for (name, var) in data.iter() {
+        let g = flat(grads.get(var.as_tensor()).unwrap_or_else(|| panic!("{name}: no gradient")));
+        assert!(g.iter().all(|x| x.is_finite()), "{name}: non-finite gradient");
+        // Goal rows of unused goals stay zero; every other parameter must move.
+        assert!(g.iter().any(|x| *x != 0.0), "{name}: zero gradient");
+    }
+}
+
+#[test]
+fn the_ttt_residual_touches_the_video_stream_only() {
+    let (_, w) = model(6, true);
+    let d = data(7);
+    let t = Tensor::new(&[0.5f32, 0.5], &Device::Cpu).unwrap();
+    let inp = input(&d, &t, Mode::Policy);
+    let w0 = w.init_fast(2).unwrap();
+    let w1: Vec<FastWeights> = w0.iter().map(|f| FastWeights { w1: (&f.w1 + 0.5).unwrap(), w2: f.w2.as_ref().map(|x| (x * 3.0).unwrap()) }).collect();
+    let (a, b) = (w.forward(&inp, Some(&w0)).unwrap(), w.forward(&inp, Some(&w1)).unwrap());
+    // The tiny model's TTT branch sits on the last block: the video output changes, the action
+    // stream does not (no later block carries the change to it through joint attention).
+    assert_ne!(flat(&a.video), flat(&b.video));
+    assert_eq!(flat(a.actions.as_ref().unwrap()), flat(b.actions.as_ref().unwrap()));
+    // With the branch on the first block, the action stream is untouched by block 0 itself and
+    // changes only through the joint attention of block 1.
+    let mut cfg = WamConfig::tiny();
+    if let Some((_, blocks)) = cfg.ttt.as_mut() {
+        *blocks = vec![0];
+    }
+    let vm = VarMap::new();
+    let w = Wam::new(cfg, VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu)).unwrap();
+    wam_core::model::seeded_init(&vm, 8, |_, _| 0.2).unwrap();
+    let (a, b) = (w.forward(&inp, Some(&w0)).unwrap(), w.forward(&inp, Some(&w1)).unwrap());
+    assert_eq!(flat(&a.block_inputs[0]), flat(&b.block_inputs[0]));
+    assert_ne!(flat(&a.block_inputs[1]), flat(&b.block_inputs[1]), "block 0's video output moved");
+    assert_eq!(flat(&a.action_inputs[1]), flat(&b.action_inputs[1]), "block 0's action output did not");
+    assert_ne!(flat(a.actions.as_ref().unwrap()), flat(b.actions.as_ref().unwrap()), "block 1 mixes it in");
+    // Without fast weights the branch is off: same as θ_O = 0 at initialisation.
+    let (_, fresh) = model(9, false);
+    let off = fresh.forward(&inp, None).unwrap();
+    let on = fresh.forward(&inp, Some(&fresh.init_fast(2).unwrap())).unwrap();
+    assert_eq!(flat(&off.video), flat(&on.video));
+}
+
+#[test]
+fn a_tiny_wam_overfits_one_batch_and_seeds_reproduce() {
+    let run = |seed: u64| -> Vec<f64> {
+        let (vm, w) = model(seed, false);
+        let d = data(10);
+        let mut opt = AdamW::new(vm.all_vars(), ParamsAdamW { lr: 3e-3, ..Default::default() }).unwrap();
+        let mut r = ChaCha8Rng::seed_from_u64(11);
+        let batch = FlowBatch { video: &d.video, state: Some(&d.state), actions: Some(&d.actions), goal: &d.goal };
+        (0..300)
+            .map(|_| {
+                let (lv, la) = flow_loss(&w, &batch, Mode::Policy, None, &mut r).unwrap();
+                let loss = (lv + la.unwrap()).unwrap();
+                opt.backward_step(&loss).unwrap();
+                loss.to_scalar::<f32>().unwrap() as f64
+            })
+            .collect()
+    };
+    let a = run(12);
+    let first = a[..20].iter().sum::<f64>() / 20.0;
+    let last = a[a.len() - 20..].iter().sum::<f64>() / 20.0;
+    assert!(last < first / 3.0, "flow-matching loss should fall: {first:.3} → {last:.3}");
+    assert_eq!(a, run(12), "same seed, same run");
+}
