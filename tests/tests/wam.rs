@@ -149,3 +149,38 @@ fn a_tiny_wam_overfits_one_batch_and_seeds_reproduce() {
     assert!(last < first / 3.0, "flow-matching loss should fall: {first:.3} → {last:.3}");
     assert_eq!(a, run(12), "same seed, same run");
 }
+
+#[test]
+fn one_test_time_step_lowers_the_objective_and_changes_only_fast_weights() {
+    use std::sync::atomic::AtomicBool;
+    use wam_core::model::adapt::{adapt, adapt_losses, AdaptConfig};
+    let (vm, w) = model(13, true);
+    let d = data(14);
+    let snapshot = |vm: &VarMap| -> Vec<(String, Vec<f32>)> {
+        let mut v: Vec<_> = vm.data().lock().unwrap().iter().map(|(k, v)| (k.clone(), flat(v.as_tensor()))).collect();
+        v.sort_by(|a, b| a.0.cmp(&b.0));
+        v
+    };
+    let before = snapshot(&vm);
+    let cfg = AdaptConfig { steps: 1, eta: 0.01, lambda: 0.04, seed: 15 };
+    let mut seen = Vec::new();
+    let (mem, trace) = adapt(&w, &d.video, &d.goal, &cfg, &mut |s| seen.push(*s), &AtomicBool::new(false)).unwrap();
+    assert_eq!(trace.len(), 2);
+    assert_eq!(seen, trace, "every step is reported as it happens");
+    assert!(trace[0].loss_kvm > 0.0 && trace[0].loss_vg > 0.0);
+    // The same objective (same noise) before and after the step.
+    let w0 = w.init_fast(1).unwrap();
+    let lam = |f: &[FastWeights]| {
+        let (a, b) = adapt_losses(&w, &d.video, &d.goal, f, cfg.seed).unwrap();
+        a.to_scalar::<f32>().unwrap() as f64 + cfg.lambda * b.to_scalar::<f32>().unwrap() as f64
+    };
+    let (l0, l1) = (lam(&w0), lam(&mem));
+    assert!((l0 - trace[0].total).abs() < 1e-5, "{l0} vs {}", trace[0].total);
+    assert!(l1 < l0, "one step lowers L_adapt: {l0} → {l1}");
+    assert_ne!(flat(&mem[0].w1), flat(&w0[0].w1), "the fast weights moved");
+    assert_eq!(before, snapshot(&vm), "no slow parameter changed");
+    // Cancelling before the first update returns W_init.
+    let (m2, t2) = adapt(&w, &d.video, &d.goal, &AdaptConfig { steps: 5, ..cfg }, &mut |_| {}, &AtomicBool::new(true)).unwrap();
+    assert_eq!(t2.len(), 1);
+    assert_eq!(flat(&m2[0].w1), flat(&w0[0].w1));
+}

@@ -6,6 +6,7 @@
 //! the linear witness of appendix A. The MM-DiT around it, the autoencoder and the training
 //! commands build on this module.
 
+pub mod adapt;
 pub mod ae;
 pub mod checkpoint;
 pub mod train;

@@ -177,8 +177,9 @@ impl TttLayer {
     /// f_W(x) for per-head inputs `[B, H, L, d]`.
     pub fn apply(&self, fast: &FastWeights, x: &Tensor) -> Result<Tensor> {
         match (&self.cfg.kind, &fast.w2) {
-            (FastKind::Linear, _) => x.matmul(&fast.w1),
-            (FastKind::Mlp, Some(w2)) => x + gelu(&x.matmul(&fast.w1)?)?.matmul(w2)?,
+            // Broadcasting matmuls: one memory (batch 1) can be read by many queries' batches.
+            (FastKind::Linear, _) => x.broadcast_matmul(&fast.w1),
+            (FastKind::Mlp, Some(w2)) => x + gelu(&x.broadcast_matmul(&fast.w1)?)?.broadcast_matmul(w2)?,
             (FastKind::Mlp, None) => candle_core::bail!("MLP fast weights need W2"),
         }
     }

@@ -1,0 +1,113 @@
+//! Test-time adaptation (paper §3.3, eqs. 6–8): the WAM, θ and W_init frozen, only the fast
+//! weights W of the TTT blocks move, by N SGD steps on
+//! L_TTT(W) = L_vg(human videos; W) + λ Σ_ℓ L_KVM^(ℓ)(W), starting from W_init. All the videos
+//! share one memory (batch 1), which is the same as one long context of their tokens.
+
+use super::ttt::FastWeights;
+use super::wam::{flow_loss, FlowBatch, Mode, Wam};
+use candle_core::{Result, Tensor, Var};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// Settings of the inner loop.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct AdaptConfig {
+    /// Inner SGD steps N (paper: 1).
+    pub steps: usize,
+    /// Step size η (paper: 0.01 at test time).
+    pub eta: f64,
+    /// Weight λ of the KVM loss (paper: 0.04).
+    pub lambda: f64,
+    /// Seed of the diffusion times and noise of L_vg.
+    pub seed: u64,
+}
+
+/// Losses of one adaptation step, before the update.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct AdaptStep {
+    /// Step index.
+    pub step: usize,
+    /// L_vg on the human videos.
+    pub loss_vg: f64,
+    /// Σ_ℓ L_KVM^(ℓ).
+    pub loss_kvm: f64,
+    /// L_vg + λ Σ L_KVM.
+    pub total: f64,
+}
+
+/// The adaptation objective for `fast` on human video tokens `[M, Lv, token_dim]`:
+/// (L_vg, Σ_ℓ L_KVM^(ℓ)), with the diffusion noise drawn from `seed` (so the objective is a
+/// deterministic function of W for a given seed).
+pub fn adapt_losses(wam: &Wam, videos: &Tensor, goal: &Tensor, fast: &[FastWeights], seed: u64) -> Result<(Tensor, Tensor)> {
+    let m = videos.dim(0)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let batch = FlowBatch { video: videos, state: None, actions: None, goal };
+    let (lvg, _) = flow_loss(wam, &batch, Mode::VideoGen, Some(fast), &mut rng)?;
+    // Keys and values: the human tokens at each TTT block, all videos as one context (B = 1).
+    // They come from the clean videos (no noise), in video-generation mode.
+    let t1 = Tensor::ones(m, videos.dtype(), videos.device())?;
+    let clean = wam.forward(&super::wam::WamInput { video: videos, state: None, actions: None, t: &t1, goal, mode: Mode::VideoGen }, Some(fast))?;
+    let mut kvm = Tensor::zeros((), videos.dtype(), videos.device())?;
+    for (fi, bi) in wam.ttt_blocks().into_iter().enumerate() {
+        let layer = wam.blocks[bi].ttt.as_ref().ok_or_else(|| candle_core::Error::Msg("TTT block without layer".into()))?;
+        let h = &clean.block_inputs[bi];
+        let (mm, l, d) = h.dims3()?;
+        let (k, v) = layer.keys_values(&h.reshape((1, mm * l, d))?)?;
+        kvm = (kvm + layer.kvm_loss(&fast[fi], &k, &v)?.sum_all()?)?;
+    }
+    Ok((lvg, kvm))
+}
+
+/// Runs test-time adaptation on human video tokens; returns the adapted fast weights W_N
+/// (detached: a plain memory) and the per-step losses (one more entry than steps: the last is
+/// the objective at W_N). `on_step` sees each entry as it is computed; `cancel` stops early
+/// and returns what was adapted so far.
+pub fn adapt(
+    wam: &Wam,
+    videos: &Tensor,
+    goal: &Tensor,
+    cfg: &AdaptConfig,
+    on_step: &mut dyn FnMut(&AdaptStep),
+    cancel: &AtomicBool,
+) -> Result<(Vec<FastWeights>, Vec<AdaptStep>)> {
+    let mut w: Vec<FastWeights> = wam.init_fast(1)?.iter().map(|f| f.detach()).collect();
+    let mut trace = Vec::new();
+    for step in 0..=cfg.steps {
+        // Fresh leaves for this step: the gradient is w.r.t. W_i only, nothing else is touched.
+        let vars: Vec<(Var, Option<Var>)> = w
+            .iter()
+            .map(|f| Ok((Var::from_tensor(&f.w1)?, f.w2.as_ref().map(Var::from_tensor).transpose()?)))
+            .collect::<Result<_>>()?;
+        let fw: Vec<FastWeights> = vars.iter().map(|(a, b)| FastWeights { w1: a.as_tensor().clone(), w2: b.as_ref().map(|v| v.as_tensor().clone()) }).collect();
+        let seed = cfg.seed.wrapping_add(step as u64);
+        let (lvg, kvm) = adapt_losses(wam, videos, goal, &fw, seed)?;
+        let total = (&lvg + (&kvm * cfg.lambda)?)?;
+        let s = AdaptStep {
+            step,
+            loss_vg: lvg.to_dtype(candle_core::DType::F64)?.to_scalar::<f64>()?,
+            loss_kvm: kvm.to_dtype(candle_core::DType::F64)?.to_scalar::<f64>()?,
+            total: total.to_dtype(candle_core::DType::F64)?.to_scalar::<f64>()?,
+        };
+        on_step(&s);
+        trace.push(s);
+        if step == cfg.steps || cancel.load(Ordering::Relaxed) {
+            break;
+        }
+        let grads = total.backward()?;
+        let mut next = Vec::with_capacity(w.len());
+        for (a, b) in &vars {
+            let g1 = grads.get(a.as_tensor()).cloned().unwrap_or(a.as_tensor().zeros_like()?);
+            let g2 = match b {
+                Some(b) => Some(grads.get(b.as_tensor()).cloned().unwrap_or(b.as_tensor().zeros_like()?)),
+                None => None,
+            };
+            // eq. 7: W_{i+1} = W_i − η ∇_W L_TTT(W_i)
+            let cur = FastWeights { w1: a.as_tensor().detach(), w2: b.as_ref().map(|v| v.as_tensor().detach()) };
+            next.push(cur.sgd(&FastWeights { w1: g1, w2: g2 }, cfg.eta)?.detach());
+        }
+        w = next;
+    }
+    Ok((w, trace))
+}
