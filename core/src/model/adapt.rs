@@ -41,23 +41,37 @@ pub struct AdaptStep {
 /// (L_vg, Σ_ℓ L_KVM^(ℓ)), with the diffusion noise drawn from `seed` (so the objective is a
 /// deterministic function of W for a given seed).
 pub fn adapt_losses(wam: &Wam, videos: &Tensor, goal: &Tensor, fast: &[FastWeights], seed: u64) -> Result<(Tensor, Tensor)> {
-    let m = videos.dim(0)?;
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let batch = FlowBatch { video: videos, state: None, actions: None, goal };
     let (lvg, _) = flow_loss(wam, &batch, Mode::VideoGen, Some(fast), &mut rng)?;
     // Keys and values: the human tokens at each TTT block, all videos as one context (B = 1).
-    // They come from the clean videos (no noise), in video-generation mode.
-    let t1 = Tensor::ones(m, videos.dtype(), videos.device())?;
-    let clean = wam.forward(&super::wam::WamInput { video: videos, state: None, actions: None, t: &t1, goal, mode: Mode::VideoGen }, Some(fast))?;
+    let kv = context_keys_values(wam, videos, goal)?;
     let mut kvm = Tensor::zeros((), videos.dtype(), videos.device())?;
-    for (fi, bi) in wam.ttt_blocks().into_iter().enumerate() {
-        let layer = wam.blocks[bi].ttt.as_ref().ok_or_else(|| candle_core::Error::Msg("TTT block without layer".into()))?;
-        let h = &clean.block_inputs[bi];
-        let (mm, l, d) = h.dims3()?;
-        let (k, v) = layer.keys_values(&h.reshape((1, mm * l, d))?)?;
-        kvm = (kvm + layer.kvm_loss(&fast[fi], &k, &v)?.sum_all()?)?;
+    for (fi, (layer, k, v)) in kv.iter().enumerate() {
+        let (b, h, l, d) = k.dims4()?;
+        let one = |t: &Tensor| -> Result<Tensor> { t.transpose(0, 1)?.contiguous()?.reshape((1, h, b * l, d)) };
+        kvm = (kvm + layer.kvm_loss(&fast[fi], &one(k)?, &one(v)?)?.sum_all()?)?;
     }
     Ok((lvg, kvm))
+}
+
+/// Keys and values of context (human) videos `[B, Lv, token_dim]` at every TTT block, per
+/// example `[B, H, Lv, d]`: the clean videos' tokens at the block's input, in
+/// video-generation mode, from the WAM *without* its TTT residuals. Keys that do not depend on
+/// the fast weights keep L_KVM's dependence on W exactly f_W (so its gradient is analytic), and
+/// the memory's keys do not shift while it is being written.
+pub fn context_keys_values<'a>(wam: &'a Wam, videos: &Tensor, goal: &Tensor) -> Result<Vec<(&'a super::ttt::TttLayer, Tensor, Tensor)>> {
+    let b = videos.dim(0)?;
+    let t1 = Tensor::ones(b, videos.dtype(), videos.device())?;
+    let clean = wam.forward(&super::wam::WamInput { video: videos, state: None, actions: None, t: &t1, goal, mode: Mode::VideoGen }, None)?;
+    wam.ttt_blocks()
+        .into_iter()
+        .map(|bi| {
+            let layer = wam.blocks[bi].ttt.as_ref().ok_or_else(|| candle_core::Error::Msg("TTT block without layer".into()))?;
+            let (k, v) = layer.keys_values(&clean.block_inputs[bi])?;
+            Ok((layer, k, v))
+        })
+        .collect()
 }
 
 /// Runs test-time adaptation on human video tokens; returns the adapted fast weights W_N

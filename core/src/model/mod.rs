@@ -9,6 +9,7 @@
 pub mod adapt;
 pub mod ae;
 pub mod checkpoint;
+pub mod meta;
 pub mod train;
 pub mod ttt;
 pub mod wam;

@@ -410,6 +410,10 @@ pub fn randn(shape: &[usize], rng: &mut impl rand::Rng, device: &candle_core::De
     Tensor::from_vec(v, shape, device)
 }
 
+fn randn_like(t: &Tensor, rng: &mut impl rand::Rng) -> Result<Tensor> {
+    randn(t.dims(), rng, t.device())?.to_dtype(t.dtype())
+}
+
 /// Latents `[B, F, g, g, c]` (channels-last, as the autoencoder gives them) → tokens
 /// `[B, F·(g/p)², c·p²]`.
 pub fn patchify(lat: &Tensor, p: usize) -> Result<Tensor> {
@@ -444,16 +448,16 @@ pub fn flow_loss(wam: &Wam, batch: &FlowBatch, mode: Mode, fast: Option<&[FastWe
     let (b, lv, td) = batch.video.dims3()?;
     let ctx = wam.cfg.context_frames * wam.cfg.tokens_per_frame();
     let tv: Vec<f32> = (0..b).map(|_| rng.gen_range(0.0..1.0)).collect();
-    let t = Tensor::new(tv.as_slice(), dev)?;
+    let t = Tensor::new(tv.as_slice(), dev)?.to_dtype(batch.video.dtype())?;
     let tb = t.reshape((b, 1, 1))?;
     let future = batch.video.narrow(1, ctx, lv - ctx)?;
-    let eps = randn(&[b, lv - ctx, td], rng, dev)?;
+    let eps = randn(&[b, lv - ctx, td], rng, dev)?.to_dtype(batch.video.dtype())?;
     // x_t = t·x₁ + (1 − t)·ε, velocity target x₁ − ε
     let noised = (future.broadcast_mul(&tb)? + eps.broadcast_mul(&(1.0 - &tb)?)?)?;
     let video_in = Tensor::cat(&[batch.video.narrow(1, 0, ctx)?, noised], 1)?;
     let (act_in, act_target) = match (mode, batch.actions) {
         (Mode::Policy, Some(a)) => {
-            let e = randn(a.dims(), rng, dev)?;
+            let e = randn_like(a, rng)?;
             ((Some((a.broadcast_mul(&tb)? + e.broadcast_mul(&(1.0 - &tb)?)?)?)), Some((a - e)?))
         }
         _ => (None, None),

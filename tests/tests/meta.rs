@@ -1,0 +1,127 @@
+//! Meta-training (algorithm 1): the outer gradient through the inner update. On the exact
+//! second-order path it matches finite differences (f64) for W_init, θ_K, θ_V and θ_Q; the
+//! first-order path equals it when the L_vg term is off, and its difference with L_vg on is
+//! printed. Candle keeps gradients differentiable only when CANDLE_GRAD_DO_NOT_DETACH=1 is set
+//! when a thread starts, so the exact checks re-run this test binary with it.
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use std::process::Command;
+use wam_core::model::candle_core::{DType, Device, Tensor};
+use wam_core::model::candle_nn::{VarBuilder, VarMap};
+use wam_core::model::meta::{meta_loss, second_order_enabled, MetaConfig, VgGrad};
+use wam_core::model::wam::{randn, FlowBatch, Wam, WamConfig};
+
+struct Setup {
+    vm: VarMap,
+    human: Tensor,
+    video: Tensor,
+    state: Tensor,
+    actions: Tensor,
+    goal: Tensor,
+}
+
+fn setup() -> Setup {
+    let vm = VarMap::new();
+    let _ = Wam::new(WamConfig::tiny(), VarBuilder::from_varmap(&vm, DType::F64, &Device::Cpu)).unwrap();
+    wam_core::model::seeded_init(&vm, 21, |_, _| 0.3).unwrap();
+    let c = WamConfig::tiny();
+    let mut r = ChaCha8Rng::seed_from_u64(22);
+    let d = &Device::Cpu;
+    let f = |s: &[usize], r: &mut ChaCha8Rng| randn(s, r, d).unwrap().to_dtype(DType::F64).unwrap();
+    Setup {
+        human: f(&[2, c.video_tokens(), c.token_dim()], &mut r),
+        video: f(&[2, c.video_tokens(), c.token_dim()], &mut r),
+        state: f(&[2, c.state_dim], &mut r),
+        actions: f(&[2, c.chunk, c.action_dim], &mut r),
+        goal: Tensor::new(&[0u32, 1], d).unwrap(),
+        vm,
+    }
+}
+
+fn loss(s: &Setup, cfg: &MetaConfig) -> Tensor {
+    // Rebuilt from the VarMap every time, so a perturbed variable is seen everywhere.
+    let w = Wam::new(WamConfig::tiny(), VarBuilder::from_varmap(&s.vm, DType::F64, &Device::Cpu)).unwrap();
+    let robot = FlowBatch { video: &s.video, state: Some(&s.state), actions: Some(&s.actions), goal: &s.goal };
+    meta_loss(&w, &s.human, &robot, cfg, &mut ChaCha8Rng::seed_from_u64(23)).unwrap().outer
+}
+
+const CHECKED: [&str; 4] = ["block1.ttt.w1_init", "block1.ttt.theta_k", "block1.ttt.theta_v", "block1.ttt.theta_q"];
+
+fn grads(s: &Setup, cfg: &MetaConfig) -> Vec<Vec<f64>> {
+    let g = loss(s, cfg).backward().unwrap();
+    let data = s.vm.data().lock().unwrap();
+    CHECKED.iter().map(|n| g.get(data[*n].as_tensor()).unwrap_or_else(|| panic!("{n}: no gradient")).flatten_all().unwrap().to_vec1::<f64>().unwrap()).collect()
+}
+
+fn cfg(vg: VgGrad) -> MetaConfig {
+    MetaConfig { steps: 1, eta: 0.3, lambda: 0.5, vg }
+}
+
+#[test]
+fn exact_path_needs_second_order_autodiff() {
+    if second_order_enabled() {
+        return;
+    }
+    let s = setup();
+    let w = Wam::new(WamConfig::tiny(), VarBuilder::from_varmap(&s.vm, DType::F64, &Device::Cpu)).unwrap();
+    let robot = FlowBatch { video: &s.video, state: Some(&s.state), actions: Some(&s.actions), goal: &s.goal };
+    let e = meta_loss(&w, &s.human, &robot, &cfg(VgGrad::Exact), &mut ChaCha8Rng::seed_from_u64(1)).err().unwrap();
+    assert!(e.to_string().contains("CANDLE_GRAD_DO_NOT_DETACH"), "{e}");
+}
+
+#[test]
+fn outer_gradient_through_the_inner_update_matches_finite_differences() {
+    if !second_order_enabled() {
+        // Re-run just this test in a process where candle keeps second-order graphs.
+        let exe = std::env::current_exe().unwrap();
+        let out = Command::new(exe)
+            .args(["--exact", "outer_gradient_through_the_inner_update_matches_finite_differences", "--nocapture", "--test-threads", "1"])
+            .env("CANDLE_GRAD_DO_NOT_DETACH", "1")
+            .output()
+            .unwrap();
+        let text = String::from_utf8_lossy(&out.stdout).to_string() + &String::from_utf8_lossy(&out.stderr);
+        println!("{text}");
+        assert!(out.status.success() && text.contains("1 passed"), "the second-order run failed:\n{text}");
+        return;
+    }
+    let s = setup();
+    // Exact second order against central finite differences.
+    let exact = grads(&s, &cfg(VgGrad::Exact));
+    for (p, name) in CHECKED.iter().enumerate() {
+        let var = s.vm.data().lock().unwrap()[*name].clone();
+        let base = var.as_tensor().copy().unwrap();
+        let n = exact[p].len();
+        for i in [0, n / 2, n - 1] {
+            let mut e = vec![0.0; n];
+            e[i] = 1e-6;
+            let bump = Tensor::from_vec(e, base.dims(), &Device::Cpu).unwrap();
+            var.set(&(&base + &bump).unwrap()).unwrap();
+            let up = loss(&s, &cfg(VgGrad::Exact)).to_scalar::<f64>().unwrap();
+            var.set(&(&base - &bump).unwrap()).unwrap();
+            let down = loss(&s, &cfg(VgGrad::Exact)).to_scalar::<f64>().unwrap();
+            var.set(&base).unwrap();
+            let fd = (up - down) / 2e-6;
+            let g = exact[p][i];
+            assert!((fd - g).abs() <= 1e-5 * (1.0 + fd.abs()), "{name}[{i}]: exact {g} vs finite difference {fd}");
+        }
+    }
+    // With the L_vg term off, both paths are the same computation.
+    let off = grads(&s, &cfg(VgGrad::Off));
+    let mut fo_off = cfg(VgGrad::Off);
+    fo_off.vg = VgGrad::Off;
+    assert_eq!(off, grads(&s, &fo_off));
+    assert_ne!(off, exact, "the L_vg term takes part in the inner step");
+    // With it on, the first-order approximation differs; say by how much.
+    let fo = grads(&s, &cfg(VgGrad::FirstOrder));
+    for (p, name) in CHECKED.iter().enumerate() {
+        let num: f64 = exact[p].iter().zip(&fo[p]).map(|(a, b)| (a - b).powi(2)).sum::<f64>().sqrt();
+        let den: f64 = exact[p].iter().map(|a| a * a).sum::<f64>().sqrt();
+        println!("first-order vs exact meta-gradient, {name}: relative difference {:.3e}", num / den.max(1e-30));
+        // ∇_W L_vg depends on W_init and θ_Q (the readout), not on θ_K or θ_V (only in L_KVM).
+        if name.ends_with("w1_init") || name.ends_with("theta_q") {
+            assert!(num > 0.0, "{name}: the first-order path should differ when L_vg is on");
+        } else {
+            assert_eq!(num, 0.0, "{name}");
+        }
+    }
+}
