@@ -28,6 +28,8 @@ enum Command {
     Tasks,
     Datagen(data_cmd::DatagenArgs),
     TrainAe(model_cmd::TrainAeArgs),
+    Pretrain(model_cmd::PretrainArgs),
+    MetaTrain(model_cmd::MetaTrainArgs),
     /// Inspect datasets.
     #[command(subcommand)]
     Data(data_cmd::DataCommand),
@@ -50,6 +52,8 @@ fn main() -> Result<()> {
         Command::Datagen(a) => data_cmd::datagen(a),
         Command::Data(c) => data_cmd::run(c),
         Command::TrainAe(a) => model_cmd::train_ae(a),
+        Command::Pretrain(a) => model_cmd::pretrain(a),
+        Command::MetaTrain(a) => model_cmd::meta_train(a),
         Command::Bench(c) => bench::run(c),
     }
 }

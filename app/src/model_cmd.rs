@@ -112,3 +112,199 @@ pub fn train_ae(a: TrainAeArgs) -> Result<()> {
     }
     Ok(())
 }
+
+use wam_core::data::lerobot::Dataset;
+use wam_core::data::paired::PairedDataset;
+use wam_core::model::ae::TrainedAe;
+use wam_core::model::meta::{MetaConfig, VgGrad};
+use wam_core::model::samples::{encode_dataset, encode_pairs, SampleSpec};
+use wam_core::model::stages::{train_stage, StageData, TrainedWam, WamStep};
+use wam_core::model::wam::WamConfig;
+
+/// Options shared by the WAM's training stages.
+#[derive(Args, Debug)]
+pub struct StageArgs {
+    /// A paired dataset from `wam datagen` (pretraining reads its robot episodes).
+    #[arg(long)]
+    data: PathBuf,
+    /// The frozen frame autoencoder.
+    #[arg(long, default_value = "assets/ae.safetensors")]
+    ae: PathBuf,
+    /// Total optimiser steps of the stage.
+    #[arg(long, default_value_t = 2000)]
+    steps: usize,
+    /// Batch size.
+    #[arg(long, default_value_t = 16)]
+    batch: usize,
+    /// Peak learning rate (AdamW, cosine with warmup).
+    #[arg(long, default_value_t = 1e-3)]
+    lr: f64,
+    /// Warmup steps.
+    #[arg(long, default_value_t = 100)]
+    warmup: usize,
+    /// Gradient clipping (global norm).
+    #[arg(long, default_value_t = 1.0)]
+    clip: f64,
+    /// Control steps between the video frames of an example.
+    #[arg(long, default_value_t = 4)]
+    frame_stride: usize,
+    /// Seed (weights, batches, noise).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Model size: cpu-small or tiny (tests).
+    #[arg(long, default_value = "cpu-small")]
+    preset: String,
+    /// Continue from this checkpoint of the same stage (AdamW moments restart).
+    #[arg(long)]
+    resume: Option<PathBuf>,
+    /// Save a checkpoint every this many steps (and at the end).
+    #[arg(long, default_value_t = 500)]
+    save_every: usize,
+    /// Output checkpoint.
+    #[arg(long)]
+    out: PathBuf,
+    /// Loss log (JSON lines).
+    #[arg(long)]
+    log: Option<PathBuf>,
+}
+
+/// Pretrain the WAM on robot episodes: video + action flow matching, no TTT branch in use.
+///
+/// Example: `wam pretrain --data data/paired --steps 2000 --out assets/wam-pretrain.safetensors`
+#[derive(Args, Debug)]
+pub struct PretrainArgs {
+    #[command(flatten)]
+    stage: StageArgs,
+}
+
+/// Meta-train the TTT memory on paired human/robot episodes (paper algorithm 1).
+///
+/// Example: `wam meta-train --data data/paired --init assets/wam-pretrain.safetensors --out assets/wam.safetensors`
+#[derive(Args, Debug)]
+pub struct MetaTrainArgs {
+    #[command(flatten)]
+    stage: StageArgs,
+    /// The pretrained checkpoint to start from (unless --resume).
+    #[arg(long)]
+    init: Option<PathBuf>,
+    /// Inner SGD steps N.
+    #[arg(long, default_value_t = 1)]
+    inner_steps: usize,
+    /// Inner step size η.
+    #[arg(long, default_value_t = 0.1)]
+    eta: f64,
+    /// KVM weight λ.
+    #[arg(long, default_value_t = 0.04)]
+    lambda: f64,
+    /// The L_vg gradient in the inner step: off, first-order, or exact (exact needs
+    /// CANDLE_GRAD_DO_NOT_DETACH=1 in the environment).
+    #[arg(long, default_value = "first-order")]
+    vg: String,
+}
+
+fn preset(name: &str) -> Result<WamConfig> {
+    match name {
+        "cpu-small" => Ok(WamConfig::cpu_small()),
+        "tiny" => Ok(WamConfig { latent_channels: 8, latent_grid: 8, patch: 4, action_dim: 10, state_dim: 10, goals: 5, ..WamConfig::tiny() }),
+        _ => anyhow::bail!("unknown preset {name:?}: use cpu-small or tiny"),
+    }
+}
+
+fn start_model(a: &StageArgs, init: Option<&PathBuf>, ae: &TrainedAe, dev: &Device) -> Result<TrainedWam> {
+    let ae_fp = ae.fingerprint.clone().unwrap_or_default();
+    let m = match a.resume.as_ref().or(init) {
+        Some(p) => TrainedWam::load(p, dev).with_context(|| format!("loading {}", p.display()))?,
+        None => TrainedWam::new(preset(&a.preset)?, dev, a.seed, &ae_fp)?,
+    };
+    if m.ae_fingerprint != ae_fp {
+        anyhow::bail!("the model was trained on autoencoder {} but {} is {}; pass the matching --ae", m.ae_fingerprint, a.ae.display(), ae_fp);
+    }
+    Ok(m)
+}
+
+fn run_stage(a: &StageArgs, stage: &str, model: &mut TrainedWam, data: StageData) -> Result<()> {
+    let opts = TrainOptions { steps: a.steps, batch: a.batch, lr: a.lr, min_lr: a.lr * 0.02, warmup: a.warmup, weight_decay: 1e-8, clip: a.clip, seed: a.seed };
+    let spec = SampleSpec { frame_stride: a.frame_stride };
+    if model.stage != stage {
+        model.stage = stage.into();
+        model.step = 0;
+    }
+    let bar = ProgressBar::new(a.steps as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} steps  {elapsed_precise} elapsed, ETA {eta}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+    bar.set_position(model.step as u64);
+    let mut log = JsonlLog::open(a.log.as_deref())?;
+    let t0 = Instant::now();
+    let mut last = None;
+    let mut extra = BTreeMap::new();
+    extra.insert("command".into(), std::env::args().collect::<Vec<_>>().join(" "));
+    let cancel = AtomicBool::new(false);
+    while model.step < a.steps {
+        // Checkpoints every `save_every` steps, so an interrupted run can --resume.
+        let stop_at = (model.step + a.save_every.max(1)).min(a.steps);
+        let mut cb = |s: &WamStep| {
+            bar.set_message(format!("{stage} loss {:.4}", s.loss));
+            bar.set_position(s.step as u64 + 1);
+            log.write(&serde_json::to_value(s).unwrap_or_default());
+            last = Some(*s);
+        };
+        train_stage(model, stage, data, &opts, &spec, stop_at, &mut cb, &cancel)?;
+        model.save(&a.out, &extra)?;
+    }
+    bar.finish_and_clear();
+    let fp = model.fingerprint.clone().unwrap_or_default();
+    match last {
+        Some(s) => println!(
+            "{stage}: step {} of {}, loss {:.4} (video {:.4}, action {:.4}) in {:.0} s; wrote {} (fingerprint {fp})",
+            model.step,
+            a.steps,
+            s.loss,
+            s.video,
+            s.action,
+            t0.elapsed().as_secs_f64(),
+            a.out.display()
+        ),
+        None => println!("{stage}: nothing to do: the checkpoint is already at step {} of {}", model.step, a.steps),
+    }
+    Ok(())
+}
+
+pub fn pretrain(a: PretrainArgs) -> Result<()> {
+    let dev = Device::Cpu;
+    let ae = TrainedAe::load(&a.stage.ae, &dev).with_context(|| format!("loading the autoencoder {}", a.stage.ae.display()))?;
+    let ds = Dataset::open(&a.stage.data.join("robot")).or_else(|_| Dataset::open(&a.stage.data)).with_context(|| format!("reading {}", a.stage.data.display()))?;
+    let eps = encode_dataset(&ds, &ae, &dev)?;
+    let mut model = start_model(&a.stage, None, &ae, &dev)?;
+    println!("pretrain: {} robot episodes, {} frames; model {} parameters", eps.len(), eps.iter().map(|e| e.len()).sum::<usize>(), count(&model));
+    run_stage(&a.stage, "pretrain", &mut model, StageData::Robot(&eps))
+}
+
+pub fn meta_train(a: MetaTrainArgs) -> Result<()> {
+    let dev = Device::Cpu;
+    let vg = match a.vg.as_str() {
+        "off" => VgGrad::Off,
+        "first-order" => VgGrad::FirstOrder,
+        "exact" => VgGrad::Exact,
+        v => anyhow::bail!("unknown --vg {v:?}: use off, first-order or exact"),
+    };
+    if a.stage.resume.is_none() && a.init.is_none() {
+        anyhow::bail!("meta-train starts from a pretrained model: pass --init CKPT (or --resume CKPT)");
+    }
+    let ae = TrainedAe::load(&a.stage.ae, &dev).with_context(|| format!("loading the autoencoder {}", a.stage.ae.display()))?;
+    let p = PairedDataset::open(&a.stage.data).with_context(|| format!("reading {}", a.stage.data.display()))?;
+    let pairs = encode_pairs(&p, &ae, &dev)?;
+    let mut model = start_model(&a.stage, a.init.as_ref(), &ae, &dev)?;
+    if model.wam.ttt_blocks().is_empty() {
+        anyhow::bail!("this model has no TTT blocks to meta-train");
+    }
+    let meta = MetaConfig { steps: a.inner_steps, eta: a.eta, lambda: a.lambda, vg };
+    println!("meta-train: {} robot / {} human episodes; inner N={} η={} λ={} ({:?})", pairs.robot.len(), pairs.human.len(), meta.steps, meta.eta, meta.lambda, meta.vg);
+    run_stage(&a.stage, "meta-train", &mut model, StageData::Paired(&pairs, meta))
+}
+
+fn count(m: &TrainedWam) -> usize {
+    m.varmap.all_vars().iter().map(|v| v.elem_count()).sum()
+}

@@ -12,7 +12,7 @@ fn wam(args: &[&str]) -> (bool, String, String) {
 fn help_lists_every_subcommand_with_its_purpose() {
     let (ok, out, _) = wam(&["--help"]);
     assert!(ok);
-    for (cmd, words) in [("render", "PNG"), ("demo", "expert"), ("tasks", "variants"), ("datagen", "LeRobot"), ("data", "Inspect"), ("bench", "speed"), ("train-ae", "autoencoder")] {
+    for (cmd, words) in [("render", "PNG"), ("demo", "expert"), ("tasks", "variants"), ("datagen", "LeRobot"), ("data", "Inspect"), ("bench", "speed"), ("train-ae", "autoencoder"), ("pretrain", "robot"), ("meta-train", "paired")] {
         let line = out.lines().find(|l| l.trim_start().starts_with(&format!("{cmd} "))).unwrap_or_else(|| panic!("{cmd} missing from\n{out}"));
         assert!(line.contains(words), "{line}");
     }
@@ -67,6 +67,36 @@ fn datagen_then_inspect() {
     assert_eq!(m.ae.cfg.resolution, 32);
     let (ok, _, err) = wam(&["train-ae", "--data", dir.path().join("missing").to_str().unwrap(), "--out", ck.to_str().unwrap()]);
     assert!(!ok && err.contains("missing"), "{err}");
+
+    // Pretraining and meta-training run to completion on it (tiny model, a few steps).
+    let (ds, ae) = (d.to_str().unwrap(), ck.to_str().unwrap());
+    let pre = dir.path().join("pre.safetensors");
+    let common = ["--data", ds, "--ae", ae, "--preset", "tiny", "--batch", "2", "--warmup", "1", "--save-every", "2"];
+    let log = dir.path().join("pre.jsonl");
+    let args: Vec<&str> = ["pretrain", "--steps", "3", "--out", pre.to_str().unwrap(), "--log", log.to_str().unwrap()].into_iter().chain(common).collect();
+    let (ok, out, err) = wam(&args);
+    assert!(ok, "{err}");
+    assert!(out.contains("pretrain: step 3 of 3"), "{out}");
+    assert_eq!(std::fs::read_to_string(&log).unwrap().lines().count(), 3);
+    // Resuming to 5 steps continues from step 3.
+    let args: Vec<&str> = ["pretrain", "--steps", "5", "--resume", pre.to_str().unwrap(), "--out", pre.to_str().unwrap()].into_iter().chain(common).collect();
+    let (ok, out, err) = wam(&args);
+    assert!(ok && out.contains("step 5 of 5"), "{out}{err}");
+    let meta = dir.path().join("meta.safetensors");
+    let args: Vec<&str> = ["meta-train", "--steps", "2", "--init", pre.to_str().unwrap(), "--out", meta.to_str().unwrap()].into_iter().chain(common).collect();
+    let (ok, out, err) = wam(&args);
+    assert!(ok, "{err}");
+    assert!(out.contains("meta-train: step 2 of 2"), "{out}");
+    let m = wam_core::model::stages::TrainedWam::load(&meta, &wam_core::model::candle_core::Device::Cpu).unwrap();
+    assert_eq!((m.stage.as_str(), m.step), ("meta-train", 2));
+    // A model is refused with an autoencoder it was not trained on.
+    let other = dir.path().join("ae2.safetensors");
+    let (ok, _, err) = wam(&["train-ae", "--data", ds, "--steps", "1", "--batch", "2", "--width", "8", "--seed", "9", "--out", other.to_str().unwrap()]);
+    assert!(ok, "{err}");
+    let (ok, _, err) = wam(&["meta-train", "--data", ds, "--ae", other.to_str().unwrap(), "--init", pre.to_str().unwrap(), "--steps", "1", "--out", meta.to_str().unwrap()]);
+    assert!(!ok && err.contains("trained on autoencoder"), "{err}");
+    let (ok, _, err) = wam(&["meta-train", "--data", ds, "--ae", ae, "--steps", "1", "--out", meta.to_str().unwrap()]);
+    assert!(!ok && err.contains("--init"), "{err}");
 }
 
 #[test]

@@ -10,6 +10,8 @@ pub mod adapt;
 pub mod ae;
 pub mod checkpoint;
 pub mod meta;
+pub mod samples;
+pub mod stages;
 pub mod train;
 pub mod ttt;
 pub mod wam;

@@ -62,6 +62,28 @@ impl WamConfig {
     pub fn video_tokens(&self) -> usize {
         (self.context_frames + self.future_frames) * self.tokens_per_frame()
     }
+    /// The CPU default (DESIGN §5): D 128, 4 blocks, 4 heads, 8×8×8 latents in 2×2 patches
+    /// (16 tokens a frame), 2 context + 2 future frames, chunks of 8 actions, TTT on blocks 1 and
+    /// 3 (4 heads of d = 32, f_h = 64).
+    pub fn cpu_small() -> WamConfig {
+        WamConfig {
+            dim: 128,
+            blocks: 4,
+            heads: 4,
+            mlp_ratio: 4,
+            latent_channels: 8,
+            latent_grid: 8,
+            patch: 2,
+            context_frames: 2,
+            future_frames: 2,
+            action_dim: 10,
+            chunk: 8,
+            state_dim: 10,
+            goals: 5,
+            ttt: Some((TttConfig { dim: 128, heads: 4, head_dim: 32, fast_hidden: 64, kind: super::ttt::FastKind::Mlp }, vec![1, 3])),
+        }
+    }
+
     /// A test-sized model.
     pub fn tiny() -> WamConfig {
         WamConfig {

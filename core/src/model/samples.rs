@@ -1,0 +1,193 @@
+//! Training samples from datasets: episodes encoded once by the frozen autoencoder into
+//! normalised latents, then cut into (context frames, future frames, action chunk, state, goal)
+//! examples; for meta-training, each robot example gets the phase-synchronised clip of a paired
+//! human episode (paper §3.2).
+
+use super::ae::TrainedAe;
+use super::wam::{patchify, WamConfig};
+use crate::data::lerobot::{Dataset, IMAGE_KEY};
+use crate::data::paired::PairedDataset;
+use crate::data::{phase_sync, DataError};
+use crate::sim::Task;
+use candle_core::{Device, Tensor};
+use rand::Rng;
+
+/// How examples are cut.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct SampleSpec {
+    /// Control steps between consecutive video frames of an example.
+    pub frame_stride: usize,
+}
+
+/// An episode encoded for training.
+#[derive(Debug, Clone)]
+pub struct EncodedEpisode {
+    /// Normalised latents `[T, g, g, c]`.
+    pub latents: Tensor,
+    /// Per step state.
+    pub states: Vec<Vec<f32>>,
+    /// Per step action (robot episodes).
+    pub actions: Option<Vec<Vec<f32>>>,
+    /// Goal index (the task's position in [`Task::ALL`]).
+    pub goal: u32,
+    /// Task name.
+    pub task: String,
+    /// Variant name.
+    pub variant: String,
+}
+
+impl EncodedEpisode {
+    /// Steps.
+    pub fn len(&self) -> usize {
+        self.states.len()
+    }
+    /// Whether it has no steps.
+    pub fn is_empty(&self) -> bool {
+        self.states.is_empty()
+    }
+}
+
+/// The goal index of a task name.
+pub fn goal_of(task: &str) -> u32 {
+    Task::ALL.iter().position(|t| t.name() == task).unwrap_or(0) as u32
+}
+
+/// Encodes every episode of a dataset with the autoencoder (normalised by its latent stats).
+pub fn encode_dataset(ds: &Dataset, ae: &TrainedAe, device: &Device) -> Result<Vec<EncodedEpisode>, DataError> {
+    let frames = ds.all_frames(IMAGE_KEY)?;
+    let err = |e: candle_core::Error| DataError::Invalid(ds.root.clone(), format!("encoding frames: {e}"));
+    let mean = Tensor::new(ae.latent_mean.as_slice(), device).map_err(err)?;
+    let std = Tensor::new(ae.latent_std.as_slice(), device).map_err(err)?;
+    let mut out = Vec::new();
+    for (i, fr) in frames.iter().enumerate() {
+        let ep = ds.episode(i)?;
+        let mut parts = Vec::new();
+        for chunk in fr.chunks(64) {
+            let refs: Vec<_> = chunk.iter().collect();
+            let x = super::ae::images_to_tensor(&refs, ae.ae.cfg.resolution, device).map_err(err)?;
+            let z = ae.ae.encode(&x).map_err(err)?;
+            parts.push(z.broadcast_sub(&mean).and_then(|z| z.broadcast_div(&std)).map_err(err)?);
+        }
+        let latents = Tensor::cat(&parts, 0).map_err(err)?.detach();
+        let info = ep.meta.info.clone();
+        out.push(EncodedEpisode {
+            latents,
+            states: ep.states,
+            actions: ep.actions,
+            goal: info.as_ref().map(|i| goal_of(&i.task_name)).unwrap_or(0),
+            task: info.as_ref().map(|i| i.task_name.clone()).unwrap_or_default(),
+            variant: info.map(|i| i.variant).unwrap_or_default(),
+        });
+    }
+    Ok(out)
+}
+
+/// Frame indices of an example at step `t`: context frames ending at t, future frames after it,
+/// `stride` steps apart, clamped to the episode.
+pub fn frame_indices(t: usize, len: usize, cfg: &WamConfig, stride: usize) -> Vec<usize> {
+    let c = cfg.context_frames as i64;
+    let f = cfg.future_frames as i64;
+    (-(c - 1)..=f).map(|k| (t as i64 + k * stride as i64).clamp(0, len as i64 - 1) as usize).collect()
+}
+
+/// Video tokens `[1, Lv, token_dim]` of an episode around step `t`.
+pub fn video_tokens(ep: &EncodedEpisode, t: usize, cfg: &WamConfig, stride: usize) -> candle_core::Result<Tensor> {
+    let idx: Vec<u32> = frame_indices(t, ep.len(), cfg, stride).into_iter().map(|i| i as u32).collect();
+    let ids = Tensor::new(idx.as_slice(), ep.latents.device())?;
+    let lat = ep.latents.index_select(&ids, 0)?.unsqueeze(0)?;
+    patchify(&lat, cfg.patch)
+}
+
+/// The action chunk `[k, action_dim]` from step `t`, padded past the end with zero motion and
+/// the last gripper command.
+pub fn action_chunk(ep: &EncodedEpisode, t: usize, cfg: &WamConfig) -> Vec<f32> {
+    let acts = ep.actions.as_deref().unwrap_or(&[]);
+    let mut out = Vec::with_capacity(cfg.chunk * cfg.action_dim);
+    for k in 0..cfg.chunk {
+        match acts.get(t + k) {
+            Some(a) => out.extend(a.iter().take(cfg.action_dim)),
+            None => {
+                let last = acts.last().cloned().unwrap_or_else(|| vec![0.0; cfg.action_dim]);
+                // Grippers (every 5th entry of our actions) keep their command; motion stops.
+                out.extend(last.iter().enumerate().map(|(i, v)| if i % 5 == 4 { *v } else { 0.0 }).take(cfg.action_dim));
+            }
+        }
+    }
+    out
+}
+
+/// A batch of examples.
+pub struct Batch {
+    /// Robot video tokens `[B, Lv, token_dim]`.
+    pub video: Tensor,
+    /// States `[B, state_dim]`.
+    pub state: Tensor,
+    /// Action chunks `[B, k, action_dim]`.
+    pub actions: Tensor,
+    /// Goals `[B]`.
+    pub goal: Tensor,
+    /// Phase-synchronised human clips `[B, Lv, token_dim]` (meta-training batches).
+    pub human: Option<Tensor>,
+}
+
+/// Draws a batch of robot examples; with `pairs`, also the phase-synchronised human clip of a
+/// paired human episode for each (pairs[i] lists the human episodes of robot episode i).
+pub fn draw_batch(
+    robot: &[EncodedEpisode],
+    human: Option<(&[EncodedEpisode], &[Vec<usize>])>,
+    cfg: &WamConfig,
+    spec: &SampleSpec,
+    b: usize,
+    rng: &mut impl Rng,
+) -> candle_core::Result<Batch> {
+    let dev = robot.first().map(|e| e.latents.device().clone()).unwrap_or(Device::Cpu);
+    let (mut vids, mut states, mut acts, mut goals, mut hum): (Vec<Tensor>, Vec<f32>, Vec<f32>, Vec<u32>, Vec<Tensor>) = (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    for _ in 0..b {
+        let ei = rng.gen_range(0..robot.len());
+        let ep = &robot[ei];
+        let t = rng.gen_range(0..ep.len());
+        vids.push(video_tokens(ep, t, cfg, spec.frame_stride)?);
+        states.extend(ep.states[t].iter().take(cfg.state_dim));
+        acts.extend(action_chunk(ep, t, cfg));
+        goals.push(ep.goal);
+        if let Some((hs, pairs)) = human {
+            let list = pairs.get(ei).filter(|l| !l.is_empty()).ok_or_else(|| candle_core::Error::Msg(format!("robot episode {ei} has no paired human episode")))?;
+            let h = &hs[list[rng.gen_range(0..list.len())]];
+            let th = phase_sync(t, ep.len(), h.len());
+            // Human videos are slower or faster: stride scaled by the length ratio.
+            let hs_stride = ((spec.frame_stride as f64) * h.len() as f64 / ep.len() as f64).round().max(1.0) as usize;
+            hum.push(video_tokens(h, th, cfg, hs_stride)?);
+        }
+    }
+    Ok(Batch {
+        video: Tensor::cat(&vids, 0)?,
+        state: Tensor::from_vec(states, (b, cfg.state_dim), &dev)?,
+        actions: Tensor::from_vec(acts, (b, cfg.chunk, cfg.action_dim), &dev)?,
+        goal: Tensor::from_vec(goals, b, &dev)?,
+        human: if hum.is_empty() { None } else { Some(Tensor::cat(&hum, 0)?) },
+    })
+}
+
+/// A paired dataset encoded for meta-training: robot episodes, human episodes, and for each
+/// robot episode the human episodes it pairs with.
+pub struct EncodedPairs {
+    /// Robot episodes.
+    pub robot: Vec<EncodedEpisode>,
+    /// Human episodes.
+    pub human: Vec<EncodedEpisode>,
+    /// Human episode indices per robot episode.
+    pub pairs: Vec<Vec<usize>>,
+}
+
+/// Encodes a paired dataset.
+pub fn encode_pairs(p: &PairedDataset, ae: &TrainedAe, device: &Device) -> Result<EncodedPairs, DataError> {
+    let robot = encode_dataset(&p.robot, ae, device)?;
+    let human = encode_dataset(&p.human, ae, device)?;
+    let mut pairs = vec![Vec::new(); robot.len()];
+    for pr in &p.pairs {
+        if let Some(slot) = pairs.get_mut(pr.robot) {
+            *slot = pr.human.clone();
+        }
+    }
+    Ok(EncodedPairs { robot, human, pairs })
+}

@@ -1,0 +1,174 @@
+//! The WAM's training stages and its checkpoint: `pretrain` (robot data, video + action flow
+//! matching, no TTT) and `meta-train` (paired data, algorithm 1). A checkpoint names the
+//! autoencoder it was trained on (by fingerprint), the stage and the step reached.
+
+use super::checkpoint::{self, CheckpointError};
+use super::meta::{meta_loss, MetaConfig};
+use super::samples::{draw_batch, EncodedEpisode, EncodedPairs, SampleSpec};
+use super::train::{clip_grad_norm, cosine_lr, TrainOptions};
+use super::wam::{flow_loss, FlowBatch, Mode, Wam, WamConfig};
+use candle_core::{DType, Device, Result, Tensor};
+use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarBuilder, VarMap};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::collections::{BTreeMap, HashMap};
+use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// Checkpoint kind of a WAM.
+pub const KIND: &str = "wam-model";
+
+/// A WAM with its weights and provenance.
+pub struct TrainedWam {
+    /// The model.
+    pub wam: Wam,
+    /// Its weights.
+    pub varmap: VarMap,
+    /// Fingerprint of the autoencoder whose latents it works on.
+    pub ae_fingerprint: String,
+    /// The last stage trained (`init`, `pretrain`, `meta-train`).
+    pub stage: String,
+    /// Optimiser steps taken in that stage.
+    pub step: usize,
+    /// Fingerprint of the checkpoint, once saved or loaded.
+    pub fingerprint: Option<String>,
+}
+
+impl TrainedWam {
+    /// Fresh weights from a seed.
+    pub fn new(cfg: WamConfig, device: &Device, seed: u64, ae_fingerprint: &str) -> Result<TrainedWam> {
+        let varmap = VarMap::new();
+        let wam = Wam::new(cfg, VarBuilder::from_varmap(&varmap, DType::F32, device))?;
+        super::seeded_init(&varmap, seed, Wam::init_std)?;
+        Ok(TrainedWam { wam, varmap, ae_fingerprint: ae_fingerprint.into(), stage: "init".into(), step: 0, fingerprint: None })
+    }
+
+    /// Saves the checkpoint atomically; returns its fingerprint.
+    pub fn save(&mut self, path: &Path, extra: &BTreeMap<String, String>) -> std::result::Result<String, CheckpointError> {
+        let t: HashMap<String, Tensor> = self
+            .varmap
+            .data()
+            .lock()
+            .map_err(|_| candle_core::Error::Msg("poisoned".into()))?
+            .iter()
+            .map(|(k, v)| (k.clone(), v.as_tensor().clone()))
+            .collect();
+        let mut extra = extra.clone();
+        extra.insert("ae_fingerprint".into(), self.ae_fingerprint.clone());
+        extra.insert("stage".into(), self.stage.clone());
+        extra.insert("step".into(), self.step.to_string());
+        let cfg = serde_json::to_string(&self.wam.cfg).unwrap_or_default();
+        let fp = checkpoint::save(path, KIND, &cfg, &t, &extra)?;
+        self.fingerprint = Some(fp.clone());
+        Ok(fp)
+    }
+
+    /// Loads a checkpoint written by [`TrainedWam::save`].
+    pub fn load(path: &Path, device: &Device) -> std::result::Result<TrainedWam, CheckpointError> {
+        let (h, t) = checkpoint::load(path, KIND, device, DType::F32)?;
+        let cfg: WamConfig = serde_json::from_str(&h.config).map_err(|e| CheckpointError::Corrupt(path.into(), format!("config: {e}")))?;
+        let mut me = TrainedWam::new(cfg, device, 0, h.extra.get("ae_fingerprint").map(|s| s.as_str()).unwrap_or(""))?;
+        {
+            let data = me.varmap.data().lock().map_err(|_| candle_core::Error::Msg("poisoned".into()))?;
+            for (name, var) in data.iter() {
+                let src = t.get(name).ok_or_else(|| CheckpointError::Mismatch(path.into(), format!("tensor {name} missing")))?;
+                if src.dims() != var.dims() {
+                    return Err(CheckpointError::Mismatch(path.into(), format!("tensor {name} has shape {:?}, expected {:?}", src.dims(), var.dims())));
+                }
+                var.set(src)?;
+            }
+        }
+        me.stage = h.extra.get("stage").cloned().unwrap_or_default();
+        me.step = h.extra.get("step").and_then(|s| s.parse().ok()).unwrap_or(0);
+        me.fingerprint = Some(h.fingerprint);
+        Ok(me)
+    }
+}
+
+/// One logged step of a WAM stage.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct WamStep {
+    /// Step index (counting from the start of the stage, resumes included).
+    pub step: usize,
+    /// Loss optimised.
+    pub loss: f64,
+    /// Video flow-matching loss (robot).
+    pub video: f64,
+    /// Action flow-matching loss.
+    pub action: f64,
+    /// Inner L_vg at W_0 (meta-training).
+    pub inner_vg: f64,
+    /// Inner Σ L_KVM at W_0 (meta-training).
+    pub inner_kvm: f64,
+    /// Learning rate.
+    pub lr: f64,
+    /// Gradient norm before clipping.
+    pub grad_norm: f64,
+}
+
+/// What a stage trains on.
+#[derive(Clone, Copy)]
+pub enum StageData<'a> {
+    /// Robot episodes (pretraining).
+    Robot(&'a [EncodedEpisode]),
+    /// Paired episodes (meta-training) and the inner loop's settings.
+    Paired(&'a EncodedPairs, MetaConfig),
+}
+
+/// Runs a stage from `model.step` up to `stop_at` (at most `opts.steps`, which the learning-rate
+/// schedule spans), so a resumed checkpoint continues where it stopped; AdamW's moments start
+/// afresh on each call. A model from another stage starts this one at step 0. `on_step` sees
+/// every step; `cancel` stops early.
+#[allow(clippy::too_many_arguments)]
+pub fn train_stage(
+    model: &mut TrainedWam,
+    stage: &str,
+    data: StageData,
+    opts: &TrainOptions,
+    spec: &SampleSpec,
+    stop_at: usize,
+    on_step: &mut dyn FnMut(&WamStep),
+    cancel: &AtomicBool,
+) -> Result<()> {
+    if model.stage != stage {
+        model.stage = stage.into();
+        model.step = 0;
+    }
+    let vars = model.varmap.all_vars();
+    let mut opt = AdamW::new(vars.clone(), ParamsAdamW { lr: opts.lr, weight_decay: opts.weight_decay, ..Default::default() })?;
+    let cfg = model.wam.cfg.clone();
+    while model.step < opts.steps.min(stop_at) {
+        if cancel.load(Ordering::Relaxed) {
+            break;
+        }
+        let step = model.step;
+        // Batches and noise depend on (seed, step) only: a resumed run draws what it would have.
+        let mut rng = ChaCha8Rng::seed_from_u64(opts.seed ^ (step as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        let lr = cosine_lr(step, opts.steps, opts.warmup, opts.lr, opts.min_lr);
+        opt.set_learning_rate(lr);
+        let (loss, log) = match &data {
+            StageData::Robot(eps) => {
+                let b = draw_batch(eps, None, &cfg, spec, opts.batch, &mut rng)?;
+                let fb = FlowBatch { video: &b.video, state: Some(&b.state), actions: Some(&b.actions), goal: &b.goal };
+                let (lv, la) = flow_loss(&model.wam, &fb, Mode::Policy, None, &mut rng)?;
+                let la = la.ok_or_else(|| candle_core::Error::Msg("no action loss".into()))?;
+                let (v, a) = (lv.to_scalar::<f32>()? as f64, la.to_scalar::<f32>()? as f64);
+                ((lv + la)?, (v, a, 0.0, 0.0))
+            }
+            StageData::Paired(p, meta) => {
+                let b = draw_batch(&p.robot, Some((&p.human, &p.pairs)), &cfg, spec, opts.batch, &mut rng)?;
+                let fb = FlowBatch { video: &b.video, state: Some(&b.state), actions: Some(&b.actions), goal: &b.goal };
+                let human = b.human.as_ref().ok_or_else(|| candle_core::Error::Msg("no human clips".into()))?;
+                let m = meta_loss(&model.wam, human, &fb, meta, &mut rng)?;
+                (m.outer, (m.video, m.action, m.inner_vg, m.inner_kvm))
+            }
+        };
+        let mut grads = loss.backward()?;
+        let grad_norm = clip_grad_norm(&mut grads, &vars, opts.clip)?;
+        opt.step(&grads)?;
+        model.step += 1;
+        on_step(&WamStep { step, loss: log.0 + log.1, video: log.0, action: log.1, inner_vg: log.2, inner_kvm: log.3, lr, grad_norm });
+    }
+    Ok(())
+}
