@@ -4,6 +4,7 @@ mod bench;
 mod data_cmd;
 mod model_cmd;
 mod sim_cmd;
+mod use_cmd;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
@@ -30,6 +31,9 @@ enum Command {
     TrainAe(model_cmd::TrainAeArgs),
     Pretrain(model_cmd::PretrainArgs),
     MetaTrain(model_cmd::MetaTrainArgs),
+    Adapt(use_cmd::AdaptArgs),
+    Imagine(use_cmd::ImagineArgs),
+    Rollout(use_cmd::RolloutArgs),
     /// Inspect datasets.
     #[command(subcommand)]
     Data(data_cmd::DataCommand),
@@ -54,6 +58,9 @@ fn main() -> Result<()> {
         Command::TrainAe(a) => model_cmd::train_ae(a),
         Command::Pretrain(a) => model_cmd::pretrain(a),
         Command::MetaTrain(a) => model_cmd::meta_train(a),
+        Command::Adapt(a) => use_cmd::adapt(a),
+        Command::Imagine(a) => use_cmd::imagine(a),
+        Command::Rollout(a) => use_cmd::rollout(a),
         Command::Bench(c) => bench::run(c),
     }
 }

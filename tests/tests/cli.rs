@@ -12,7 +12,7 @@ fn wam(args: &[&str]) -> (bool, String, String) {
 fn help_lists_every_subcommand_with_its_purpose() {
     let (ok, out, _) = wam(&["--help"]);
     assert!(ok);
-    for (cmd, words) in [("render", "PNG"), ("demo", "expert"), ("tasks", "variants"), ("datagen", "LeRobot"), ("data", "Inspect"), ("bench", "speed"), ("train-ae", "autoencoder"), ("pretrain", "robot"), ("meta-train", "paired")] {
+    for (cmd, words) in [("render", "PNG"), ("demo", "expert"), ("tasks", "variants"), ("datagen", "LeRobot"), ("data", "Inspect"), ("bench", "speed"), ("train-ae", "autoencoder"), ("pretrain", "robot"), ("meta-train", "paired"), ("adapt", "memory"), ("imagine", "imagines"), ("rollout", "closed-loop")] {
         let line = out.lines().find(|l| l.trim_start().starts_with(&format!("{cmd} "))).unwrap_or_else(|| panic!("{cmd} missing from\n{out}"));
         assert!(line.contains(words), "{line}");
     }
@@ -97,6 +97,33 @@ fn datagen_then_inspect() {
     assert!(!ok && err.contains("trained on autoencoder"), "{err}");
     let (ok, _, err) = wam(&["meta-train", "--data", ds, "--ae", ae, "--steps", "1", "--out", meta.to_str().unwrap()]);
     assert!(!ok && err.contains("--init"), "{err}");
+
+    // Use the model: adapt on a human video, imagine, roll out.
+    let demo = dir.path().join("human.mp4");
+    let (ok, _, err) = wam(&["demo", "--task", "swap-place", "--embodiment", "human", "--resolution", "32", "--out", demo.to_str().unwrap()]);
+    assert!(ok, "{err}");
+    let mem = dir.path().join("mem.safetensors");
+    let m = ["--model", meta.to_str().unwrap(), "--ae", ae];
+    let args: Vec<&str> = ["adapt", "--videos", demo.to_str().unwrap(), "--task", "swap-place", "--steps", "2", "--out", mem.to_str().unwrap()].into_iter().chain(m).collect();
+    let (ok, out, err) = wam(&args);
+    assert!(ok, "{err}");
+    assert!(out.contains("step   0: L_vg") && out.contains("step   2: L_vg") && out.contains("wrote"), "{out}");
+    let preview = dir.path().join("preview.mp4");
+    let args: Vec<&str> = ["imagine", "--memory", mem.to_str().unwrap(), "--task", "swap-place", "--chunks", "2", "--ode-steps", "2", "--demo", demo.to_str().unwrap(), "--out", preview.to_str().unwrap()].into_iter().chain(m).collect();
+    let (ok, out, err) = wam(&args);
+    assert!(ok, "{out}{err}");
+    let v = video::decode(&preview, &DecodeOptions::default()).unwrap();
+    assert_eq!(v.frames[0].width, 64, "demo and imagined frames side by side");
+    let video_out = dir.path().join("roll.mp4");
+    let args: Vec<&str> = ["rollout", "--memory", mem.to_str().unwrap(), "--task", "swap-place", "--variant", "red-first", "--episodes", "2", "--max-steps", "12", "--ode-steps", "2", "--video", video_out.to_str().unwrap()].into_iter().chain(m).collect();
+    let (ok, out, err) = wam(&args);
+    assert!(ok, "{out}{err}");
+    assert!(out.contains("episode 1 (seed 1): progress") && out.contains("object A picked up") && out.contains("mean progress"), "{out}");
+    assert_eq!(video::decode(&video_out, &DecodeOptions::default()).unwrap().frames.len(), 12);
+    // A memory is refused by another model.
+    let args: Vec<&str> = ["rollout", "--memory", mem.to_str().unwrap(), "--task", "swap-place", "--max-steps", "2", "--model", pre.to_str().unwrap(), "--ae", ae].into_iter().collect();
+    let (ok, _, err) = wam(&args);
+    assert!(!ok && err.contains("adapted in model"), "{err}");
 }
 
 #[test]

@@ -98,22 +98,72 @@ pub fn video_tokens(ep: &EncodedEpisode, t: usize, cfg: &WamConfig, stride: usiz
     patchify(&lat, cfg.patch)
 }
 
-/// The action chunk `[k, action_dim]` from step `t`, padded past the end with zero motion and
-/// the last gripper command.
+/// Actions to the model's units: per arm Δx, Δy, Δz over the step limit (3 cm), Δyaw over its
+/// limit (0.25 rad), gripper 0…1 to −1…1. A fixed map from the robot's limits, so that a model
+/// and a memory never depend on dataset statistics.
+pub fn normalize_action(a: &[f32]) -> Vec<f32> {
+    use crate::sim::world::{MAX_DPOS, MAX_DYAW};
+    a.iter()
+        .enumerate()
+        .map(|(i, v)| match i % 5 {
+            0..=2 => v / MAX_DPOS as f32,
+            3 => v / MAX_DYAW as f32,
+            _ => 2.0 * v - 1.0,
+        })
+        .collect()
+}
+
+/// The inverse of [`normalize_action`] (clamped to the robot's limits).
+pub fn denormalize_action(a: &[f32]) -> Vec<f64> {
+    use crate::sim::world::{MAX_DPOS, MAX_DYAW};
+    a.iter()
+        .enumerate()
+        .map(|(i, v)| {
+            let v = v.clamp(-1.0, 1.0) as f64;
+            match i % 5 {
+                0..=2 => v * MAX_DPOS,
+                3 => v * MAX_DYAW,
+                _ => (v + 1.0) / 2.0,
+            }
+        })
+        .collect()
+}
+
+/// State to the model's units: heights relative to a 0.75 m table (the household table moves).
+pub fn normalize_state(s: &[f32]) -> Vec<f32> {
+    s.iter().enumerate().map(|(i, v)| if i % 5 == 2 { v - 0.75 } else { *v }).collect()
+}
+
+/// The action chunk `[k, action_dim]` from step `t` in model units, padded past the end with
+/// zero motion and the last gripper command.
 pub fn action_chunk(ep: &EncodedEpisode, t: usize, cfg: &WamConfig) -> Vec<f32> {
     let acts = ep.actions.as_deref().unwrap_or(&[]);
     let mut out = Vec::with_capacity(cfg.chunk * cfg.action_dim);
     for k in 0..cfg.chunk {
-        match acts.get(t + k) {
-            Some(a) => out.extend(a.iter().take(cfg.action_dim)),
+        let raw = match acts.get(t + k) {
+            Some(a) => a.clone(),
             None => {
                 let last = acts.last().cloned().unwrap_or_else(|| vec![0.0; cfg.action_dim]);
                 // Grippers (every 5th entry of our actions) keep their command; motion stops.
-                out.extend(last.iter().enumerate().map(|(i, v)| if i % 5 == 4 { *v } else { 0.0 }).take(cfg.action_dim));
+                last.iter().enumerate().map(|(i, v)| if i % 5 == 4 { *v } else { 0.0 }).collect()
             }
-        }
+        };
+        out.extend(normalize_action(&raw).into_iter().take(cfg.action_dim));
     }
     out
+}
+
+/// Clips of a video for adaptation: every `stride`-th step a (context + future) window of
+/// frames `stride` apart, as tokens `[M, Lv, token_dim]` (at most `max_clips`, evenly spread).
+pub fn video_clips(latents: &Tensor, cfg: &WamConfig, stride: usize, max_clips: usize) -> candle_core::Result<Tensor> {
+    let t = latents.dim(0)?;
+    let ep = EncodedEpisode { latents: latents.clone(), states: vec![Vec::new(); t], actions: None, goal: 0, task: String::new(), variant: String::new() };
+    let first = (cfg.context_frames - 1) * stride;
+    let last = t.saturating_sub(1 + cfg.future_frames * stride).max(first);
+    let starts: Vec<usize> = (first..=last).step_by(stride.max(1)).collect();
+    let pick = max_clips.max(1).min(starts.len());
+    let clips = (0..pick).map(|i| video_tokens(&ep, starts[i * starts.len() / pick], cfg, stride)).collect::<candle_core::Result<Vec<_>>>()?;
+    Tensor::cat(&clips, 0)
 }
 
 /// A batch of examples.
@@ -147,7 +197,7 @@ pub fn draw_batch(
         let ep = &robot[ei];
         let t = rng.gen_range(0..ep.len());
         vids.push(video_tokens(ep, t, cfg, spec.frame_stride)?);
-        states.extend(ep.states[t].iter().take(cfg.state_dim));
+        states.extend(normalize_state(&ep.states[t]).into_iter().take(cfg.state_dim));
         acts.extend(action_chunk(ep, t, cfg));
         goals.push(ep.goal);
         if let Some((hs, pairs)) = human {

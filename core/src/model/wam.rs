@@ -492,3 +492,39 @@ pub fn flow_loss(wam: &Wam, batch: &FlowBatch, mode: Mode, fast: Option<&[FastWe
     };
     Ok((lv_loss, la))
 }
+
+/// Samples the future by Euler integration of the learned flow from noise (t = 0) to data
+/// (t = 1): the imagined future video tokens `[B, Lf, token_dim]` and, in policy mode, the
+/// action chunk `[B, k, action_dim]`, generated jointly.
+#[allow(clippy::too_many_arguments)]
+pub fn sample(
+    wam: &Wam,
+    context: &Tensor,
+    state: Option<&Tensor>,
+    goal: &Tensor,
+    mode: Mode,
+    fast: Option<&[FastWeights]>,
+    steps: usize,
+    rng: &mut impl rand::Rng,
+) -> Result<(Tensor, Option<Tensor>)> {
+    let cfg = &wam.cfg;
+    let (b, _, td) = context.dims3()?;
+    let lf = cfg.future_frames * cfg.tokens_per_frame();
+    let mut x = randn(&[b, lf, td], rng, context.device())?.to_dtype(context.dtype())?;
+    let mut a = match mode {
+        Mode::Policy => Some(randn(&[b, cfg.chunk, cfg.action_dim], rng, context.device())?.to_dtype(context.dtype())?),
+        Mode::VideoGen => None,
+    };
+    let n = steps.max(1);
+    let ctx = context.dim(1)?;
+    for i in 0..n {
+        let t = Tensor::full(i as f32 / n as f32, b, context.device())?.to_dtype(context.dtype())?;
+        let video = Tensor::cat(&[context, &x], 1)?;
+        let out = wam.forward(&WamInput { video: &video, state, actions: a.as_ref(), t: &t, goal, mode }, fast)?;
+        x = (x + (out.video.narrow(1, ctx, lf)? / n as f64)?)?;
+        if let (Some(av), Some(pa)) = (a.as_ref(), out.actions.as_ref()) {
+            a = Some((av + (pa / n as f64)?)?);
+        }
+    }
+    Ok((x.detach(), a.map(|t| t.detach())))
+}

@@ -1,0 +1,168 @@
+//! Using a trained WAM: the closed-loop policy with action chunking, and imagined previews.
+//! Frames go through the frozen autoencoder into normalised latents; context frames are the
+//! last ones `stride` control steps apart; each call samples an action chunk and the imagined
+//! future frames jointly (the paper's eq. 8 with the memory W_N fixed).
+
+use super::ae::{images_to_tensor, tensor_to_images, TrainedAe};
+use super::samples::{denormalize_action, normalize_state};
+use super::ttt::FastWeights;
+use super::wam::{patchify, sample, unpatchify, Mode, Wam};
+use crate::sim::rubric::{Score, Tracker};
+use crate::sim::world::{Image, ACTION_DIM};
+use crate::sim::{SceneSpec, World};
+use candle_core::{Device, Result, Tensor};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// A WAM, its autoencoder and (optionally) a memory, ready to act.
+pub struct Policy<'a> {
+    /// The model.
+    pub wam: &'a Wam,
+    /// The frozen autoencoder.
+    pub ae: &'a TrainedAe,
+    /// The memory (fast weights) to read, if any.
+    pub fast: Option<Vec<FastWeights>>,
+    /// Control steps between context frames.
+    pub stride: usize,
+    /// Euler steps of the sampler.
+    pub ode_steps: usize,
+    /// Goal index of the task.
+    pub goal: u32,
+}
+
+impl Policy<'_> {
+    fn stats(&self, dev: &Device) -> Result<(Tensor, Tensor)> {
+        Ok((Tensor::new(self.ae.latent_mean.as_slice(), dev)?, Tensor::new(self.ae.latent_std.as_slice(), dev)?))
+    }
+
+    /// A camera frame → normalised latent `[g, g, c]`.
+    pub fn encode(&self, img: &Image) -> Result<Tensor> {
+        let dev = Device::Cpu;
+        let (m, s) = self.stats(&dev)?;
+        let z = self.ae.ae.encode(&images_to_tensor(&[img], self.ae.ae.cfg.resolution, &dev)?)?;
+        z.broadcast_sub(&m)?.broadcast_div(&s)?.squeeze(0)
+    }
+
+    /// Normalised latents `[F, g, g, c]` → frames.
+    pub fn decode(&self, lat: &Tensor) -> Result<Vec<Image>> {
+        let (m, s) = self.stats(lat.device())?;
+        tensor_to_images(&self.ae.ae.decode(&lat.broadcast_mul(&s)?.broadcast_add(&m)?)?)
+    }
+
+    /// Context tokens `[1, Lc, token_dim]` from the latest latents (`history` oldest first).
+    fn context(&self, history: &[Tensor]) -> Result<Tensor> {
+        let c = self.wam.cfg.context_frames;
+        let last = history.len().saturating_sub(1);
+        let frames: Vec<Tensor> = (0..c)
+            .map(|k| history[last.saturating_sub((c - 1 - k) * self.stride)].clone())
+            .collect();
+        patchify(&Tensor::stack(&frames, 0)?.unsqueeze(0)?, self.wam.cfg.patch)
+    }
+
+    /// One policy call: the action chunk (robot units) and the imagined future frames.
+    pub fn act(&self, history: &[Tensor], state: &[f32], rng: &mut ChaCha8Rng) -> Result<(Vec<[f64; ACTION_DIM]>, Vec<Image>)> {
+        if history.is_empty() {
+            candle_core::bail!("the policy needs at least one frame");
+        }
+        let cfg = &self.wam.cfg;
+        let dev = Device::Cpu;
+        let ctx = self.context(history)?;
+        let st = Tensor::from_vec(normalize_state(state), (1, cfg.state_dim), &dev)?;
+        let goal = Tensor::new(&[self.goal], &dev)?;
+        let (fut, acts) = sample(self.wam, &ctx, Some(&st), &goal, Mode::Policy, self.fast.as_deref(), self.ode_steps, rng)?;
+        let lat = unpatchify(&fut, cfg.future_frames, cfg.latent_grid, cfg.patch)?.squeeze(0)?;
+        let imagined = self.decode(&lat)?;
+        let a = acts.ok_or_else(|| candle_core::Error::Msg("no actions sampled".into()))?.squeeze(0)?.to_vec2::<f32>()?;
+        let chunk = a
+            .iter()
+            .map(|row| {
+                let v = denormalize_action(row);
+                let mut out = [0.0; ACTION_DIM];
+                for (o, x) in out.iter_mut().zip(v) {
+                    *o = x;
+                }
+                out
+            })
+            .collect();
+        Ok((chunk, imagined))
+    }
+}
+
+/// A rollout's outcome.
+pub struct Rollout {
+    /// The rubric's score against the requested variant.
+    pub score: Score,
+    /// Camera frames, one per control step (when recorded).
+    pub frames: Vec<Image>,
+    /// Control steps run.
+    pub steps: usize,
+}
+
+/// Runs the policy closed-loop in a fresh scene: every `execute` steps a new chunk is sampled
+/// and its first `execute` actions run. Scored against `variant`; `on_milestone` hears each
+/// milestone as it is reached.
+#[allow(clippy::too_many_arguments)]
+pub fn rollout(
+    policy: &Policy,
+    spec: SceneSpec,
+    variant: usize,
+    max_steps: usize,
+    execute: usize,
+    seed: u64,
+    record: bool,
+    on_milestone: &mut dyn FnMut(usize, &str),
+    cancel: &AtomicBool,
+) -> std::result::Result<Rollout, Box<dyn std::error::Error + Send + Sync>> {
+    let mut world = World::new(spec)?;
+    let mut tracker = Tracker::new(world.layout(), variant);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut history = Vec::new();
+    let mut frames = Vec::new();
+    let mut plan: Vec<[f64; ACTION_DIM]> = Vec::new();
+    let mut steps = 0;
+    while steps < max_steps && !cancel.load(Ordering::Relaxed) {
+        let img = world.render()?;
+        history.push(policy.encode(&img)?);
+        if record {
+            frames.push(img);
+        }
+        for i in tracker.update(&world.frame()) {
+            let s = tracker.score();
+            on_milestone(steps, &s.milestones[i].name);
+        }
+        if plan.is_empty() {
+            let (chunk, _) = policy.act(&history, &world.proprio(), &mut rng)?;
+            plan = chunk.into_iter().take(execute.max(1)).rev().collect();
+        }
+        let a = plan.pop().unwrap_or([0.0; ACTION_DIM]);
+        world.step_robot(&a);
+        steps += 1;
+    }
+    tracker.update(&world.frame());
+    Ok(Rollout { score: tracker.score(), frames, steps })
+}
+
+/// An imagined preview: from the scene's first frame, `chunks` policy calls whose imagined
+/// future frames become the next context (nothing is executed in the sim).
+pub fn imagine(policy: &Policy, spec: SceneSpec, chunks: usize, seed: u64) -> std::result::Result<Vec<Image>, Box<dyn std::error::Error + Send + Sync>> {
+    let mut world = World::new(spec)?;
+    let first = world.render()?;
+    let state = world.proprio();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut history = vec![policy.encode(&first)?];
+    let mut out = vec![first];
+    for _ in 0..chunks {
+        let (_, imagined) = policy.act(&history, &state, &mut rng)?;
+        for f in imagined {
+            // Imagined frames are `stride` steps apart: repeat each to keep real time (the
+            // history holds one latent per control step).
+            let z = policy.encode(&f)?;
+            for _ in 0..policy.stride {
+                history.push(z.clone());
+                out.push(f.clone());
+            }
+        }
+    }
+    Ok(out)
+}
