@@ -27,6 +27,23 @@ pub enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Model speed: forward and forward+backward per batch, test-time adaptation of a 10-second
+    /// video, a policy step (action chunk + imagined frames) and the control rate it allows, a
+    /// 16-frame preview, and the GFLOP/s of the main matmul shape. Uses a fresh cpu-small model
+    /// unless --model is given.
+    ///
+    /// Example: `wam bench model`
+    Model {
+        /// A WAM checkpoint (default: fresh cpu-small weights).
+        #[arg(long)]
+        model: Option<std::path::PathBuf>,
+        /// Batch size.
+        #[arg(long, default_value_t = 16)]
+        batch: usize,
+        /// Repetitions of each measurement.
+        #[arg(long, default_value_t = 3)]
+        reps: usize,
+    },
     /// Success rate of the scripted experts (rubric progress 1.0) over many scene seeds, per
     /// task × setting × embodiment, every variant.
     ///
@@ -45,6 +62,7 @@ pub fn run(c: BenchCommand) -> Result<()> {
     match c {
         BenchCommand::Sim { steps, frames, episodes, json } => sim(steps, frames, episodes, json),
         BenchCommand::Experts { seeds, first } => experts(first, seeds),
+        BenchCommand::Model { model, batch, reps } => model_bench(model, batch, reps),
     }
 }
 
@@ -128,5 +146,87 @@ fn experts(first: u64, seeds: u64) -> Result<()> {
         }
     }
     println!("all: {all}/{n} episodes reached progress 1.0 ({:.1} s)", t0.elapsed().as_secs_f64());
+    Ok(())
+}
+
+fn model_bench(path: Option<std::path::PathBuf>, batch: usize, reps: usize) -> Result<()> {
+    use rand::SeedableRng;
+    use wam_core::model::adapt::{adapt, AdaptConfig};
+    use wam_core::model::candle_core::{Device, Tensor};
+    use wam_core::model::stages::TrainedWam;
+    use wam_core::model::wam::{flow_loss, randn, sample, FlowBatch, Mode, WamConfig};
+    let dev = Device::Cpu;
+    let m = match &path {
+        Some(p) => TrainedWam::load(p, &dev)?,
+        None => TrainedWam::new(WamConfig::cpu_small(), &dev, 0, "")?,
+    };
+    let w = &m.wam;
+    let c = w.cfg.clone();
+    let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+    let video = randn(&[batch, c.video_tokens(), c.token_dim()], &mut r, &dev)?;
+    let state = randn(&[batch, c.state_dim], &mut r, &dev)?;
+    let actions = randn(&[batch, c.chunk, c.action_dim], &mut r, &dev)?;
+    let goal = Tensor::new(vec![0u32; batch].as_slice(), &dev)?;
+    let fb = FlowBatch { video: &video, state: Some(&state), actions: Some(&actions), goal: &goal };
+    let time = |f: &mut dyn FnMut() -> Result<()>| -> Result<f64> {
+        f()?; // warm up
+        let t0 = Instant::now();
+        for _ in 0..reps.max(1) {
+            f()?;
+        }
+        Ok(t0.elapsed().as_secs_f64() / reps.max(1) as f64)
+    };
+    let params: usize = m.varmap.all_vars().iter().map(|v| v.elem_count()).sum();
+    println!("model: {} parameters, D {}, {} blocks, {} video + {} action tokens, TTT on blocks {:?}", params, c.dim, c.blocks, c.video_tokens(), c.chunk + 1, w.ttt_blocks());
+    let fwd = time(&mut || {
+        flow_loss(w, &fb, Mode::Policy, None, &mut r)?;
+        Ok(())
+    })?;
+    let bwd = time(&mut || {
+        let (a, b) = flow_loss(w, &fb, Mode::Policy, None, &mut r)?;
+        let l = (a + b.ok_or_else(|| anyhow::anyhow!("no action loss"))?)?;
+        l.backward()?;
+        Ok(())
+    })?;
+    println!("  forward, batch {batch}:                {:>8.1} ms", fwd * 1e3);
+    println!("  forward + backward, batch {batch}:     {:>8.1} ms", bwd * 1e3);
+    // A 10-second human video at 10 fps, cut into clips as `wam adapt` does (stride 4).
+    let clips = (100usize - 4 * c.future_frames - (c.context_frames - 1) * 4) / 4 + 1;
+    let vids = randn(&[clips.min(16), c.video_tokens(), c.token_dim()], &mut r, &dev)?;
+    let g = Tensor::new(vec![0u32; clips.min(16)].as_slice(), &dev)?;
+    let ad = time(&mut || {
+        adapt(w, &vids, &g, &AdaptConfig { steps: 1, eta: 0.01, lambda: 0.04, seed: 0 }, &mut |_| {}, &AtomicBool::new(false))?;
+        Ok(())
+    })?;
+    println!("  adaptation, 10 s video ({} clips), N = 1: {:>8.1} ms", clips.min(16), ad * 1e3);
+    let ctx = video.narrow(0, 0, 1)?.narrow(1, 0, c.context_frames * c.tokens_per_frame())?;
+    let st1 = state.narrow(0, 0, 1)?;
+    let g1 = Tensor::new(&[0u32], &dev)?;
+    let fast = w.init_fast(1)?;
+    let pol = time(&mut || {
+        sample(w, &ctx, Some(&st1), &g1, Mode::Policy, Some(&fast), 8, &mut r)?;
+        Ok(())
+    })?;
+    println!(
+        "  policy step (8 Euler steps):          {:>8.1} ms → {:.1} chunks/s; executing 4 of {} actions a chunk allows {:.0} Hz control",
+        pol * 1e3,
+        1.0 / pol,
+        c.chunk,
+        4.0 / pol
+    );
+    let calls = 16usize.div_ceil(c.future_frames);
+    println!("  imagined preview, 16 frames:          {:>8.1} ms ({calls} policy calls)", pol * calls as f64 * 1e3);
+    // The main matmul shape: all tokens of a batch through an MLP's first layer.
+    let rows = batch * (c.video_tokens() + c.chunk + 1);
+    let a = randn(&[rows, c.dim], &mut r, &dev)?;
+    let b = randn(&[c.dim, c.mlp_ratio * c.dim], &mut r, &dev)?;
+    let mm = time(&mut || {
+        for _ in 0..10 {
+            a.matmul(&b)?;
+        }
+        Ok(())
+    })? / 10.0;
+    let flops = 2.0 * rows as f64 * c.dim as f64 * (c.mlp_ratio * c.dim) as f64;
+    println!("  matmul {rows}×{}×{}:              {:>8.3} ms = {:.1} GFLOP/s (this CPU: ~60–85 GFLOP/s peak for candle, NOTES-sim.md)", c.dim, c.mlp_ratio * c.dim, mm * 1e3, flops / mm / 1e9);
     Ok(())
 }
