@@ -4,8 +4,8 @@
 # Usage: scripts/train-default.sh [PRETRAIN_STEPS] [META_STEPS]
 set -euo pipefail
 cd "$(dirname "$0")/.."
-PRE=${1:-1500}
-META=${2:-400}
+PRE=${1:-3000}
+META=${2:-600}
 W=scripts/wam
 mkdir -p out data
 [ -f data/ae/manifest.json ] || $W datagen --episodes 2 --seed 500 --out data/ae

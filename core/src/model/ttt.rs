@@ -124,7 +124,7 @@ pub struct TttLayer {
     pub theta_q: Tensor,
     /// θ_O `[H·d, D]`.
     pub theta_o: Tensor,
-    /// W_init: W `[H, d, d]` (linear) or W₁ `[H, d, f_h]` (MLP).
+    /// W_init: W − I `[H, d, d]` (linear) or W₁ `[H, d, f_h]` (MLP).
     pub w1_init: Tensor,
     /// W₂,init `[H, f_h, d]` (MLP only).
     pub w2_init: Option<Tensor>,
@@ -142,10 +142,9 @@ impl TttLayer {
         // θ_O starts at zero, so a freshly attached TTT branch leaves the WAM's output unchanged.
         let theta_o = vb.get_with_hints((hd, dm), "theta_o", Init::Const(0.0))?;
         let (w1_init, w2_init) = match cfg.kind {
-            FastKind::Linear => {
-                let eye = Tensor::eye(d, vb.dtype(), vb.device())?.broadcast_as((h, d, d))?.contiguous()?;
-                (vb.get_with_hints((h, d, d), "w1_init", Init::Const(0.0))?.broadcast_add(&eye)?, None)
-            }
+            // Stored as the offset from the identity (added in `init_fast`), so a zero offset is
+            // the identity map and the stored tensor is the variable itself.
+            FastKind::Linear => (vb.get_with_hints((h, d, d), "w1_init", Init::Const(0.0))?, None),
             FastKind::Mlp => (
                 vb.get_with_hints((h, d, f), "w1_init", Init::Randn { mean: 0.0, stdev: (1.0 / d as f64).sqrt() })?,
                 Some(vb.get_with_hints((h, f, d), "w2_init", Init::Randn { mean: 0.0, stdev: 0.02 })?),
@@ -154,13 +153,22 @@ impl TttLayer {
         Ok(TttLayer { cfg, theta_k, theta_v, theta_q, theta_o, w1_init, w2_init })
     }
 
-    /// W_0 = W_init for a batch of `b` memories (differentiable w.r.t. W_init).
+    /// W_0 = W_init for a batch of `b` memories (differentiable w.r.t. W_init). For the linear
+    /// kind W_init = I + the stored offset.
     pub fn init_fast(&self, b: usize) -> Result<FastWeights> {
         let rep = |t: &Tensor| -> Result<Tensor> {
             let dims = t.dims();
             t.unsqueeze(0)?.broadcast_as((b, dims[0], dims[1], dims[2]))?.contiguous()
         };
-        Ok(FastWeights { w1: rep(&self.w1_init)?, w2: self.w2_init.as_ref().map(rep).transpose()? })
+        let w1 = match self.cfg.kind {
+            FastKind::Linear => {
+                let d = self.cfg.head_dim;
+                let eye = Tensor::eye(d, self.w1_init.dtype(), self.w1_init.device())?;
+                self.w1_init.broadcast_add(&eye)?
+            }
+            FastKind::Mlp => self.w1_init.clone(),
+        };
+        Ok(FastWeights { w1: rep(&w1)?, w2: self.w2_init.as_ref().map(rep).transpose()? })
     }
 
     /// `[B, L, D]` tokens through a projection `[D, H·d]`, split into heads `[B, H, L, d]`.

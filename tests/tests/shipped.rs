@@ -1,0 +1,39 @@
+//! The model files shipped in `assets/` load, belong together (the WAM names the autoencoder's
+//! fingerprint, the meta-trained model descends from the pretrained one's shape), and produce
+//! a real action chunk on a sim frame.
+use std::path::PathBuf;
+use wam_core::model::ae::TrainedAe;
+use wam_core::model::candle_core::Device;
+use wam_core::model::policy::Policy;
+use wam_core::model::stages::TrainedWam;
+use wam_core::sim::{Embodiment, SceneSpec, Setting, Task, World};
+
+fn asset(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../assets").join(name)
+}
+
+#[test]
+fn shipped_models_load_and_fit_together() {
+    let dev = Device::Cpu;
+    let ae = TrainedAe::load(&asset("ae.safetensors"), &dev).expect("assets/ae.safetensors");
+    let pre = TrainedWam::load(&asset("wam-pretrain.safetensors"), &dev).expect("assets/wam-pretrain.safetensors");
+    let wam = TrainedWam::load(&asset("wam.safetensors"), &dev).expect("assets/wam.safetensors");
+    let afp = ae.fingerprint.clone().unwrap();
+    assert_eq!(pre.ae_fingerprint, afp);
+    assert_eq!(wam.ae_fingerprint, afp);
+    assert_eq!((pre.stage.as_str(), wam.stage.as_str()), ("pretrain", "meta-train"));
+    assert_eq!(pre.wam.cfg, wam.wam.cfg);
+    assert!(!wam.wam.ttt_blocks().is_empty());
+    // One policy call on a real frame gives finite actions within the robot's limits.
+    let spec = SceneSpec { task: Task::DeliverDrink, setting: Setting::New, embodiment: Embodiment::Robot, seed: 3, resolution: ae.ae.cfg.resolution as u32 };
+    let mut world = World::new(spec).unwrap();
+    let img = world.render().unwrap();
+    let pol = Policy { wam: &wam.wam, ae: &ae, fast: Some(wam.wam.init_fast(1).unwrap()), stride: 4, ode_steps: 4, goal: 2 };
+    let hist = vec![pol.encode(&img).unwrap()];
+    let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(0);
+    let (chunk, imagined) = pol.act(&hist, &world.proprio(), &mut rng).unwrap();
+    assert_eq!(chunk.len(), wam.wam.cfg.chunk);
+    assert!(chunk.iter().flatten().all(|v| v.is_finite() && v.abs() <= 1.0));
+    assert_eq!(imagined.len(), wam.wam.cfg.future_frames);
+    assert_eq!(imagined[0].width, 64);
+}
