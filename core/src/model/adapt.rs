@@ -95,7 +95,8 @@ pub fn adapt(
             .map(|f| Ok((Var::from_tensor(&f.w1)?, f.w2.as_ref().map(Var::from_tensor).transpose()?)))
             .collect::<Result<_>>()?;
         let fw: Vec<FastWeights> = vars.iter().map(|(a, b)| FastWeights { w1: a.as_tensor().clone(), w2: b.as_ref().map(|v| v.as_tensor().clone()) }).collect();
-        let seed = cfg.seed.wrapping_add(step as u64);
+        // The same noise at every step: the trace is one objective at successive W.
+        let seed = cfg.seed;
         let (lvg, kvm) = adapt_losses(wam, videos, goal, &fw, seed)?;
         let total = (&lvg + (&kvm * cfg.lambda)?)?;
         let s = AdaptStep {

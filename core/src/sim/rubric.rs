@@ -181,7 +181,8 @@ impl Tracker {
             .zip(&self.reached)
             .map(|(r, t)| Milestone { name: r.name.to_string(), weight: r.weight, reached_at: *t })
             .collect();
-        let progress = milestones.iter().filter(|m| m.reached_at.is_some()).map(|m| m.weight).sum::<f64>();
+        // `+ 0.0` turns the empty sum's −0.0 into 0.0.
+        let progress = milestones.iter().filter(|m| m.reached_at.is_some()).map(|m| m.weight).sum::<f64>() + 0.0;
         // Weights are decimals: round so that a complete trial is exactly 1.
         Score { progress: (progress * 1e9).round() / 1e9, milestones }
     }
