@@ -19,7 +19,7 @@ fn frames(n: usize, r: u32) -> Vec<Image> {
         .map(|k| Image {
             width: r,
             height: r,
-            rgb: (0..r * r * 3).map(|i| (((i / 3) % r * 16 + (i / 3) / r * 8 + (i % 3) as u32 * 50 + k as u32 * 40) % 256) as u8).collect(),
+            rgb: (0..r * r * 3).map(|i| (((i / 3) % r * 16 + (i / 3) / r * 8 + (i % 3) * 50 + k as u32 * 40) % 256) as u8).collect(),
         })
         .collect()
 }

@@ -39,7 +39,7 @@ impl AeConfig {
     /// Checks the sizes.
     pub fn validate(&self) -> std::result::Result<(), String> {
         let r = self.resolution / self.latent.max(1);
-        if self.latent == 0 || self.resolution % self.latent != 0 || !r.is_power_of_two() || r < 4 {
+        if self.latent == 0 || !self.resolution.is_multiple_of(self.latent) || !r.is_power_of_two() || r < 4 {
             return Err(format!("resolution {} / latent {} must be a power of two ≥ 4", self.resolution, self.latent));
         }
         if self.channels == 0 || self.width == 0 {
@@ -226,7 +226,7 @@ impl TrainedAe {
 
     /// Saves weights, configuration and latent statistics; returns the fingerprint.
     pub fn save(&mut self, path: &Path, extra: &BTreeMap<String, String>) -> std::result::Result<String, CheckpointError> {
-        let mut t: HashMap<String, Tensor> = self.varmap.data().lock().map_err(|_| candle_core::Error::Msg("poisoned".into()))?.iter().map(|(k, v)| (k.clone(), v.as_tensor().clone())).collect();
+        let mut t = checkpoint::varmap_tensors(&self.varmap)?;
         let dev = Device::Cpu;
         t.insert("latent_mean".into(), Tensor::new(self.latent_mean.as_slice(), &dev)?);
         t.insert("latent_std".into(), Tensor::new(self.latent_std.as_slice(), &dev)?);
@@ -248,16 +248,7 @@ impl TrainedAe {
         let latent_mean = stat(&mut t, "latent_mean")?;
         let latent_std = stat(&mut t, "latent_std")?;
         let mut me = TrainedAe::new(cfg, device, 0)?;
-        {
-            let data = me.varmap.data().lock().map_err(|_| candle_core::Error::Msg("poisoned".into()))?;
-            for (name, var) in data.iter() {
-                let src = t.get(name).ok_or_else(|| CheckpointError::Mismatch(path.into(), format!("tensor {name} missing")))?;
-                if src.dims() != var.dims() {
-                    return Err(CheckpointError::Mismatch(path.into(), format!("tensor {name} has shape {:?}, expected {:?}", src.dims(), var.dims())));
-                }
-                var.set(src)?;
-            }
-        }
+        checkpoint::fill_varmap(path, &me.varmap, &t)?;
         me.latent_mean = latent_mean;
         me.latent_std = latent_std;
         me.fingerprint = Some(h.fingerprint);

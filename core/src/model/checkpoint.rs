@@ -135,3 +135,22 @@ pub fn load(path: &Path, kind: &str, device: &Device, dtype: DType) -> Result<(H
     }
     Ok((header, tensors))
 }
+
+/// The tensors of a VarMap by name (what a checkpoint stores).
+pub fn varmap_tensors(varmap: &candle_nn::VarMap) -> Result<HashMap<String, Tensor>, CheckpointError> {
+    let data = varmap.data().lock().map_err(|_| candle_core::Error::Msg("variable map lock poisoned".into()))?;
+    Ok(data.iter().map(|(k, v)| (k.clone(), v.as_tensor().clone())).collect())
+}
+
+/// Sets every variable of a VarMap from loaded tensors: each must be there, with its shape.
+pub fn fill_varmap(path: &Path, varmap: &candle_nn::VarMap, tensors: &HashMap<String, Tensor>) -> Result<(), CheckpointError> {
+    let data = varmap.data().lock().map_err(|_| candle_core::Error::Msg("variable map lock poisoned".into()))?;
+    for (name, var) in data.iter() {
+        let src = tensors.get(name).ok_or_else(|| CheckpointError::Mismatch(path.into(), format!("tensor {name} missing")))?;
+        if src.dims() != var.dims() {
+            return Err(CheckpointError::Mismatch(path.into(), format!("tensor {name} has shape {:?}, expected {:?}", src.dims(), var.dims())));
+        }
+        var.set(src)?;
+    }
+    Ok(())
+}

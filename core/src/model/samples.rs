@@ -191,7 +191,11 @@ pub fn draw_batch(
     rng: &mut impl Rng,
 ) -> candle_core::Result<Batch> {
     let dev = robot.first().map(|e| e.latents.device().clone()).unwrap_or(Device::Cpu);
-    let (mut vids, mut states, mut acts, mut goals, mut hum): (Vec<Tensor>, Vec<f32>, Vec<f32>, Vec<u32>, Vec<Tensor>) = (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let mut vids: Vec<Tensor> = Vec::new();
+    let mut hum: Vec<Tensor> = Vec::new();
+    let mut states: Vec<f32> = Vec::new();
+    let mut acts: Vec<f32> = Vec::new();
+    let mut goals: Vec<u32> = Vec::new();
     for _ in 0..b {
         let ei = rng.gen_range(0..robot.len());
         let ep = &robot[ei];

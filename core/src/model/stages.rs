@@ -7,12 +7,12 @@ use super::meta::{meta_loss, MetaConfig};
 use super::samples::{draw_batch, EncodedEpisode, EncodedPairs, SampleSpec};
 use super::train::{clip_grad_norm, cosine_lr, TrainOptions};
 use super::wam::{flow_loss, FlowBatch, Mode, Wam, WamConfig};
-use candle_core::{DType, Device, Result, Tensor};
+use candle_core::{DType, Device, Result};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarBuilder, VarMap};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use std::collections::{BTreeMap, HashMap};
+use std::collections::BTreeMap;
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 
@@ -46,14 +46,7 @@ impl TrainedWam {
 
     /// Saves the checkpoint atomically; returns its fingerprint.
     pub fn save(&mut self, path: &Path, extra: &BTreeMap<String, String>) -> std::result::Result<String, CheckpointError> {
-        let t: HashMap<String, Tensor> = self
-            .varmap
-            .data()
-            .lock()
-            .map_err(|_| candle_core::Error::Msg("poisoned".into()))?
-            .iter()
-            .map(|(k, v)| (k.clone(), v.as_tensor().clone()))
-            .collect();
+        let t = checkpoint::varmap_tensors(&self.varmap)?;
         let mut extra = extra.clone();
         extra.insert("ae_fingerprint".into(), self.ae_fingerprint.clone());
         extra.insert("stage".into(), self.stage.clone());
@@ -69,16 +62,7 @@ impl TrainedWam {
         let (h, t) = checkpoint::load(path, KIND, device, DType::F32)?;
         let cfg: WamConfig = serde_json::from_str(&h.config).map_err(|e| CheckpointError::Corrupt(path.into(), format!("config: {e}")))?;
         let mut me = TrainedWam::new(cfg, device, 0, h.extra.get("ae_fingerprint").map(|s| s.as_str()).unwrap_or(""))?;
-        {
-            let data = me.varmap.data().lock().map_err(|_| candle_core::Error::Msg("poisoned".into()))?;
-            for (name, var) in data.iter() {
-                let src = t.get(name).ok_or_else(|| CheckpointError::Mismatch(path.into(), format!("tensor {name} missing")))?;
-                if src.dims() != var.dims() {
-                    return Err(CheckpointError::Mismatch(path.into(), format!("tensor {name} has shape {:?}, expected {:?}", src.dims(), var.dims())));
-                }
-                var.set(src)?;
-            }
-        }
+        checkpoint::fill_varmap(path, &me.varmap, &t)?;
         me.stage = h.extra.get("stage").cloned().unwrap_or_default();
         me.step = h.extra.get("step").and_then(|s| s.parse().ok()).unwrap_or(0);
         me.fingerprint = Some(h.fingerprint);

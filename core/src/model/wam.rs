@@ -352,9 +352,7 @@ impl Wam {
     pub fn init_std(name: &str, dims: &[usize]) -> f64 {
         if name.ends_with("bias") || name.contains(".ada.") || name.contains("_out.") || name.ends_with("theta_o") {
             0.0
-        } else if name.ends_with("_pos") || name.ends_with("_emb") {
-            0.02
-        } else if name.ends_with("w2_init") {
+        } else if name.ends_with("_pos") || name.ends_with("_emb") || name.ends_with("w2_init") {
             0.02
         } else {
             (1.0 / dims[0] as f64).sqrt()
