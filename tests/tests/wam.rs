@@ -184,3 +184,23 @@ fn one_test_time_step_lowers_the_objective_and_changes_only_fast_weights() {
     assert_eq!(t2.len(), 1);
     assert_eq!(flat(&m2[0].w1), flat(&w0[0].w1));
 }
+
+#[test]
+fn a_wam_checkpoint_round_trips_with_identical_outputs() {
+    use wam_core::model::stages::TrainedWam;
+    let dir = tempfile::tempdir().unwrap();
+    let mut m = TrainedWam::new(WamConfig::tiny(), &Device::Cpu, 16, "abc").unwrap();
+    wam_core::model::seeded_init(&m.varmap, 17, |_, _| 0.2).unwrap();
+    let p = dir.path().join("wam.safetensors");
+    let fp = m.save(&p, &Default::default()).unwrap();
+    let back = TrainedWam::load(&p, &Device::Cpu).unwrap();
+    assert_eq!((back.fingerprint.as_deref(), back.ae_fingerprint.as_str()), (Some(fp.as_str()), "abc"));
+    let d = data(18);
+    let t = Tensor::new(&[0.4f32, 0.9], &Device::Cpu).unwrap();
+    let fast = m.wam.init_fast(2).unwrap();
+    let (a, b) = (m.wam.forward(&input(&d, &t, Mode::Policy), Some(&fast)).unwrap(), back.wam.forward(&input(&d, &t, Mode::Policy), Some(&back.wam.init_fast(2).unwrap())).unwrap());
+    assert_eq!(flat(&a.video), flat(&b.video));
+    assert_eq!(flat(a.actions.as_ref().unwrap()), flat(b.actions.as_ref().unwrap()));
+    // An autoencoder checkpoint is not a WAM.
+    assert!(wam_core::model::ae::TrainedAe::load(&p, &Device::Cpu).is_err());
+}
