@@ -190,7 +190,10 @@ pub fn draw_batch(
     b: usize,
     rng: &mut impl Rng,
 ) -> candle_core::Result<Batch> {
-    let dev = robot.first().map(|e| e.latents.device().clone()).unwrap_or(Device::Cpu);
+    if robot.is_empty() || robot.iter().any(|e| e.is_empty()) {
+        candle_core::bail!("no robot episodes to draw examples from (or an empty episode)");
+    }
+    let dev = robot[0].latents.device().clone();
     let mut vids: Vec<Tensor> = Vec::new();
     let mut hum: Vec<Tensor> = Vec::new();
     let mut states: Vec<f32> = Vec::new();
