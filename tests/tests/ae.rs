@@ -89,17 +89,20 @@ fn conv3_matches_a_naive_convolution() {
 }
 
 #[test]
-fn every_parameter_gets_a_finite_nonzero_gradient() {
+fn every_parameter_of_every_preset_gets_a_finite_nonzero_gradient() {
     let dev = Device::Cpu;
-    let m = TrainedAe::new(tiny(), &dev, 2).unwrap();
-    let x = ae::images_to_tensor(&frames(2, 16).iter().collect::<Vec<_>>(), 16, &dev).unwrap();
-    let grads = m.ae.loss(&x).unwrap().backward().unwrap();
-    let data = m.varmap.data().lock().unwrap();
-    assert!(data.len() >= 14);
-    for (name, var) in data.iter() {
-        let g = flat(grads.get(var.as_tensor()).unwrap_or_else(|| panic!("{name}: no gradient")));
-        assert!(g.iter().all(|v| v.is_finite()), "{name}: non-finite gradient");
-        assert!(g.iter().any(|v| *v != 0.0), "{name}: zero gradient");
+    for cfg in [tiny(), AeConfig::cpu_small()] {
+        let m = TrainedAe::new(cfg, &dev, 2).unwrap();
+        let r = cfg.resolution;
+        let x = ae::images_to_tensor(&frames(2, r as u32).iter().collect::<Vec<_>>(), r, &dev).unwrap();
+        let grads = m.ae.loss(&x).unwrap().backward().unwrap();
+        let data = m.varmap.data().lock().unwrap();
+        assert!(data.len() >= 14);
+        for (name, var) in data.iter() {
+            let g = flat(grads.get(var.as_tensor()).unwrap_or_else(|| panic!("{name}: no gradient")));
+            assert!(g.iter().all(|v| v.is_finite()), "{name}: non-finite gradient");
+            assert!(g.iter().any(|v| *v != 0.0), "{name}: zero gradient");
+        }
     }
 }
 

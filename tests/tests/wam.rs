@@ -26,14 +26,17 @@ struct Data {
 }
 
 fn data(seed: u64) -> Data {
-    let c = WamConfig::tiny();
+    data_for(&WamConfig::tiny(), seed)
+}
+
+fn data_for(c: &WamConfig, seed: u64) -> Data {
     let mut r = ChaCha8Rng::seed_from_u64(seed);
     let d = &Device::Cpu;
     Data {
         video: randn(&[2, c.video_tokens(), c.token_dim()], &mut r, d).unwrap(),
         state: randn(&[2, c.state_dim], &mut r, d).unwrap(),
         actions: randn(&[2, c.chunk, c.action_dim], &mut r, d).unwrap(),
-        goal: Tensor::new(&[0u32, 1], d).unwrap(),
+        goal: Tensor::new(&[0u32, (c.goals - 1) as u32], d).unwrap(),
     }
 }
 
@@ -64,31 +67,30 @@ fn shapes_in_both_modes_and_patchify_round_trip() {
 }
 
 #[test]
-fn every_parameter_gets_a_finite_nonzero_gradient() {
-    let (vm, w) = model(3, true);
-    let d = data(4);
-    let mut r = ChaCha8Rng::seed_from_u64(5);
-    // Fast weights adapted on context tokens, so θ_K, θ_V and W_init are on the path too.
-    let ctx = w.forward(&WamInput { state: None, actions: None, ..input(&d, &Tensor::new(&[1f32, 1.0], &Device::Cpu).unwrap(), Mode::VideoGen) }, None).unwrap();
-    let fast: Vec<FastWeights> = w
-        .ttt_blocks()
-        .iter()
-        .zip(w.init_fast(2).unwrap())
-        .map(|(&bi, w0)| {
-            let layer = w.blocks[bi].ttt.as_ref().unwrap();
-            let (k, v) = layer.keys_values(&ctx.block_inputs[bi]).unwrap();
-            wam_core::model::ttt::adapt_kvm(layer, &w0, &k, &v, 1, 0.1, 1.0).unwrap()
-        })
-        .collect();
-    let batch = FlowBatch { video: &d.video, state: Some(&d.state), actions: Some(&d.actions), goal: &d.goal };
-    let (lv, la) = flow_loss(&w, &batch, Mode::Policy, Some(&fast), &mut r).unwrap();
-    let grads = (lv + la.unwrap()).unwrap().backward().unwrap();
-    let data = vm.data().lock().unwrap();
-    for (name, var) in data.iter() {
-        let g = flat(grads.get(var.as_tensor()).unwrap_or_else(|| panic!("{name}: no gradient")));
-        assert!(g.iter().all(|x| x.is_finite()), "{name}: non-finite gradient");
-        // Goal rows of unused goals stay zero; every other parameter must move.
-        assert!(g.iter().any(|x| *x != 0.0), "{name}: zero gradient");
+fn every_parameter_of_every_preset_gets_a_finite_nonzero_gradient() {
+    for cfg in [WamConfig::tiny(), WamConfig::cpu_small()] {
+        let vm = VarMap::new();
+        let w = Wam::new(cfg.clone(), VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu)).unwrap();
+        // All parameters non-zero (AdaLN-Zero would otherwise hide every gate's inputs).
+        wam_core::model::seeded_init(&vm, 3, |_, dims| (0.5 / dims[0] as f64).sqrt()).unwrap();
+        let d = data_for(&cfg, 4);
+        let mut r = ChaCha8Rng::seed_from_u64(5);
+        // Fast weights adapted on context tokens, so θ_K, θ_V and W_init are on the path too.
+        let kv = wam_core::model::adapt::context_keys_values(&w, &d.video, &d.goal).unwrap();
+        let fast: Vec<FastWeights> = kv
+            .iter()
+            .zip(w.init_fast(2).unwrap())
+            .map(|((layer, k, v), w0)| wam_core::model::ttt::adapt_kvm(layer, &w0, k, v, 1, 0.1, 1.0).unwrap())
+            .collect();
+        let batch = FlowBatch { video: &d.video, state: Some(&d.state), actions: Some(&d.actions), goal: &d.goal };
+        let (lv, la) = flow_loss(&w, &batch, Mode::Policy, Some(&fast), &mut r).unwrap();
+        let grads = (lv + la.unwrap()).unwrap().backward().unwrap();
+        let data = vm.data().lock().unwrap();
+        for (name, var) in data.iter() {
+            let g = flat(grads.get(var.as_tensor()).unwrap_or_else(|| panic!("{name}: no gradient")));
+            assert!(g.iter().all(|x| x.is_finite()), "{name}: non-finite gradient");
+            assert!(g.iter().any(|x| *x != 0.0), "{name}: zero gradient");
+        }
     }
 }
 
