@@ -137,11 +137,9 @@ fn load_memory(l: &Loaded, p: &Option<PathBuf>) -> Result<Option<Vec<wam_core::m
     }
 }
 
-/// Preview the robot video the WAM imagines (with a memory, if given), decoded to pixels.
-///
-/// Example: `wam imagine --memory mem.safetensors --task deliver-drink --setting new --out preview.mp4`
+/// What the policy commands share: the model, the memory, the task and scene, the sampler.
 #[derive(Args, Debug)]
-pub struct ImagineArgs {
+pub struct PolicyArgs {
     #[command(flatten)]
     model: ModelArgs,
     /// Memory to read (none: the WAM without TTT memory).
@@ -153,15 +151,33 @@ pub struct ImagineArgs {
     /// Setting of the scene.
     #[arg(long, default_value = "new")]
     setting: Setting,
-    /// Scene seed.
+    /// Scene seed (of the first episode, for rollouts).
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Policy calls to imagine.
-    #[arg(long, default_value_t = 6)]
-    chunks: usize,
     /// Euler steps of the sampler.
     #[arg(long, default_value_t = 8)]
     ode_steps: usize,
+}
+
+impl PolicyArgs {
+    fn policy<'a>(&self, l: &'a Loaded) -> Result<Policy<'a>> {
+        Ok(Policy { wam: &l.wam.wam, ae: &l.ae, fast: load_memory(l, &self.memory)?, stride: self.model.frame_stride, ode_steps: self.ode_steps, goal: goal_of(self.task.name()) })
+    }
+    fn spec(&self, l: &Loaded, seed: u64) -> SceneSpec {
+        SceneSpec { task: self.task, setting: self.setting, embodiment: Embodiment::Robot, seed, resolution: l.ae.ae.cfg.resolution as u32 }
+    }
+}
+
+/// Preview the robot video the WAM imagines (with a memory, if given), decoded to pixels.
+///
+/// Example: `wam imagine --memory mem.safetensors --task deliver-drink --setting new --out preview.mp4`
+#[derive(Args, Debug)]
+pub struct ImagineArgs {
+    #[command(flatten)]
+    policy: PolicyArgs,
+    /// Policy calls to imagine.
+    #[arg(long, default_value_t = 6)]
+    chunks: usize,
     /// A human demo to show side by side.
     #[arg(long)]
     demo: Option<PathBuf>,
@@ -171,11 +187,11 @@ pub struct ImagineArgs {
 }
 
 pub fn imagine(a: ImagineArgs) -> Result<()> {
-    let l = load(&a.model)?;
-    let pol = Policy { wam: &l.wam.wam, ae: &l.ae, fast: load_memory(&l, &a.memory)?, stride: a.model.frame_stride, ode_steps: a.ode_steps, goal: goal_of(a.task.name()) };
+    let l = load(&a.policy.model)?;
+    let pol = a.policy.policy(&l)?;
     let res = l.ae.ae.cfg.resolution as u32;
-    let spec = SceneSpec { task: a.task, setting: a.setting, embodiment: Embodiment::Robot, seed: a.seed, resolution: res };
-    let mut frames = policy::imagine(&pol, spec, a.chunks, a.seed).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let spec = a.policy.spec(&l, a.policy.seed);
+    let mut frames = policy::imagine(&pol, spec, a.chunks, a.policy.seed).map_err(|e| anyhow::anyhow!("{e}"))?;
     if let Some(d) = &a.demo {
         let demo = video::decode(d, &DecodeOptions { size: Some((res, res)), fps: Some(CONTROL_HZ as f64), ..Default::default() })?.frames;
         frames = frames.iter().enumerate().map(|(i, f)| video::montage(&[demo[i.min(demo.len() - 1)].clone(), f.clone()], 2)).collect::<Result<_, _>>()?;
@@ -194,48 +210,33 @@ pub fn imagine(a: ImagineArgs) -> Result<()> {
 #[derive(Args, Debug)]
 pub struct RolloutArgs {
     #[command(flatten)]
-    model: ModelArgs,
-    /// Memory to read (none: the WAM without TTT memory).
-    #[arg(long)]
-    memory: Option<PathBuf>,
-    /// Task.
-    #[arg(long)]
-    task: Task,
+    policy: PolicyArgs,
     /// The variant the rubric expects.
     #[arg(long, default_value = "0")]
     variant: String,
-    /// Setting.
-    #[arg(long, default_value = "new")]
-    setting: Setting,
     /// Episodes (scene seeds seed, seed+1, …).
     #[arg(long, default_value_t = 1)]
     episodes: usize,
-    /// First scene seed.
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
     /// Control steps per episode.
     #[arg(long, default_value_t = 200)]
     max_steps: usize,
     /// Actions executed from each sampled chunk.
     #[arg(long, default_value_t = 4)]
     execute: usize,
-    /// Euler steps of the sampler.
-    #[arg(long, default_value_t = 8)]
-    ode_steps: usize,
     /// Video of the first episode.
     #[arg(long)]
     video: Option<PathBuf>,
 }
 
 pub fn rollout(a: RolloutArgs) -> Result<()> {
-    let l = load(&a.model)?;
-    let variant = a.task.variant(&a.variant)?;
-    let pol = Policy { wam: &l.wam.wam, ae: &l.ae, fast: load_memory(&l, &a.memory)?, stride: a.model.frame_stride, ode_steps: a.ode_steps, goal: goal_of(a.task.name()) };
-    let res = l.ae.ae.cfg.resolution as u32;
+    let l = load(&a.policy.model)?;
+    let p = &a.policy;
+    let variant = p.task.variant(&a.variant)?;
+    let pol = p.policy(&l)?;
     let mut total = 0.0;
     for e in 0..a.episodes.max(1) {
-        let seed = a.seed + e as u64;
-        let spec = SceneSpec { task: a.task, setting: a.setting, embodiment: Embodiment::Robot, seed, resolution: res };
+        let seed = p.seed + e as u64;
+        let spec = p.spec(&l, seed);
         let t0 = Instant::now();
         let r = policy::rollout(&pol, spec, variant, a.max_steps, a.execute, seed, e == 0 && a.video.is_some(), &mut |t, m| println!("  step {t:>4}: {m}"), &AtomicBool::new(false))
             .map_err(|e| anyhow::anyhow!("{e}"))?;
@@ -252,6 +253,6 @@ pub fn rollout(a: RolloutArgs) -> Result<()> {
             println!("wrote {}", p.display());
         }
     }
-    println!("mean progress {:.3} over {} episodes ({} / {} / {})", total / a.episodes.max(1) as f64, a.episodes.max(1), a.task, a.task.variants()[variant], a.setting);
+    println!("mean progress {:.3} over {} episodes ({} / {} / {})", total / a.episodes.max(1) as f64, a.episodes.max(1), p.task, p.task.variants()[variant], p.setting);
     Ok(())
 }
