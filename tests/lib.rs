@@ -33,3 +33,21 @@ pub fn off(p: V3, dx: f64, dy: f64, dz: f64) -> V3 {
 pub fn initial(l: &Layout) -> Vec<V3> {
     l.objects.iter().map(|o| o.pos).collect()
 }
+
+/// Records the scripted human expert doing `variant` of `task` in the household setting and
+/// writes it as an mp4 in `dir`: a real human demo for the workstation to adapt from.
+pub fn human_video(dir: &std::path::Path, task: wam_core::sim::Task, variant: usize, seed: u64) -> PathBuf {
+    use wam_core::sim::expert::{human_episode, RecordOptions};
+    use wam_core::sim::{Embodiment, SceneSpec, Setting};
+    let spec = SceneSpec { task, setting: Setting::New, embodiment: Embodiment::Human, seed, resolution: 64 };
+    let ep = human_episode(spec, variant, seed, RecordOptions::default()).expect("human episode");
+    let frames: Vec<_> = ep.steps.into_iter().filter_map(|s| s.image).collect();
+    let path = dir.join(format!("human-{task}-{variant}-{seed}.mp4"));
+    wam_core::video::encode(&path, &frames, wam_core::sim::CONTROL_HZ as f64).expect("encode the demo");
+    path
+}
+
+/// The shipped model (`assets/`).
+pub fn shipped_model() -> wam_core::workstation::Model {
+    wam_core::workstation::Model::load_default().expect("the shipped model in assets/")
+}

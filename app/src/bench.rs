@@ -195,7 +195,7 @@ fn model_bench(path: Option<std::path::PathBuf>, batch: usize, reps: usize) -> R
     let vids = randn(&[clips.min(16), c.video_tokens(), c.token_dim()], &mut r, &dev)?;
     let g = Tensor::new(vec![0u32; clips.min(16)].as_slice(), &dev)?;
     let ad = time(&mut || {
-        adapt(w, &vids, &g, &AdaptConfig { steps: 1, eta: 0.01, lambda: 0.04, seed: 0 }, &mut |_| {}, &AtomicBool::new(false))?;
+        adapt(w, &vids, &g, &AdaptConfig { steps: 1, eta: 0.01, lambda: 0.04, seed: 0 }, None, &mut |_| {}, &AtomicBool::new(false))?;
         Ok(())
     })?;
     println!("  adaptation, 10 s video ({} clips), N = 1: {:>8.1} ms", clips.min(16), ad * 1e3);

@@ -2,6 +2,7 @@
 
 mod bench;
 mod data_cmd;
+mod memory_cmd;
 mod model_cmd;
 mod sim_cmd;
 mod use_cmd;
@@ -34,6 +35,8 @@ enum Command {
     Adapt(use_cmd::AdaptArgs),
     Imagine(use_cmd::ImagineArgs),
     Rollout(use_cmd::RolloutArgs),
+    #[command(subcommand)]
+    Memory(memory_cmd::MemoryCommand),
     /// Inspect datasets.
     #[command(subcommand)]
     Data(data_cmd::DataCommand),
@@ -61,6 +64,7 @@ fn main() -> Result<()> {
         Command::Adapt(a) => use_cmd::adapt(a),
         Command::Imagine(a) => use_cmd::imagine(a),
         Command::Rollout(a) => use_cmd::rollout(a),
+        Command::Memory(c) => memory_cmd::run(c),
         Command::Bench(c) => bench::run(c),
     }
 }

@@ -1,65 +1,98 @@
-//! `wam adapt`, `wam imagine`, `wam rollout`: use a trained WAM.
+//! `wam adapt`, `wam imagine`, `wam rollout`: use a trained WAM, through the same
+//! `Workstation` session the TUI and the web viewer drive.
 
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
 use clap::Args;
-use sha2::{Digest, Sha256};
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::AtomicBool;
-use std::time::Instant;
-use wam_core::model::adapt::{adapt as run_adapt, AdaptConfig};
-use wam_core::model::ae::TrainedAe;
-use wam_core::model::candle_core::{Device, Tensor};
-use wam_core::model::memory;
-use wam_core::model::policy::{self, Policy};
-use wam_core::model::samples::{goal_of, video_clips};
-use wam_core::model::stages::TrainedWam;
-use wam_core::sim::{Embodiment, SceneSpec, Setting, Task, CONTROL_HZ};
+use std::sync::mpsc::Receiver;
+use wam_core::memory::Library;
+use wam_core::model::adapt::AdaptConfig;
+use wam_core::sim::{Setting, Task, CONTROL_HZ};
 use wam_core::video::{self, DecodeOptions};
+use wam_core::workstation::{asset_path, AdaptRequest, Event, Model, Options, Outcome, PreviewRequest, RolloutRequest, VariantChoice, Workstation};
 
 /// The model files every command loads.
 #[derive(Args, Debug, Clone)]
 pub struct ModelArgs {
-    /// The WAM checkpoint.
-    #[arg(long, default_value = "assets/wam.safetensors")]
-    model: PathBuf,
-    /// Its frame autoencoder.
-    #[arg(long, default_value = "assets/ae.safetensors")]
-    ae: PathBuf,
+    /// The WAM checkpoint [default: the shipped assets/wam.safetensors].
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Its frame autoencoder [default: the shipped assets/ae.safetensors].
+    #[arg(long)]
+    pub ae: Option<PathBuf>,
     /// Control steps between context frames (as in training).
     #[arg(long, default_value_t = 4)]
-    frame_stride: usize,
+    pub frame_stride: usize,
 }
 
-struct Loaded {
-    wam: TrainedWam,
-    ae: TrainedAe,
-}
-
-fn load(m: &ModelArgs) -> Result<Loaded> {
-    let dev = Device::Cpu;
-    let ae = TrainedAe::load(&m.ae, &dev).with_context(|| format!("loading the autoencoder {}", m.ae.display()))?;
-    let wam = TrainedWam::load(&m.model, &dev).with_context(|| format!("loading the model {}", m.model.display()))?;
-    let afp = ae.fingerprint.clone().unwrap_or_default();
-    if wam.ae_fingerprint != afp {
-        anyhow::bail!("{} was trained on autoencoder {}, but {} is {afp}", m.model.display(), wam.ae_fingerprint, m.ae.display());
+impl ModelArgs {
+    /// The WAM checkpoint's path.
+    pub fn model_path(&self) -> PathBuf {
+        self.model.clone().unwrap_or_else(|| asset_path("wam.safetensors"))
     }
-    Ok(Loaded { wam, ae })
+    fn ae_path(&self) -> PathBuf {
+        self.ae.clone().unwrap_or_else(|| asset_path("ae.safetensors"))
+    }
+}
+
+/// Where the skill memory library is.
+#[derive(Args, Debug, Clone)]
+pub struct LibraryArgs {
+    /// The memory library folder [default: $WAM_LIBRARY, else ~/.local/share/wam-ttt/memories].
+    #[arg(long)]
+    pub library: Option<PathBuf>,
+}
+
+impl LibraryArgs {
+    /// The folder.
+    pub fn dir(&self) -> PathBuf {
+        self.library.clone().unwrap_or_else(Library::default_dir)
+    }
+}
+
+/// A session on the model and library of the arguments.
+pub fn session(m: &ModelArgs, l: &LibraryArgs, configure: impl FnOnce(&mut Options)) -> Result<Workstation> {
+    let model = Model::load(&m.model_path(), &m.ae_path())?;
+    let dir = l.dir();
+    let mut opts = Options::for_library(&dir);
+    opts.frame_stride = m.frame_stride;
+    configure(&mut opts);
+    Ok(Workstation::new(model, &dir, opts)?)
+}
+
+/// Prints a job's events until it finishes; an error unless it finished.
+fn follow(rx: &Receiver<Event>, print: &mut dyn FnMut(&Event)) -> Result<()> {
+    for e in rx.iter() {
+        print(&e);
+        if let Event::Finished { outcome, .. } = e {
+            return match outcome {
+                Outcome::Done => Ok(()),
+                Outcome::Cancelled => bail!("cancelled"),
+                Outcome::Failed(why) => bail!(why),
+            };
+        }
+    }
+    bail!("the workstation stopped without finishing the job")
 }
 
 /// Adapt a skill memory from human videos (test-time training; only the fast weights move).
 ///
-/// Example: `wam adapt --videos demo1.mp4 demo2.mp4 --task deliver-drink --out mem.safetensors`
+/// Example: `wam adapt --videos demo1.mp4 demo2.mp4 --task deliver-drink --variant right --save drink-right`
 #[derive(Args, Debug)]
 pub struct AdaptArgs {
     #[command(flatten)]
     model: ModelArgs,
+    #[command(flatten)]
+    library: LibraryArgs,
     /// Human videos (files or image folders).
     #[arg(long, num_args = 1.., required = true)]
     videos: Vec<PathBuf>,
     /// The task shown.
     #[arg(long)]
     task: Task,
+    /// The variant the videos show, if known (lets `rollout` run "as shown").
+    #[arg(long)]
+    variant: Option<String>,
     /// Inner SGD steps N.
     #[arg(long, default_value_t = 1)]
     steps: usize,
@@ -75,66 +108,62 @@ pub struct AdaptArgs {
     /// Seed of the diffusion noise.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Output memory file.
+    /// Continue adapting this library memory instead of starting from W_init.
     #[arg(long)]
-    out: PathBuf,
-}
-
-fn file_hash(p: &Path) -> String {
-    let mut h = Sha256::new();
-    if p.is_file() {
-        if let Ok(b) = std::fs::read(p) {
-            h.update(&b);
-        }
-    }
-    h.finalize().iter().take(8).map(|b| format!("{b:02x}")).collect()
+    continue_from: Option<String>,
+    /// Save the memory in the library under this name.
+    #[arg(long)]
+    save: Option<String>,
+    /// Also (or instead) write it to this file.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Replace an existing memory or file of that name.
+    #[arg(long)]
+    force: bool,
 }
 
 pub fn adapt(a: AdaptArgs) -> Result<()> {
-    let t0 = Instant::now();
-    let l = load(&a.model)?;
-    let res = l.ae.ae.cfg.resolution as u32;
-    let pol = Policy { wam: &l.wam.wam, ae: &l.ae, fast: None, stride: a.model.frame_stride, ode_steps: 1, goal: goal_of(a.task.name()) };
-    let mut clips = Vec::new();
-    let mut frames_total = 0;
+    if a.save.is_none() && a.out.is_none() {
+        bail!("nothing would keep the memory: pass --save NAME (library) or --out FILE");
+    }
+    if let Some(n) = &a.save {
+        wam_core::memory::library::validate_name(n)?;
+    }
+    let variant = a.variant.as_deref().map(|v| a.task.variant(v)).transpose()?;
+    let ws = session(&a.model, &a.library, |o| o.max_clips = a.max_clips)?;
     for v in &a.videos {
-        let vid = video::decode(v, &DecodeOptions { size: Some((res, res)), fps: Some(CONTROL_HZ as f64), ..Default::default() })?;
-        frames_total += vid.frames.len();
-        let lat = Tensor::stack(&vid.frames.iter().map(|f| pol.encode(f)).collect::<Result<Vec<_>, _>>()?, 0)?;
-        clips.push(video_clips(&lat, &l.wam.wam.cfg, a.model.frame_stride, a.max_clips)?);
-        println!("{}: {} frames at {:.0} fps (source {:.0} fps)", v.display(), vid.frames.len(), vid.fps, vid.source_fps);
+        let id = ws.load_video(v)?;
+        let s = ws.session();
+        let d = s.demos.iter().find(|d| d.id == id).context("demo just loaded")?;
+        println!("{}: {} frames at {:.0} fps (source {:.0} fps)", v.display(), d.len(), d.fps, d.source_fps);
     }
-    let videos = Tensor::cat(&clips, 0)?;
-    let goal = Tensor::new(vec![goal_of(a.task.name()); videos.dim(0)?].as_slice(), &Device::Cpu)?;
-    let cfg = AdaptConfig { steps: a.steps, eta: a.eta, lambda: a.lambda, seed: a.seed };
-    println!("adapting on {} clips (N = {}, η = {}, λ = {})", videos.dim(0)?, cfg.steps, cfg.eta, cfg.lambda);
-    let (mem, trace) = run_adapt(&l.wam.wam, &videos, &goal, &cfg, &mut |s| {
-        println!("  step {:>3}: L_vg {:.5}  L_KVM {:.5}  total {:.5}", s.step, s.loss_vg, s.loss_kvm, s.total);
-    }, &AtomicBool::new(false))?;
-    let mut meta = BTreeMap::new();
-    meta.insert("task".into(), a.task.name().into());
-    meta.insert("instruction".into(), a.task.instruction().into());
-    meta.insert("steps".into(), cfg.steps.to_string());
-    meta.insert("eta".into(), cfg.eta.to_string());
-    meta.insert("lambda".into(), cfg.lambda.to_string());
-    meta.insert("loss_before".into(), format!("{:.6}", trace[0].total));
-    meta.insert("loss_after".into(), format!("{:.6}", trace[trace.len() - 1].total));
-    meta.insert("videos".into(), a.videos.iter().map(|v| format!("{} ({})", v.display(), file_hash(v))).collect::<Vec<_>>().join("; "));
-    meta.insert("created".into(), std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0).to_string());
-    let fp = l.wam.fingerprint.clone().unwrap_or_default();
-    memory::save(&a.out, &mem, &fp, &meta)?;
-    println!("wrote {} for model {fp}: {frames_total} frames, L_adapt {:.5} → {:.5} in {:.1} s", a.out.display(), trace[0].total, trace[trace.len() - 1].total, t0.elapsed().as_secs_f64());
-    Ok(())
-}
-
-fn load_memory(l: &Loaded, p: &Option<PathBuf>) -> Result<Option<Vec<wam_core::model::ttt::FastWeights>>> {
-    match p {
-        None => Ok(None),
-        Some(p) => {
-            let fp = l.wam.fingerprint.clone().unwrap_or_default();
-            Ok(Some(memory::load(p, &fp, &Device::Cpu).with_context(|| format!("loading the memory {}", p.display()))?.0))
+    if let Some(c) = &a.continue_from {
+        ws.apply_memory(c)?;
+        println!("continuing from memory {c}");
+    }
+    let rx = ws.subscribe();
+    let req = AdaptRequest { demos: vec![], task: a.task, variant, cfg: AdaptConfig { steps: a.steps, eta: a.eta, lambda: a.lambda, seed: a.seed }, continue_current: a.continue_from.is_some() };
+    println!("adapting (N = {}, η = {}, λ = {})", a.steps, a.eta, a.lambda);
+    ws.adapt(req)?;
+    follow(&rx, &mut |e| match e {
+        Event::AdaptEncoding { demo, demos } => println!("  encoding video {}/{demos}", demo + 1),
+        Event::AdaptProgress { step, loss_vg, loss_kvm, total, elapsed, .. } => {
+            println!("  step {step:>3}: L_vg {loss_vg:.5}  L_KVM {loss_kvm:.5}  total {total:.5}  ({:.1} s)", elapsed.as_secs_f64())
         }
+        Event::AdaptDone { loss_before, loss_after } => println!("L_adapt {loss_before:.5} → {loss_after:.5}"),
+        _ => {}
+    })?;
+    let fp = ws.model().fingerprint.clone();
+    if let Some(n) = &a.save {
+        let p = ws.save_memory(n, a.force)?;
+        println!("saved memory {n} for model {fp} in {}", p.display());
     }
+    if let Some(out) = &a.out {
+        let m = ws.session().memory.clone().context("no memory after adaptation")?;
+        m.write(out, a.force)?;
+        println!("wrote {} for model {fp}", out.display());
+    }
+    Ok(())
 }
 
 /// What the policy commands share: the model, the memory, the task and scene, the sampler.
@@ -142,9 +171,11 @@ fn load_memory(l: &Loaded, p: &Option<PathBuf>) -> Result<Option<Vec<wam_core::m
 pub struct PolicyArgs {
     #[command(flatten)]
     model: ModelArgs,
-    /// Memory to read (none: the WAM without TTT memory).
+    #[command(flatten)]
+    library: LibraryArgs,
+    /// Memory to read: a library name or a .safetensors file (none: the WAM without memory).
     #[arg(long)]
-    memory: Option<PathBuf>,
+    memory: Option<String>,
     /// Task.
     #[arg(long)]
     task: Task,
@@ -160,17 +191,24 @@ pub struct PolicyArgs {
 }
 
 impl PolicyArgs {
-    fn policy<'a>(&self, l: &'a Loaded) -> Result<Policy<'a>> {
-        Ok(Policy { wam: &l.wam.wam, ae: &l.ae, fast: load_memory(l, &self.memory)?, stride: self.model.frame_stride, ode_steps: self.ode_steps, goal: goal_of(self.task.name()) })
-    }
-    fn spec(&self, l: &Loaded, seed: u64) -> SceneSpec {
-        SceneSpec { task: self.task, setting: self.setting, embodiment: Embodiment::Robot, seed, resolution: l.ae.ae.cfg.resolution as u32 }
+    fn session(&self) -> Result<Workstation> {
+        let ws = session(&self.model, &self.library, |o| o.ode_steps = self.ode_steps)?;
+        if let Some(m) = &self.memory {
+            let as_file = Path::new(m);
+            let meta = if m.ends_with(".safetensors") || m.contains('/') {
+                ws.apply_memory_file(as_file).with_context(|| format!("loading the memory file {m}"))?
+            } else {
+                ws.apply_memory(m)?
+            };
+            println!("memory {}: {} ({}), L_adapt {}", if meta.name.is_empty() { m } else { &meta.name }, meta.task, meta.variant.as_deref().unwrap_or("variant unknown"), meta.loss_after.map(|l| format!("{l:.4}")).unwrap_or("-".into()));
+        }
+        Ok(ws)
     }
 }
 
 /// Preview the robot video the WAM imagines (with a memory, if given), decoded to pixels.
 ///
-/// Example: `wam imagine --memory mem.safetensors --task deliver-drink --setting new --out preview.mp4`
+/// Example: `wam imagine --memory drink-right --task deliver-drink --setting new --out preview.mp4`
 #[derive(Args, Debug)]
 pub struct ImagineArgs {
     #[command(flatten)]
@@ -187,12 +225,14 @@ pub struct ImagineArgs {
 }
 
 pub fn imagine(a: ImagineArgs) -> Result<()> {
-    let l = load(&a.policy.model)?;
-    let pol = a.policy.policy(&l)?;
-    let res = l.ae.ae.cfg.resolution as u32;
-    let spec = a.policy.spec(&l, a.policy.seed);
-    let mut frames = policy::imagine(&pol, spec, a.chunks, a.policy.seed).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let p = &a.policy;
+    let ws = p.session()?;
+    let rx = ws.subscribe();
+    ws.preview(PreviewRequest { task: p.task, setting: p.setting, seed: p.seed, chunks: a.chunks, use_memory: true })?;
+    follow(&rx, &mut |_| {})?;
+    let mut frames: Vec<_> = ws.session().preview.clone().context("no preview")?.iter().map(|f| (**f).clone()).collect();
     if let Some(d) = &a.demo {
+        let res = ws.model().resolution();
         let demo = video::decode(d, &DecodeOptions { size: Some((res, res)), fps: Some(CONTROL_HZ as f64), ..Default::default() })?.frames;
         frames = frames.iter().enumerate().map(|(i, f)| video::montage(&[demo[i.min(demo.len() - 1)].clone(), f.clone()], 2)).collect::<Result<_, _>>()?;
     }
@@ -206,14 +246,14 @@ pub fn imagine(a: ImagineArgs) -> Result<()> {
 
 /// Roll the policy out closed-loop in the simulator and score it with the task's rubric.
 ///
-/// Example: `wam rollout --memory mem.safetensors --task deliver-drink --variant right --setting new --episodes 3 --video out.mp4`
+/// Example: `wam rollout --memory drink-right --task deliver-drink --setting new --episodes 3 --video out.mp4`
 #[derive(Args, Debug)]
 pub struct RolloutArgs {
     #[command(flatten)]
     policy: PolicyArgs,
-    /// The variant the rubric expects.
-    #[arg(long, default_value = "0")]
-    variant: String,
+    /// The variant the rubric expects (name or index) [default: the one the memory's demos show].
+    #[arg(long)]
+    variant: Option<String>,
     /// Episodes (scene seeds seed, seed+1, …).
     #[arg(long, default_value_t = 1)]
     episodes: usize,
@@ -229,30 +269,42 @@ pub struct RolloutArgs {
 }
 
 pub fn rollout(a: RolloutArgs) -> Result<()> {
-    let l = load(&a.policy.model)?;
     let p = &a.policy;
-    let variant = p.task.variant(&a.variant)?;
-    let pol = p.policy(&l)?;
+    let ws = p.session()?;
+    let choice = match &a.variant {
+        Some(v) => VariantChoice::Index(p.task.variant(v)?),
+        None => VariantChoice::AsShown,
+    };
+    let variant = ws.resolve_variant(p.task, choice).map_err(|e| anyhow::anyhow!("{e} (--variant)"))?;
+    let rx = ws.subscribe();
     let mut total = 0.0;
-    for e in 0..a.episodes.max(1) {
+    let episodes = a.episodes.max(1);
+    for e in 0..episodes {
         let seed = p.seed + e as u64;
-        let spec = p.spec(&l, seed);
-        let t0 = Instant::now();
-        let r = policy::rollout(&pol, spec, variant, a.max_steps, a.execute, seed, e == 0 && a.video.is_some(), &mut |t, m| println!("  step {t:>4}: {m}"), &AtomicBool::new(false))
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        let t0 = std::time::Instant::now();
+        let req = RolloutRequest { variant: VariantChoice::Index(variant), max_steps: a.max_steps, execute: a.execute, ..RolloutRequest::new(p.task, p.setting, seed) };
+        ws.rollout(req)?;
+        follow(&rx, &mut |e| {
+            if let Event::Milestone { step, name, .. } = e {
+                println!("  step {step:>4}: {name}");
+            }
+        })?;
+        let s = ws.session();
+        let r = s.rollout.as_ref().context("no rollout")?;
         total += r.score.progress;
-        println!("episode {e} (seed {seed}): progress {:.2} after {} steps ({:.1} s)", r.score.progress, r.steps, t0.elapsed().as_secs_f64());
+        println!("episode {e} (seed {seed}): progress {:.2} after {} steps ({:.1} s)", r.score.progress, r.poses.len(), t0.elapsed().as_secs_f64());
         for m in &r.score.milestones {
             println!("  [{}] {:.2}  {}", if m.reached_at.is_some() { "x" } else { " " }, m.weight, m.name);
         }
-        if let (Some(p), false) = (&a.video, r.frames.is_empty()) {
-            if let Some(dir) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
+        if let (Some(path), 0) = (&a.video, e) {
+            if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
                 std::fs::create_dir_all(dir)?;
             }
-            video::encode(p, &r.frames, CONTROL_HZ as f64)?;
-            println!("wrote {}", p.display());
+            let frames: Vec<_> = r.frames.iter().map(|f| (**f).clone()).collect();
+            video::encode(path, &frames, CONTROL_HZ as f64)?;
+            println!("wrote {}", path.display());
         }
     }
-    println!("mean progress {:.3} over {} episodes ({} / {} / {})", total / a.episodes.max(1) as f64, a.episodes.max(1), p.task, p.task.variants()[variant], p.setting);
+    println!("mean progress {:.3} over {episodes} episodes ({} / {} / {})", total / episodes as f64, p.task, p.task.variants()[variant], p.setting);
     Ok(())
 }

@@ -4,6 +4,8 @@
 #![cfg_attr(not(test), warn(clippy::unwrap_used))]
 
 pub mod data;
+pub mod memory;
 pub mod model;
 pub mod sim;
 pub mod video;
+pub mod workstation;

@@ -36,6 +36,9 @@ pub enum VideoError {
     /// Bad arguments (zero size, no frames to encode, mismatched frame sizes).
     #[error("{0}")]
     Invalid(String),
+    /// No camera at that index.
+    #[error("no camera at index {0} (is one plugged in, and may this user open /dev/video{0}?); load a video file instead")]
+    NoCamera(i32),
     /// An OpenCV call failed.
     #[error("OpenCV: {0}")]
     OpenCv(#[from] opencv::Error),
@@ -113,6 +116,46 @@ pub fn decode(path: &Path, opts: &DecodeOptions) -> Result<Video, VideoError> {
         return Err(VideoError::NoFrames(path.into()));
     }
     Ok(Video { frames, fps, source_fps })
+}
+
+/// Records from camera `index` (OpenCV): up to `max_frames` frames at about `fps`, resized to
+/// `size`; `on_frame` sees each frame as it arrives, `cancel` ends the recording early (what
+/// was recorded is kept). A missing camera is [`VideoError::NoCamera`].
+pub fn record(
+    index: i32,
+    fps: f64,
+    max_frames: usize,
+    size: Option<(u32, u32)>,
+    on_frame: &mut dyn FnMut(usize, &Image),
+    cancel: &std::sync::atomic::AtomicBool,
+) -> Result<Video, VideoError> {
+    let mut cap = videoio::VideoCapture::new(index, videoio::CAP_ANY).map_err(|_| VideoError::NoCamera(index))?;
+    if !cap.is_opened().unwrap_or(false) {
+        return Err(VideoError::NoCamera(index));
+    }
+    let mut source_fps = cap.get(videoio::CAP_PROP_FPS).unwrap_or(30.0);
+    if !source_fps.is_finite() || source_fps <= 0.0 {
+        source_fps = 30.0;
+    }
+    let (keep, out_fps) = subsampler(source_fps, Some(fps));
+    let mut frames = Vec::new();
+    let mut mat = Mat::default();
+    let mut i = 0usize;
+    while frames.len() < max_frames && !cancel.load(std::sync::atomic::Ordering::Relaxed) {
+        if !cap.read(&mut mat)? || mat.empty() {
+            break;
+        }
+        if keep(i) {
+            let img = to_image(&mat, size)?;
+            on_frame(frames.len(), &img);
+            frames.push(img);
+        }
+        i += 1;
+    }
+    if frames.is_empty() {
+        return Err(VideoError::NoCamera(index));
+    }
+    Ok(Video { frames, fps: out_fps, source_fps })
 }
 
 /// Returns which source frames to keep for the target rate, and the resulting rate.

@@ -12,7 +12,7 @@ fn wam(args: &[&str]) -> (bool, String, String) {
 fn help_lists_every_subcommand_with_its_purpose() {
     let (ok, out, _) = wam(&["--help"]);
     assert!(ok);
-    for (cmd, words) in [("render", "PNG"), ("demo", "expert"), ("tasks", "variants"), ("datagen", "LeRobot"), ("data", "Inspect"), ("bench", "speed"), ("train-ae", "autoencoder"), ("pretrain", "robot"), ("meta-train", "paired"), ("adapt", "memory"), ("imagine", "imagines"), ("rollout", "closed-loop")] {
+    for (cmd, words) in [("render", "PNG"), ("demo", "expert"), ("tasks", "variants"), ("datagen", "LeRobot"), ("data", "Inspect"), ("bench", "speed"), ("train-ae", "autoencoder"), ("pretrain", "robot"), ("meta-train", "paired"), ("adapt", "memory"), ("imagine", "imagines"), ("rollout", "closed-loop"), ("memory", "library")] {
         let line = out.lines().find(|l| l.trim_start().starts_with(&format!("{cmd} "))).unwrap_or_else(|| panic!("{cmd} missing from\n{out}"));
         assert!(line.contains(words), "{line}");
     }
@@ -147,4 +147,64 @@ fn bad_input_fails_clearly_without_a_panic() {
     let (ok, _, err) = wam(&["datagen", "--tasks", "swap-place", "--episodes", "1", "--out", keep.to_str().unwrap()]);
     assert!(!ok && err.contains("not empty"), "{err}");
     assert_eq!(std::fs::read_to_string(keep.join("precious.txt")).unwrap(), "do not lose me");
+}
+
+#[test]
+fn the_memory_library_works_from_the_shell_with_the_default_model() {
+    let dir = tempfile::tempdir().unwrap();
+    let lib = dir.path().join("lib");
+    let l = lib.to_str().unwrap();
+    let demo = wam_tests::human_video(dir.path(), wam_core::sim::Task::StampPaper, 1, 9);
+    let run = |args: &[&str]| {
+        let out = Command::new(wam_bin()).args(args).env("WAM_LIBRARY", l).current_dir(dir.path()).output().expect("run wam");
+        (out.status.success(), String::from_utf8_lossy(&out.stdout).to_string(), String::from_utf8_lossy(&out.stderr).to_string())
+    };
+    // From another directory than the clone: the default model is still found.
+    let (ok, out, err) = run(&["adapt", "--videos", demo.to_str().unwrap(), "--task", "stamp-paper", "--variant", "right-mark", "--save", "stamp-right"]);
+    assert!(ok, "{err}");
+    assert!(out.contains("saved memory stamp-right"), "{out}");
+    let (ok, _, err) = run(&["adapt", "--videos", demo.to_str().unwrap(), "--task", "stamp-paper", "--save", "stamp-right"]);
+    assert!(!ok && err.contains("already exists") && err.contains("--force"), "{err}");
+    let (ok, _, err) = run(&["adapt", "--videos", demo.to_str().unwrap(), "--task", "stamp-paper", "--save", "../evil"]);
+    assert!(!ok && err.contains("not a valid memory name"), "{err}");
+
+    let (ok, out, _) = run(&["memory", "list"]);
+    assert!(ok && out.contains("stamp-right") && out.contains("right-mark"), "{out}");
+    let (ok, out, _) = run(&["memory", "show", "stamp-right", "--thumbnail", "t.png"]);
+    assert!(ok && out.contains("matches the loaded model") && out.contains("human-stamp-paper-1-9.mp4"), "{out}");
+    assert!(dir.path().join("t.png").exists());
+    assert!(run(&["memory", "tag", "stamp-right", "--add", "good", "--notes", "one demo"]).0);
+    assert!(run(&["memory", "rename", "stamp-right", "stamp-r"]).0);
+    assert!(run(&["memory", "export", "stamp-r", "shared.safetensors"]).0);
+    assert!(run(&["memory", "import", "shared.safetensors", "--name", "stamp-copy"]).0);
+    assert!(run(&["memory", "blend", "stamp-r", "stamp-copy", "--weight", "0.3", "--name", "stamp-mix"]).0);
+    assert!(run(&["memory", "delete", "stamp-copy"]).0);
+    let (_, out, _) = run(&["memory", "list", "--trash"]);
+    assert!(out.contains("stamp-copy"), "{out}");
+    assert!(run(&["memory", "restore", "stamp-copy"]).0);
+    let (ok, out, _) = run(&["memory", "list", "--json", "--tag", "good"]);
+    assert!(ok);
+    let rows: Vec<serde_json::Value> = out.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let names: Vec<&str> = rows.iter().map(|r| r["memory"]["name"].as_str().unwrap()).collect();
+    assert_eq!(names, ["stamp-copy", "stamp-mix", "stamp-r"], "tags travel with export/import and blends");
+    assert_eq!(rows[0]["memory"]["notes"], "one demo");
+
+    // A corrupt file in the library is listed as such; the others still list.
+    std::fs::write(lib.join("broken.safetensors"), b"garbage").unwrap();
+    let (ok, out, _) = run(&["memory", "list"]);
+    assert!(ok && out.contains("broken") && out.contains("CORRUPT") && out.contains("stamp-mix"), "{out}");
+    // A memory of another model is refused on import.
+    let other = dir.path().join("other.safetensors");
+    let mut m = wam_core::memory::Memory::read(&lib.join("stamp-r.safetensors")).unwrap();
+    m.meta.model_fingerprint = "0123456789abcdef".into();
+    m.write(&other, false).unwrap();
+    let (ok, _, err) = run(&["memory", "import", other.to_str().unwrap()]);
+    assert!(!ok && err.contains("0123456789abcdef") && err.contains("adapt it again"), "{err}");
+
+    // Apply to a rollout by name; the variant comes from the memory ("as shown").
+    let (ok, out, err) = run(&["rollout", "--memory", "stamp-r", "--task", "stamp-paper", "--max-steps", "8"]);
+    assert!(ok, "{err}");
+    assert!(out.contains("(stamp-paper / right-mark / new)"), "{out}");
+    let (ok, _, err) = run(&["rollout", "--memory", "nope", "--task", "stamp-paper"]);
+    assert!(!ok && err.contains("no memory named \"nope\""), "{err}");
 }

@@ -166,7 +166,7 @@ fn one_test_time_step_lowers_the_objective_and_changes_only_fast_weights() {
     let before = snapshot(&vm);
     let cfg = AdaptConfig { steps: 1, eta: 0.01, lambda: 0.04, seed: 15 };
     let mut seen = Vec::new();
-    let (mem, trace) = adapt(&w, &d.video, &d.goal, &cfg, &mut |s| seen.push(*s), &AtomicBool::new(false)).unwrap();
+    let (mem, trace) = adapt(&w, &d.video, &d.goal, &cfg, None, &mut |s| seen.push(*s), &AtomicBool::new(false)).unwrap();
     assert_eq!(trace.len(), 2);
     assert_eq!(seen, trace, "every step is reported as it happens");
     assert!(trace[0].loss_kvm > 0.0 && trace[0].loss_vg > 0.0);
@@ -182,7 +182,7 @@ fn one_test_time_step_lowers_the_objective_and_changes_only_fast_weights() {
     assert_ne!(flat(&mem[0].w1), flat(&w0[0].w1), "the fast weights moved");
     assert_eq!(before, snapshot(&vm), "no slow parameter changed");
     // Cancelling before the first update returns W_init.
-    let (m2, t2) = adapt(&w, &d.video, &d.goal, &AdaptConfig { steps: 5, ..cfg }, &mut |_| {}, &AtomicBool::new(true)).unwrap();
+    let (m2, t2) = adapt(&w, &d.video, &d.goal, &AdaptConfig { steps: 5, ..cfg }, None, &mut |_| {}, &AtomicBool::new(true)).unwrap();
     assert_eq!(t2.len(), 1);
     assert_eq!(flat(&m2[0].w1), flat(&w0[0].w1));
 }

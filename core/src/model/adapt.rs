@@ -76,17 +76,26 @@ pub fn context_keys_values<'a>(wam: &'a Wam, videos: &Tensor, goal: &Tensor) -> 
 
 /// Runs test-time adaptation on human video tokens; returns the adapted fast weights W_N
 /// (detached: a plain memory) and the per-step losses (one more entry than steps: the last is
-/// the objective at W_N). `on_step` sees each entry as it is computed; `cancel` stops early
-/// and returns what was adapted so far.
+/// the objective at W_N). The inner loop starts from W_init, or from `start` (continuing a
+/// memory with more videos). `on_step` sees each entry as it is computed; `cancel` stops
+/// early and returns what was adapted so far.
 pub fn adapt(
     wam: &Wam,
     videos: &Tensor,
     goal: &Tensor,
     cfg: &AdaptConfig,
+    start: Option<&[FastWeights]>,
     on_step: &mut dyn FnMut(&AdaptStep),
     cancel: &AtomicBool,
 ) -> Result<(Vec<FastWeights>, Vec<AdaptStep>)> {
-    let mut w: Vec<FastWeights> = wam.init_fast(1)?.iter().map(|f| f.detach()).collect();
+    let init = wam.init_fast(1)?;
+    if let Some(s) = start {
+        let same = s.len() == init.len() && s.iter().zip(&init).all(|(a, b)| a.w1.dims() == b.w1.dims() && a.w2.as_ref().map(|t| t.dims().to_vec()) == b.w2.as_ref().map(|t| t.dims().to_vec()));
+        if !same {
+            candle_core::bail!("the memory to continue from does not fit this model's TTT layers");
+        }
+    }
+    let mut w: Vec<FastWeights> = start.unwrap_or(&init).iter().map(|f| f.detach()).collect();
     let mut trace = Vec::new();
     for step in 0..=cfg.steps {
         // Fresh leaves for this step: the gradient is w.r.t. W_i only, nothing else is touched.

@@ -58,8 +58,15 @@ pub fn fingerprint(config: &str, tensors: &HashMap<String, Tensor>) -> Result<St
     Ok(h.finalize().iter().take(8).map(|b| format!("{b:02x}")).collect())
 }
 
-/// Writes a checkpoint atomically; returns its fingerprint.
+/// Writes a checkpoint atomically (replacing any file there); returns its fingerprint.
 pub fn save(path: &Path, kind: &str, config: &str, tensors: &HashMap<String, Tensor>, extra: &BTreeMap<String, String>) -> Result<String, CheckpointError> {
+    let (bytes, fp) = encode(path, kind, config, tensors, extra)?;
+    atomic_write(path, &bytes, Overwrite::Yes)?;
+    Ok(fp)
+}
+
+/// The bytes of a checkpoint and its fingerprint (`path` only names it in errors).
+pub fn encode(path: &Path, kind: &str, config: &str, tensors: &HashMap<String, Tensor>, extra: &BTreeMap<String, String>) -> Result<(Vec<u8>, String), CheckpointError> {
     let fp = fingerprint(config, tensors)?;
     let mut meta: HashMap<String, String> = extra.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
     meta.insert("kind".into(), kind.into());
@@ -82,26 +89,81 @@ pub fn save(path: &Path, kind: &str, config: &str, tensors: &HashMap<String, Ten
         })
         .collect::<Result<_, _>>()?;
     let bytes = safetensors::serialize(views, Some(meta)).map_err(|e| CheckpointError::Corrupt(path.into(), e.to_string()))?;
-    atomic_write(path, &bytes)?;
-    Ok(fp)
+    Ok((bytes, fp))
 }
 
-/// Writes bytes to `path` through a temporary file in the same folder, fsync and rename.
-pub fn atomic_write(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
+/// Whether [`atomic_write`] may replace an existing file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Overwrite {
+    /// Replace it (atomically).
+    Yes,
+    /// Fail with `AlreadyExists` if the path exists, also against a concurrent writer.
+    No,
+}
+
+/// Prefix of the temporary files [`atomic_write`] leaves behind when killed mid-write.
+pub const TEMP_MARK: &str = ".tmp-";
+
+/// Writes bytes to `path` through a temporary file in the same folder, fsync, then rename (or,
+/// without overwrite, a hard link, which fails if the path exists: no check-then-write race).
+/// A crash at any moment leaves either the old file or the new one, never a mix.
+pub fn atomic_write(path: &Path, bytes: &[u8], overwrite: Overwrite) -> Result<(), CheckpointError> {
+    static COUNTER: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
     let io = |e| CheckpointError::Io(path.into(), e);
     let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
     std::fs::create_dir_all(dir).map_err(io)?;
-    let tmp = dir.join(format!(".{}.tmp-{}", path.file_name().and_then(|n| n.to_str()).unwrap_or("ckpt"), std::process::id()));
-    {
-        let mut f = std::fs::File::create(&tmp).map_err(io)?;
-        f.write_all(bytes).map_err(io)?;
-        f.sync_all().map_err(io)?;
+    // Unique per process and call: concurrent writers (threads or processes) never share one.
+    let n = COUNTER.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("ckpt");
+    let tmp = dir.join(format!(".{name}{TEMP_MARK}{}-{n}", std::process::id()));
+    let written = (|| {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        match overwrite {
+            Overwrite::Yes => std::fs::rename(&tmp, path),
+            Overwrite::No => std::fs::hard_link(&tmp, path).and_then(|_| std::fs::remove_file(&tmp)),
+        }
+    })();
+    if written.is_err() {
+        let _ = std::fs::remove_file(&tmp);
     }
-    std::fs::rename(&tmp, path).map_err(io)?;
+    written.map_err(io)?;
     if let Ok(d) = std::fs::File::open(dir) {
         let _ = d.sync_all();
     }
     Ok(())
+}
+
+/// The header of a checkpoint, read without its tensors (nor checking them).
+pub fn read_header(path: &Path) -> Result<Header, CheckpointError> {
+    use std::io::Read;
+    let mut f = std::fs::File::open(path).map_err(|e| CheckpointError::Io(path.into(), e))?;
+    let corrupt = |e: String| CheckpointError::Corrupt(path.into(), e);
+    let mut len = [0u8; 8];
+    f.read_exact(&mut len).map_err(|e| corrupt(e.to_string()))?;
+    let n = u64::from_le_bytes(len);
+    if n > 100 << 20 {
+        return Err(corrupt(format!("header of {n} bytes")));
+    }
+    let mut head = vec![0u8; n as usize];
+    f.read_exact(&mut head).map_err(|e| corrupt(e.to_string()))?;
+    let v: serde_json::Value = serde_json::from_slice(&head).map_err(|e| corrupt(e.to_string()))?;
+    let m: BTreeMap<String, String> = v
+        .get("__metadata__")
+        .and_then(|m| m.as_object())
+        .map(|o| o.iter().filter_map(|(k, v)| v.as_str().map(|s| (k.clone(), s.to_string()))).collect())
+        .unwrap_or_default();
+    Ok(header_of(m))
+}
+
+fn header_of(mut m: BTreeMap<String, String>) -> Header {
+    Header {
+        kind: m.remove("kind").unwrap_or_default(),
+        config: m.remove("config").unwrap_or_default(),
+        fingerprint: m.remove("fingerprint").unwrap_or_default(),
+        extra: m,
+    }
 }
 
 /// Reads a checkpoint of `kind`: its header and tensors (on `device`, as `dtype`).
@@ -123,12 +185,7 @@ pub fn load(path: &Path, kind: &str, device: &Device, dtype: DType) -> Result<(H
         let data: Vec<f32> = view.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
         tensors.insert(name.clone(), Tensor::from_vec(data, view.shape(), device)?.to_dtype(dtype)?);
     }
-    let header = Header {
-        kind: found,
-        config: m.get("config").cloned().unwrap_or_default(),
-        fingerprint: m.get("fingerprint").cloned().unwrap_or_default(),
-        extra: m.into_iter().filter(|(k, _)| !["kind", "config", "fingerprint"].contains(&k.as_str())).collect(),
-    };
+    let header = header_of(m.into_iter().collect());
     let fp = fingerprint(&header.config, &tensors)?;
     if fp != header.fingerprint {
         return Err(corrupt(format!("fingerprint {} does not match the contents ({fp})", header.fingerprint)));

@@ -9,7 +9,6 @@
 pub mod adapt;
 pub mod ae;
 pub mod checkpoint;
-pub mod memory;
 pub mod meta;
 pub mod policy;
 pub mod samples;

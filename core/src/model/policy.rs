@@ -44,6 +44,22 @@ impl Policy<'_> {
         z.broadcast_sub(&m)?.broadcast_div(&s)?.squeeze(0)
     }
 
+    /// Frames → normalised latents `[F, g, g, c]`, in batches.
+    pub fn encode_all(&self, imgs: &[Image]) -> Result<Tensor> {
+        if imgs.is_empty() {
+            candle_core::bail!("no frames to encode");
+        }
+        let dev = Device::Cpu;
+        let (m, s) = self.stats(&dev)?;
+        let mut out = Vec::new();
+        for chunk in imgs.chunks(32) {
+            let refs: Vec<&Image> = chunk.iter().collect();
+            let z = self.ae.ae.encode(&images_to_tensor(&refs, self.ae.ae.cfg.resolution, &dev)?)?;
+            out.push(z.broadcast_sub(&m)?.broadcast_div(&s)?);
+        }
+        Tensor::cat(&out, 0)
+    }
+
     /// Normalised latents `[F, g, g, c]` → frames.
     pub fn decode(&self, lat: &Tensor) -> Result<Vec<Image>> {
         let (m, s) = self.stats(lat.device())?;
@@ -97,11 +113,37 @@ pub struct Rollout {
     pub frames: Vec<Image>,
     /// Control steps run.
     pub steps: usize,
+    /// Whether it was stopped before `max_steps`.
+    pub cancelled: bool,
+}
+
+/// What a rollout reports while it runs.
+pub enum RolloutEvent<'a> {
+    /// Control step `step` was rendered (before the policy acts on it).
+    Step {
+        /// Control step.
+        step: usize,
+        /// The world at that step.
+        world: &'a World,
+        /// Its camera frame.
+        frame: &'a Image,
+        /// Rubric progress so far.
+        progress: f64,
+    },
+    /// A milestone was reached at `step`.
+    Milestone {
+        /// Control step.
+        step: usize,
+        /// The milestone.
+        name: &'a str,
+        /// Rubric progress with it.
+        progress: f64,
+    },
 }
 
 /// Runs the policy closed-loop in a fresh scene: every `execute` steps a new chunk is sampled
-/// and its first `execute` actions run. Scored against `variant`; `on_milestone` hears each
-/// milestone as it is reached.
+/// and its first `execute` actions run. Scored against `variant`; `on_event` hears every step
+/// and milestone as they happen; `cancel` stops it at the next step.
 #[allow(clippy::too_many_arguments)]
 pub fn rollout(
     policy: &Policy,
@@ -111,7 +153,7 @@ pub fn rollout(
     execute: usize,
     seed: u64,
     record: bool,
-    on_milestone: &mut dyn FnMut(usize, &str),
+    on_event: &mut dyn FnMut(RolloutEvent),
     cancel: &AtomicBool,
 ) -> std::result::Result<Rollout, Box<dyn std::error::Error + Send + Sync>> {
     let mut world = World::new(spec)?;
@@ -121,15 +163,21 @@ pub fn rollout(
     let mut frames = Vec::new();
     let mut plan: Vec<[f64; ACTION_DIM]> = Vec::new();
     let mut steps = 0;
-    while steps < max_steps && !cancel.load(Ordering::Relaxed) {
+    let mut cancelled = false;
+    while steps < max_steps {
+        if cancel.load(Ordering::Relaxed) {
+            cancelled = true;
+            break;
+        }
         let img = world.render()?;
         history.push(policy.encode(&img)?);
-        if record {
-            frames.push(img);
-        }
         for i in tracker.update(&world.frame()) {
             let s = tracker.score();
-            on_milestone(steps, &s.milestones[i].name);
+            on_event(RolloutEvent::Milestone { step: steps, name: &s.milestones[i].name, progress: s.progress });
+        }
+        on_event(RolloutEvent::Step { step: steps, world: &world, frame: &img, progress: tracker.score().progress });
+        if record {
+            frames.push(img);
         }
         if plan.is_empty() {
             let (chunk, _) = policy.act(&history, &world.proprio(), &mut rng)?;
@@ -139,20 +187,35 @@ pub fn rollout(
         world.step_robot(&a);
         steps += 1;
     }
-    tracker.update(&world.frame());
-    Ok(Rollout { score: tracker.score(), frames, steps })
+    for i in tracker.update(&world.frame()) {
+        let s = tracker.score();
+        on_event(RolloutEvent::Milestone { step: steps, name: &s.milestones[i].name, progress: s.progress });
+    }
+    Ok(Rollout { score: tracker.score(), frames, steps, cancelled })
 }
 
 /// An imagined preview: from the scene's first frame, `chunks` policy calls whose imagined
-/// future frames become the next context (nothing is executed in the sim).
-pub fn imagine(policy: &Policy, spec: SceneSpec, chunks: usize, seed: u64) -> std::result::Result<Vec<Image>, Box<dyn std::error::Error + Send + Sync>> {
+/// future frames become the next context (nothing is executed in the sim). `on_frame` sees
+/// each frame as it is made; `cancel` stops after the current chunk.
+pub fn imagine(
+    policy: &Policy,
+    spec: SceneSpec,
+    chunks: usize,
+    seed: u64,
+    on_frame: &mut dyn FnMut(usize, &Image),
+    cancel: &AtomicBool,
+) -> std::result::Result<Vec<Image>, Box<dyn std::error::Error + Send + Sync>> {
     let mut world = World::new(spec)?;
     let first = world.render()?;
     let state = world.proprio();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut history = vec![policy.encode(&first)?];
+    on_frame(0, &first);
     let mut out = vec![first];
     for _ in 0..chunks {
+        if cancel.load(Ordering::Relaxed) {
+            break;
+        }
         let (_, imagined) = policy.act(&history, &state, &mut rng)?;
         for f in imagined {
             // Imagined frames are `stride` steps apart: repeat each to keep real time (the
@@ -160,6 +223,7 @@ pub fn imagine(policy: &Policy, spec: SceneSpec, chunks: usize, seed: u64) -> st
             let z = policy.encode(&f)?;
             for _ in 0..policy.stride {
                 history.push(z.clone());
+                on_frame(out.len(), &f);
                 out.push(f.clone());
             }
         }

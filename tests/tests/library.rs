@@ -1,0 +1,217 @@
+//! The skill memory library: every operation, its errors, and crash safety under kill -9.
+use std::path::Path;
+use wam_core::memory::library::{validate_name, Entry, Filter, SortBy};
+use wam_core::memory::{blend, Library, Memory, MemoryError, MemoryMeta};
+use wam_core::model::adapt::AdaptConfig;
+use wam_core::model::candle_core::{Device, Tensor};
+use wam_core::model::ttt::FastWeights;
+use wam_core::sim::world::Image;
+
+/// A memory with `n` floats of seeded fast weights, for model `fp`.
+fn mem(fp: &str, task: &str, seed: u64, n: usize) -> Memory {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let v: Vec<f32> = (0..n).map(|_| rng.gen_range(-1.0..1.0)).collect();
+    let w1 = Tensor::from_vec(v, (1, 1, n / 4, 4), &Device::Cpu).unwrap();
+    let meta = MemoryMeta {
+        name: String::new(),
+        task: task.into(),
+        instruction: format!("do {task}"),
+        variant: Some("left".into()),
+        model_fingerprint: fp.into(),
+        ttt: AdaptConfig { steps: 1, eta: 0.01, lambda: 0.04, seed },
+        loss_before: Some(1.0 + seed as f64),
+        loss_after: Some(0.5 + seed as f64),
+        sources: vec![],
+        created: 1_000 + seed,
+        notes: String::new(),
+        tags: vec![],
+        lineage: vec![],
+    };
+    let thumb = Image { width: 4, height: 2, rgb: (0..24).collect() };
+    Memory { fast: vec![FastWeights { w1, w2: None }], meta, thumbnail: Some(thumb) }
+}
+
+fn names(lib: &Library) -> Vec<String> {
+    lib.list(&Filter::default(), SortBy::Name).unwrap().iter().map(|e| e.name().to_string()).collect()
+}
+
+fn w1(m: &Memory) -> Vec<f32> {
+    m.fast[0].w1.flatten_all().unwrap().to_vec1().unwrap()
+}
+
+#[test]
+fn every_library_operation_works_and_round_trips() {
+    let dir = tempfile::tempdir().unwrap();
+    let lib = Library::open(dir.path()).unwrap();
+    let a = mem("fpA", "deliver-drink", 1, 64);
+    lib.save("drink-left", &a, false).unwrap();
+    lib.save("stamp", &mem("fpA", "stamp-paper", 2, 64), false).unwrap();
+    let back = lib.load("drink-left", "fpA").unwrap();
+    assert_eq!(w1(&back), w1(&a));
+    assert_eq!(back.meta.name, "drink-left");
+    assert_eq!(back.thumbnail, a.thumbnail);
+    assert_eq!(back.meta.loss_after, Some(1.5));
+
+    // Sorting and filtering.
+    assert_eq!(names(&lib), ["drink-left", "stamp"]);
+    let by_created: Vec<_> = lib.list(&Filter::default(), SortBy::Created).unwrap().iter().map(|e| e.name().to_string()).collect();
+    assert_eq!(by_created, ["stamp", "drink-left"], "newest first");
+    let only = lib.list(&Filter { task: Some("stamp-paper".into()), ..Default::default() }, SortBy::Name).unwrap();
+    assert_eq!(only.len(), 1);
+    assert_eq!(lib.list(&Filter { text: Some("DELIVER".into()), ..Default::default() }, SortBy::Name).unwrap().len(), 1);
+
+    // Tags and notes.
+    lib.tag("stamp", &["good".into(), "kitchen".into()], &[]).unwrap();
+    let m = lib.tag("stamp", &[], &["kitchen".into()]).unwrap();
+    assert_eq!(m.tags, ["good"]);
+    lib.update("stamp", |m| m.notes = "three demos".into()).unwrap();
+    assert_eq!(lib.list(&Filter { tags: vec!["good".into()], ..Default::default() }, SortBy::Name).unwrap().len(), 1);
+    assert_eq!(lib.read("stamp").unwrap().meta.notes, "three demos");
+    assert!(lib.tag("stamp", &["has space".into()], &[]).is_err());
+
+    // Rename (never clobbering), delete to the trash, restore.
+    assert!(matches!(lib.rename("stamp", "drink-left", false), Err(MemoryError::Exists(_))));
+    lib.rename("stamp", "stamp-good", false).unwrap();
+    assert_eq!(names(&lib), ["drink-left", "stamp-good"]);
+    let t = lib.delete("stamp-good").unwrap();
+    assert!(t.path.exists());
+    assert_eq!(names(&lib), ["drink-left"]);
+    assert_eq!(lib.trash()[0].name, "stamp-good");
+    lib.restore("stamp-good", false).unwrap();
+    assert_eq!(lib.read("stamp-good").unwrap().meta.tags, ["good"]);
+    assert!(lib.trash().is_empty());
+    assert!(matches!(lib.restore("stamp-good", false), Err(MemoryError::NotFound(..))));
+
+    // Export, import under another name, and from another model.
+    let file = dir.path().join("out/shared.safetensors");
+    lib.export("drink-left", &file, false).unwrap();
+    assert!(matches!(lib.export("drink-left", &file, false), Err(MemoryError::Exists(_))));
+    let imported = lib.import(&file, Some("copy"), Some("fpA"), false).unwrap();
+    assert_eq!(imported.name, "copy");
+    assert_eq!(w1(&lib.read("copy").unwrap()), w1(&a));
+    let e = lib.import(&file, Some("copy2"), Some("fpB"), false).unwrap_err();
+    assert!(matches!(e, MemoryError::OtherModel { .. }));
+    let msg = e.to_string();
+    assert!(msg.contains("fpA") && msg.contains("fpB"), "{msg}");
+    assert!(!names(&lib).contains(&"copy2".to_string()));
+
+    // Blend: weight by weight, and only within one model.
+    let b = mem("fpA", "deliver-drink", 3, 64);
+    let mix = blend(&a, &b, 0.25, "mix").unwrap();
+    let (wa, wb, wm) = (w1(&a), w1(&b), w1(&mix));
+    for i in 0..wa.len() {
+        assert!((wm[i] - (0.25 * wa[i] + 0.75 * wb[i])).abs() < 1e-6);
+    }
+    assert!(mix.meta.lineage[0].starts_with("blend 0.25"));
+    lib.save("mix", &mix, false).unwrap();
+    assert!(lib.read("mix").unwrap().meta.loss_after.is_none());
+    assert!(matches!(blend(&a, &mem("fpB", "x", 1, 64), 0.5, "m"), Err(MemoryError::Incompatible(_))));
+    assert!(matches!(blend(&a, &mem("fpA", "x", 1, 128), 0.5, "m"), Err(MemoryError::Incompatible(_))));
+    assert!(blend(&a, &b, 1.5, "m").is_err());
+    // Replacing needs force.
+    assert!(matches!(lib.save("mix", &a, false), Err(MemoryError::Exists(_))));
+    lib.save("mix", &a, true).unwrap();
+    assert_eq!(w1(&lib.read("mix").unwrap()), w1(&a));
+}
+
+#[test]
+fn bad_files_and_names_are_reported_never_loaded() {
+    let dir = tempfile::tempdir().unwrap();
+    let lib = Library::open(dir.path()).unwrap();
+    lib.save("good", &mem("fpA", "t", 1, 256), false).unwrap();
+    let bytes = std::fs::read(lib.path_of("good").unwrap()).unwrap();
+    std::fs::write(dir.path().join("truncated.safetensors"), &bytes[..bytes.len() - 100]).unwrap();
+    std::fs::write(dir.path().join("garbage.safetensors"), b"\x10\x00\x00\x00\x00\x00\x00\x00{not json at all}").unwrap();
+    // A flipped byte in the weights: the fingerprint no longer matches.
+    let mut flipped = bytes.clone();
+    let k = flipped.len() - 10;
+    flipped[k] ^= 0x40;
+    std::fs::write(dir.path().join("flipped.safetensors"), &flipped).unwrap();
+    std::fs::write(dir.path().join("empty.safetensors"), b"").unwrap();
+    std::fs::write(dir.path().join("notes.txt"), b"not a memory, not listed").unwrap();
+
+    let entries = lib.list(&Filter::default(), SortBy::Name).unwrap();
+    let ok: Vec<_> = entries.iter().filter(|e| matches!(e, Entry::Ok { .. })).map(|e| e.name()).collect();
+    let bad: Vec<_> = entries.iter().filter(|e| matches!(e, Entry::Corrupt { .. })).map(|e| e.name()).collect();
+    assert_eq!(ok, ["good"]);
+    assert_eq!(bad, ["empty", "flipped", "garbage", "truncated"], "corrupt files listed last, by name");
+    for name in bad {
+        let e = lib.read(name).unwrap_err();
+        assert!(matches!(e, MemoryError::Corrupt(..)), "{name}: {e}");
+        assert!(e.to_string().contains("corrupt memory file"), "{e}");
+    }
+    // The model fingerprint check names both models.
+    let e = lib.load("good", "fpOther").unwrap_err().to_string();
+    assert!(e.contains("fpA") && e.contains("fpOther") && e.contains("adapt it again"), "{e}");
+
+    // Names: no paths, hidden files, options, odd characters, or empty/too long.
+    for bad in ["", "../up", "a/b", ".hidden", "-rf", "with space", "x".repeat(65).as_str(), "a\u{0}b", "naïve"] {
+        assert!(matches!(validate_name(bad), Err(MemoryError::BadName(..))), "{bad:?}");
+        assert!(lib.save(bad, &mem("fpA", "t", 1, 16), false).is_err());
+    }
+    for good in ["a", "drink-right_v2.1", "X9"] {
+        validate_name(good).unwrap();
+    }
+    assert!(!dir.path().parent().unwrap().join("up.safetensors").exists());
+}
+
+const CHILD_ENV: &str = "WAM_LIBRARY_CRASH_CHILD";
+
+/// The writer the crash test kills: saves new memories and rewrites earlier ones, forever.
+#[test]
+#[ignore = "run by crash_safety_under_kill_at_random_moments as a child process"]
+fn crash_child_writes_forever() {
+    let Some(dir) = std::env::var_os(CHILD_ENV) else { return };
+    let lib = Library::open(Path::new(&dir)).unwrap();
+    let pid = std::process::id();
+    let mut written = names(&lib);
+    for i in 0.. {
+        // ~0.5 MB each, so a kill often lands in the middle of a write.
+        let name = format!("m{pid}-{i}");
+        lib.save(&name, &mem("fpA", "t", i, 1 << 17), false).unwrap();
+        written.push(name);
+        let victim = &written[(i as usize * 7) % written.len()];
+        lib.tag(victim, &[format!("r{i}")], &[]).unwrap();
+    }
+}
+
+#[test]
+fn crash_safety_under_kill_at_random_moments() {
+    use rand::{Rng, SeedableRng};
+    let dir = tempfile::tempdir().unwrap();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+    let exe = std::env::current_exe().unwrap();
+    let mut seen: Vec<String> = Vec::new();
+    let mut interrupted = 0;
+    for round in 0..50 {
+        let mut child = std::process::Command::new(&exe)
+            .args(["--exact", "crash_child_writes_forever", "--ignored", "--test-threads", "1"])
+            .env(CHILD_ENV, dir.path())
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap();
+        std::thread::sleep(std::time::Duration::from_millis(rng.gen_range(10..250)));
+        child.kill().unwrap(); // SIGKILL: no destructor, no flush
+        child.wait().unwrap();
+        let temps = |d: &Path| std::fs::read_dir(d).unwrap().flatten().filter(|e| e.file_name().to_string_lossy().contains(".tmp-")).count();
+        interrupted += temps(dir.path());
+        let lib = Library::open(dir.path()).unwrap();
+        let entries = lib.list(&Filter::default(), SortBy::Name).unwrap();
+        for e in &entries {
+            assert!(matches!(e, Entry::Ok { .. }), "round {round}: {e:?}");
+        }
+        let now: Vec<String> = entries.iter().map(|e| e.name().to_string()).collect();
+        for n in &seen {
+            assert!(now.contains(n), "round {round}: {n} was lost");
+            lib.read(n).unwrap();
+        }
+        seen = now;
+        // Temporary files of the dead writer were swept on open.
+        assert_eq!(temps(dir.path()), 0, "round {round}");
+    }
+    assert!(seen.len() >= 10, "the writer wrote {} memories in 50 rounds", seen.len());
+    assert!(interrupted > 0, "no kill landed in the middle of a write: the test proved nothing");
+    eprintln!("{} memories, {interrupted} writes interrupted by a kill", seen.len());
+}

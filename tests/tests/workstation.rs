@@ -1,0 +1,196 @@
+//! The session API end to end with the shipped model: a scripted session (load two human
+//! videos, adapt with falling losses, imagine, roll out with streamed states and milestones,
+//! save, reload in a new session, identical rollout), cancellation, busy refusal, bad input.
+use std::sync::mpsc::Receiver;
+use std::time::Duration;
+use wam_core::memory::MemoryError;
+use wam_core::sim::{Setting, Task};
+use wam_core::workstation::{AdaptRequest, Event, Options, Outcome, PreviewRequest, RolloutRequest, VariantChoice, Workstation, WorkstationError};
+use wam_tests::{human_video, shipped_model};
+
+fn open(dir: &std::path::Path) -> Workstation {
+    let lib = dir.join("library");
+    Workstation::new(shipped_model(), &lib, Options::for_library(&lib)).unwrap()
+}
+
+/// Every event up to and including the job's `Finished`.
+fn until_finished(rx: &Receiver<Event>) -> (Vec<Event>, Outcome) {
+    let mut seen = Vec::new();
+    loop {
+        let e = rx.recv_timeout(Duration::from_secs(120)).expect("the job finishes");
+        if let Event::Finished { outcome, .. } = &e {
+            let o = outcome.clone();
+            seen.push(e);
+            return (seen, o);
+        }
+        seen.push(e);
+    }
+}
+
+fn rollout_req(seed: u64) -> RolloutRequest {
+    RolloutRequest { max_steps: 24, ..RolloutRequest::new(Task::DeliverDrink, Setting::New, seed) }
+}
+
+#[test]
+fn a_scripted_session_adapts_previews_rolls_out_saves_and_replays_identically() {
+    let dir = tempfile::tempdir().unwrap();
+    let ws = open(dir.path());
+    let rx = ws.subscribe();
+    let other = ws.subscribe(); // a second observer sees the same stream
+    let a = ws.load_video(&human_video(dir.path(), Task::DeliverDrink, 2, 1)).unwrap();
+    let b = ws.load_video(&human_video(dir.path(), Task::DeliverDrink, 2, 2)).unwrap();
+    assert_eq!(ws.session().demos.len(), 2);
+    ws.trim_demo(b, 2, ws.session().demos[1].decoded.len()).unwrap();
+
+    // Adapt: progress per step, losses fall, the memory becomes current.
+    let mut req = AdaptRequest::new(Task::DeliverDrink);
+    req.variant = Some(2);
+    req.cfg.steps = 3;
+    req.cfg.eta = 0.05;
+    ws.adapt(req).unwrap();
+    let (events, outcome) = until_finished(&rx);
+    assert_eq!(outcome, Outcome::Done);
+    let totals: Vec<f64> = events.iter().filter_map(|e| if let Event::AdaptProgress { total, .. } = e { Some(*total) } else { None }).collect();
+    assert_eq!(totals.len(), 4, "one event per step and one at W_N");
+    assert!(totals.windows(2).all(|w| w[1] < w[0]), "L_TTT falls step by step: {totals:?}");
+    assert!(events.iter().any(|e| matches!(e, Event::AdaptEncoding { demo: 1, demos: 2 })));
+    let meta = ws.session().memory.as_ref().expect("current memory").meta.clone();
+    assert_eq!((meta.task.as_str(), meta.variant.as_deref(), meta.sources.len()), ("deliver-drink", Some("right"), 2));
+    assert_eq!(meta.sources[1].frames.0, 2, "the trim is recorded");
+    assert!(meta.sources.iter().all(|s| s.sha256.len() == 16));
+    assert_eq!(meta.model_fingerprint, ws.model().fingerprint);
+
+    // Imagine: frames stream and are kept.
+    ws.preview(PreviewRequest { task: Task::DeliverDrink, setting: Setting::New, seed: 3, chunks: 2, use_memory: true }).unwrap();
+    let (events, outcome) = until_finished(&rx);
+    assert_eq!(outcome, Outcome::Done);
+    let n = events.iter().filter(|e| matches!(e, Event::PreviewFrame { .. })).count();
+    assert!(n > 2);
+    assert_eq!(ws.session().preview.as_ref().unwrap().len(), n);
+
+    // Roll out "as shown": the scene, then a state and a camera frame per step; the
+    // milestone events are exactly the ones the final score reached.
+    ws.rollout(rollout_req(7)).unwrap();
+    let (events, outcome) = until_finished(&rx);
+    assert_eq!(outcome, Outcome::Done);
+    assert!(matches!(events[1], Event::Scene { variant: 2, .. }), "{:?}", events[1]);
+    let states: Vec<_> = events.iter().filter_map(|e| if let Event::SimState { poses, .. } = e { Some(poses.clone()) } else { None }).collect();
+    assert_eq!(states.len(), 24);
+    assert!(states.windows(2).all(|w| w[1].step == w[0].step + 1), "a state per control step");
+    assert_ne!(states[0].poses, states[23].poses, "the robot moved");
+    assert_eq!(events.iter().filter(|e| matches!(e, Event::CameraFrame { .. })).count(), 24);
+    let Some(Event::RolloutScore { score, steps }) = events.iter().find(|e| matches!(e, Event::RolloutScore { .. })).cloned() else { panic!("no score") };
+    assert_eq!(steps, 24);
+    let streamed: Vec<String> = events.iter().filter_map(|e| if let Event::Milestone { name, .. } = e { Some(name.clone()) } else { None }).collect();
+    let reached: Vec<String> = score.milestones.iter().filter(|m| m.reached_at.is_some()).map(|m| m.name.clone()).collect();
+    assert_eq!(streamed, reached);
+    let first = ws.session().rollout.clone().unwrap();
+    assert_eq!(first.poses.len(), 24);
+
+    // The other observer saw the whole session too.
+    let mut count = 0;
+    while other.try_recv().is_ok() {
+        count += 1;
+    }
+    assert!(count > 60, "{count} events");
+
+    // Save, reload in a fresh session, apply, and the same seed gives the same rollout.
+    ws.save_memory("drink-right", false).unwrap();
+    assert!(matches!(ws.save_memory("drink-right", false), Err(WorkstationError::Memory(MemoryError::Exists(_)))));
+    drop(ws);
+    let ws2 = open(dir.path());
+    let rx2 = ws2.subscribe();
+    let meta2 = ws2.apply_memory("drink-right").unwrap();
+    assert_eq!(meta2.loss_after, meta.loss_after);
+    ws2.rollout(rollout_req(7)).unwrap();
+    assert_eq!(until_finished(&rx2).1, Outcome::Done);
+    let again = ws2.session().rollout.clone().unwrap();
+    assert_eq!(again.poses.iter().map(|p| p.poses.clone()).collect::<Vec<_>>(), first.poses.iter().map(|p| p.poses.clone()).collect::<Vec<_>>());
+    assert_eq!(again.score, first.score);
+    // Without the memory the WAM acts differently: the memory is really read.
+    ws2.rollout(RolloutRequest { use_memory: false, variant: VariantChoice::Index(2), ..rollout_req(7) }).unwrap();
+    assert_eq!(until_finished(&rx2).1, Outcome::Done);
+    assert_ne!(ws2.session().rollout.as_ref().unwrap().poses.last().unwrap().poses, first.poses.last().unwrap().poses);
+    let _ = a;
+}
+
+#[test]
+fn cancelling_stops_jobs_promptly_and_leaves_the_session_consistent() {
+    let dir = tempfile::tempdir().unwrap();
+    let ws = open(dir.path());
+    let rx = ws.subscribe();
+    ws.load_video(&human_video(dir.path(), Task::DeliverDrink, 0, 3)).unwrap();
+
+    // A long rollout, cancelled after its first states.
+    ws.rollout(RolloutRequest { max_steps: 5000, variant: VariantChoice::Index(0), ..rollout_req(1) }).unwrap();
+    let mut states = 0;
+    while states < 3 {
+        if let Event::SimState { .. } = rx.recv_timeout(Duration::from_secs(60)).unwrap() {
+            states += 1;
+        }
+    }
+    // Busy: a second job is refused, naming the running one.
+    let refused = ws.adapt(AdaptRequest::new(Task::DeliverDrink));
+    assert!(matches!(refused, Err(WorkstationError::Busy(wam_core::workstation::Job::Rollout))), "{refused:?}");
+    assert!(refused.unwrap_err().to_string().contains("busy with a rollout"));
+    assert!(ws.cancel());
+    let (_, outcome) = until_finished(&rx);
+    assert_eq!(outcome, Outcome::Cancelled);
+    let r = ws.session().rollout.clone().unwrap();
+    assert!(r.cancelled && r.poses.len() < 5000 && r.poses.len() >= 3, "{} steps", r.poses.len());
+    assert_eq!(ws.busy(), None);
+
+    // A long adaptation, cancelled after its first step: no memory appears.
+    let mut req = AdaptRequest::new(Task::DeliverDrink);
+    req.cfg.steps = 500;
+    ws.adapt(req).unwrap();
+    loop {
+        if let Event::AdaptProgress { .. } = rx.recv_timeout(Duration::from_secs(60)).unwrap() {
+            break;
+        }
+    }
+    ws.cancel();
+    let (events, outcome) = until_finished(&rx);
+    assert_eq!(outcome, Outcome::Cancelled);
+    assert!(events.iter().filter(|e| matches!(e, Event::AdaptProgress { .. })).count() < 10);
+    assert!(ws.session().memory.is_none(), "a cancelled adaptation changes nothing");
+    // And the workstation takes the next job.
+    ws.preview(PreviewRequest { task: Task::DeliverDrink, setting: Setting::Orig, seed: 0, chunks: 1, use_memory: true }).unwrap();
+    assert_eq!(until_finished(&rx).1, Outcome::Done);
+}
+
+#[test]
+fn bad_input_gives_clear_errors_and_loses_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let ws = open(dir.path());
+    let rx = ws.subscribe();
+    // Adapting with no demos, rolling out "as shown" with no memory.
+    let e = ws.adapt(AdaptRequest::new(Task::SwapPlace)).unwrap_err().to_string();
+    assert!(e.contains("load a human video"), "{e}");
+    let e = ws.rollout(rollout_req(0)).unwrap_err().to_string();
+    assert!(e.contains("as shown") && e.contains("choose a variant"), "{e}");
+    // A corrupt video and a missing one; the good demo stays.
+    let good = ws.load_video(&human_video(dir.path(), Task::SwapPlace, 1, 4)).unwrap();
+    let junk = dir.path().join("junk.mp4");
+    std::fs::write(&junk, b"this is not a video at all").unwrap();
+    let e = ws.load_video(&junk).unwrap_err().to_string();
+    assert!(e.contains("junk.mp4") && e.contains("not a readable video"), "{e}");
+    assert!(ws.load_video(&dir.path().join("nope.mp4")).unwrap_err().to_string().contains("no such file"));
+    assert_eq!(ws.session().demos.iter().map(|d| d.id).collect::<Vec<_>>(), vec![good]);
+    let e = ws.trim_demo(good, 5, 1).unwrap_err().to_string();
+    assert!(e.contains("cannot trim"), "{e}");
+    assert!(ws.remove_demo(999).is_err());
+    // Saving with nothing adapted; applying a memory that is not there; a bad name.
+    assert!(ws.save_memory("x", false).unwrap_err().to_string().contains("adapt one first"));
+    assert!(ws.apply_memory("missing").unwrap_err().to_string().contains("no memory named \"missing\""));
+    assert!(ws.apply_memory("../etc/passwd").unwrap_err().to_string().contains("not a valid memory name"));
+    // No camera here (or camera 97 does not exist anywhere): the job fails clearly.
+    ws.record(wam_core::workstation::RecordRequest { camera: 97, seconds: 1.0 }).unwrap();
+    let (_, outcome) = until_finished(&rx);
+    match outcome {
+        Outcome::Failed(why) => assert!(why.contains("no camera at index 97"), "{why}"),
+        o => panic!("{o:?}"),
+    }
+    assert_eq!(ws.session().demos.len(), 1);
+    assert!(ws.session().last_error.as_deref().unwrap().contains("camera"));
+}
