@@ -15,7 +15,8 @@ cd "$(dirname "$0")/.."
 ROOT=$PWD
 say() { printf '\033[1msetup:\033[0m %s\n' "$*"; }
 
-APT_PACKAGES=(libopencv-dev clang libclang-dev pkg-config libegl1 libegl-mesa0 libgl1 libgl1-mesa-dri libopengl0)
+# tmux: the terminal workstation's end-to-end test drives `wam` inside it.
+APT_PACKAGES=(libopencv-dev clang libclang-dev pkg-config libegl1 libegl-mesa0 libgl1 libgl1-mesa-dri libopengl0 tmux)
 # pip fetches the MuJoCo wheel; any python3 with pip will do (Debian's or another).
 python3 -m pip --version >/dev/null 2>&1 || APT_PACKAGES+=(python3 python3-pip)
 missing=()

@@ -5,6 +5,7 @@ mod data_cmd;
 mod memory_cmd;
 mod model_cmd;
 mod sim_cmd;
+mod ui_cmd;
 mod use_cmd;
 
 use anyhow::Result;
@@ -12,17 +13,20 @@ use clap::{Parser, Subcommand};
 
 /// The WAM-TTT workstation: steer a robot by showing it human videos.
 ///
-/// Every subcommand works on the built-in simulated world (MuJoCo tabletop, bimanual robot,
-/// human hand avatar). Run `wam <command> --help` for each command's options and an example.
+/// `wam` alone opens the terminal workstation on the built-in simulated world and the shipped
+/// model: load or record a human video, adapt a skill memory, preview, roll out, save. Every
+/// subcommand works on the same world (MuJoCo tabletop, bimanual robot, human hand avatar).
+/// Run `wam <command> --help` for each command's options and an example.
 #[derive(Parser)]
-#[command(name = "wam", version, propagate_version = true, arg_required_else_help = true)]
+#[command(name = "wam", version, propagate_version = true)]
 struct Cli {
     #[command(subcommand)]
-    command: Command,
+    command: Option<Command>,
 }
 
 #[derive(Subcommand)]
 enum Command {
+    Ui(ui_cmd::UiArgs),
     Render(sim_cmd::RenderArgs),
     Demo(sim_cmd::DemoArgs),
     Gallery(sim_cmd::GalleryArgs),
@@ -51,7 +55,9 @@ fn main() -> Result<()> {
         .with_writer(std::io::stderr)
         .init();
     let cli = Cli::parse();
-    match cli.command {
+    let Some(command) = cli.command else { return ui_cmd::ui(ui_cmd::UiArgs::default()) };
+    match command {
+        Command::Ui(a) => ui_cmd::ui(a),
         Command::Render(a) => sim_cmd::render(a),
         Command::Demo(a) => sim_cmd::demo(a),
         Command::Gallery(a) => sim_cmd::gallery(a),

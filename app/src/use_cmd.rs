@@ -36,7 +36,7 @@ impl ModelArgs {
 }
 
 /// Where the skill memory library is.
-#[derive(Args, Debug, Clone)]
+#[derive(Args, Debug, Clone, Default)]
 pub struct LibraryArgs {
     /// The memory library folder [default: $WAM_LIBRARY, else ~/.local/share/wam-ttt/memories].
     #[arg(long)]

@@ -19,11 +19,11 @@ pub enum Entry {
     /// A memory that reads and checks.
     Ok {
         /// Its metadata (name included).
-        meta: MemoryMeta,
+        meta: Box<MemoryMeta>,
         /// File size in bytes.
         bytes: u64,
-        /// Whether it has a thumbnail.
-        thumbnail: bool,
+        /// Its thumbnail, if it has one.
+        thumbnail: Option<crate::sim::world::Image>,
     },
     /// A file that does not: why.
     Corrupt {
@@ -194,7 +194,7 @@ impl Library {
             }
             let stem = p.file_stem().and_then(|s| s.to_str()).unwrap_or_default().to_string();
             match Memory::read(&p) {
-                Ok(m) if filter.keeps(&m.meta) => ok.push((m.meta, e.metadata().map(|m| m.len()).unwrap_or(0), m.thumbnail.is_some())),
+                Ok(m) if filter.keeps(&m.meta) => ok.push((m.meta, e.metadata().map(|m| m.len()).unwrap_or(0), m.thumbnail)),
                 Ok(_) => {}
                 Err(err) => bad.push(Entry::Corrupt { name: stem, error: err.to_string() }),
             }
@@ -206,7 +206,7 @@ impl Library {
             SortBy::Loss => a.loss_after.unwrap_or(f64::INFINITY).total_cmp(&b.loss_after.unwrap_or(f64::INFINITY)).then(a.name.cmp(&b.name)),
         });
         bad.sort_by(|a, b| a.name().cmp(b.name()));
-        let mut out: Vec<Entry> = ok.into_iter().map(|(meta, bytes, thumbnail)| Entry::Ok { meta, bytes, thumbnail }).collect();
+        let mut out: Vec<Entry> = ok.into_iter().map(|(meta, bytes, thumbnail)| Entry::Ok { meta: Box::new(meta), bytes, thumbnail }).collect();
         out.extend(bad);
         Ok(out)
     }
@@ -303,8 +303,7 @@ impl Library {
                 Some(Trashed { name: name.into(), deleted, path: e.path() })
             })
             .collect();
-        out.sort_by(|a, b| b.path.cmp(&a.path));
-        out.sort_by(|a, b| b.deleted.cmp(&a.deleted));
+        out.sort_by(|a, b| b.deleted.cmp(&a.deleted).then(b.path.cmp(&a.path)));
         out
     }
 

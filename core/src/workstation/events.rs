@@ -1,7 +1,7 @@
 //! What the workstation tells its observers, and the jobs it runs.
 
 use crate::sim::describe::{PoseFrame, SceneDescription};
-use crate::sim::rubric::Score;
+use crate::sim::rubric::{Milestone, Score};
 use crate::sim::world::Image;
 use crate::sim::{Setting, Task};
 use std::sync::Arc;
@@ -109,6 +109,8 @@ pub enum Event {
         seed: u64,
         /// Bodies, geoms and camera.
         description: Arc<SceneDescription>,
+        /// The rubric's milestones (none reached yet), for a checklist.
+        checklist: Vec<Milestone>,
     },
     /// The simulated state at a control step.
     SimState {

@@ -673,8 +673,11 @@ impl Workstation {
         self.spawn(Job::Rollout, move |sh, cancel, _| {
             let pol = sh.policy(req.task, memory.as_ref());
             let spec = sh.spec(req.task, req.setting, req.seed);
-            let scene = Arc::new(describe(&World::new(spec)?));
-            sh.emit(Event::Scene { task: req.task, variant, setting: req.setting, seed: req.seed, description: scene.clone() });
+            let world = World::new(spec)?;
+            let scene = Arc::new(describe(&world));
+            let checklist = crate::sim::rubric::Tracker::new(world.layout(), variant).score().milestones;
+            drop(world);
+            sh.emit(Event::Scene { task: req.task, variant, setting: req.setting, seed: req.seed, description: scene.clone(), checklist });
             let mut all_poses = Vec::new();
             let mut frames = Vec::new();
             let r = policy::rollout(&pol, spec, variant, req.max_steps, req.execute, req.seed, false, &mut |e| match e {

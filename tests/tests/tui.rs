@@ -1,0 +1,242 @@
+//! The terminal workstation: every screen rendered headless (ratatui's TestBackend) in its main
+//! states, the whole loop driven by keys through the real Workstation, and `wam` itself in tmux.
+use ratatui::backend::TestBackend;
+use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
+use ratatui::Terminal;
+use std::path::Path;
+use std::time::{Duration, Instant};
+use wam_core::sim::rubric::Milestone;
+use wam_core::sim::Task;
+use wam_core::workstation::{Options, Workstation};
+use wam_tests::{human_video, shipped_model, wam_bin};
+use wam_ui::{view, App};
+
+fn app(dir: &Path) -> App {
+    let lib = dir.join("library");
+    App::new(Workstation::new(shipped_model(), &lib, Options::for_library(&lib)).unwrap())
+}
+
+fn key(app: &mut App, c: KeyCode) {
+    app.on_key(KeyEvent::new(c, KeyModifiers::NONE));
+}
+
+fn typ(app: &mut App, s: &str) {
+    for c in s.chars() {
+        key(app, KeyCode::Char(c));
+    }
+}
+
+fn screen(app: &App) -> String {
+    let mut t = Terminal::new(TestBackend::new(130, 40)).unwrap();
+    t.draw(|f| view::draw(f, app)).unwrap();
+    view::buffer_text(t.backend().buffer())
+}
+
+fn has(s: &str, what: &str) {
+    assert!(s.contains(what), "{what:?} is not on the screen:\n{s}");
+}
+
+/// Pumps events until `cond` holds (the workstation streams them from its worker).
+fn pump_until(app: &mut App, cond: impl Fn(&App) -> bool) {
+    let t0 = Instant::now();
+    while !cond(app) {
+        assert!(t0.elapsed() < Duration::from_secs(120), "timed out");
+        app.pump();
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+#[test]
+fn every_screen_renders_in_its_main_states() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut a = app(dir.path());
+    // Empty states.
+    let s = screen(&a);
+    has(&s, "1 Demos");
+    has(&s, "No demos yet");
+    has(&s, "model 8da14e5f26938e75");
+    has(&s, "memory none");
+    for (k, what) in [('2', "Adapt a skill memory"), ('3', "Enter imagines what the robot will do"), ('4', "Enter starts a rollout"), ('5', "No memories yet")] {
+        key(&mut a, KeyCode::Char(k));
+        has(&screen(&a), what);
+    }
+    // Help overlay, closed by any key.
+    key(&mut a, KeyCode::Char('?'));
+    let s = screen(&a);
+    has(&s, "Keys");
+    has(&s, "The loop: load a demo (1), adapt (2), preview (3), roll out (4)");
+    key(&mut a, KeyCode::Char('x'));
+    assert!(!screen(&a).contains("The loop:"));
+
+    // An error a person can act on: a corrupt video, through the path prompt.
+    std::fs::write(dir.path().join("broken.mp4"), b"not a video").unwrap();
+    key(&mut a, KeyCode::Char('1'));
+    key(&mut a, KeyCode::Char('o'));
+    has(&screen(&a), "load a video file or image folder (Tab completes)");
+    typ(&mut a, dir.path().join("broken.mp4").to_str().unwrap());
+    key(&mut a, KeyCode::Enter);
+    let s = screen(&a);
+    has(&s, "broken.mp4: not a readable video");
+    has(&s, "No demos yet");
+
+    // Loaded: the demo with its length, and its thumbnail drawn in half blocks.
+    let v = human_video(dir.path(), Task::DeliverDrink, 2, 1);
+    key(&mut a, KeyCode::Char('o'));
+    typ(&mut a, v.to_str().unwrap());
+    key(&mut a, KeyCode::Enter);
+    let s = screen(&a);
+    has(&s, "human-deliver-drink-2-1.mp4");
+    has(&s, "frames ·");
+    assert!(s.matches('▀').count() > 500, "the thumbnail is drawn");
+
+    // Adapting, with a partial loss chart.
+    key(&mut a, KeyCode::Char('2'));
+    a.cfg.steps = 40;
+    key(&mut a, KeyCode::Enter);
+    pump_until(&mut a, |a| a.trace.len() >= 3);
+    let s = screen(&a);
+    has(&s, "L_TTT = L_vg + λ·L_KVM per inner step");
+    has(&s, "/40");
+    has(&s, "adapting");
+    assert!(s.contains('⠉') || s.contains('⠒') || s.contains('⣀'), "the curves are drawn:\n{s}");
+    key(&mut a, KeyCode::Char('c'));
+    a.settle();
+    has(&screen(&a), "adaptation cancelled");
+
+    // Rollout with milestones ticked (set as the events would; the shipped policy reaches none).
+    key(&mut a, KeyCode::Char('4'));
+    a.checklist = vec![
+        Milestone { name: "drink grasped".into(), weight: 0.3, reached_at: Some(12) },
+        Milestone { name: "drink transported toward the recipient".into(), weight: 0.3, reached_at: None },
+    ];
+    a.live_progress = 0.3;
+    let s = screen(&a);
+    has(&s, "[x] 0.30  drink grasped  step 12");
+    has(&s, "[ ] 0.30  drink transported toward the recipient");
+    has(&s, "0.30");
+    has(&s, "as shown (unknown: press v)");
+}
+
+#[test]
+fn the_whole_loop_by_keyboard_load_adapt_preview_rollout_save() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut a = app(dir.path());
+    let v = human_video(dir.path(), Task::DeliverDrink, 2, 5);
+    // Load with Tab completion of the path.
+    key(&mut a, KeyCode::Char('o'));
+    let full = v.to_str().unwrap();
+    typ(&mut a, &full[..full.len() - 8]);
+    key(&mut a, KeyCode::Tab);
+    assert_eq!(a.prompt.as_ref().unwrap().input, full, "Tab completed the one match");
+    key(&mut a, KeyCode::Enter);
+    has(&screen(&a), "loaded");
+
+    // Adapt: the variant the demo shows, 3 steps.
+    key(&mut a, KeyCode::Char('2'));
+    for _ in 0..3 {
+        key(&mut a, KeyCode::Char('v')); // not said → left → center → right
+    }
+    key(&mut a, KeyCode::Char('n'));
+    key(&mut a, KeyCode::Char('n'));
+    has(&screen(&a), "shown     right");
+    key(&mut a, KeyCode::Enter);
+    a.settle();
+    let s = screen(&a);
+    has(&s, "adapted: the memory is current");
+    has(&s, "step 3/3");
+    has(&s, "memory unsaved*");
+    assert_eq!(a.trace.len(), 4);
+
+    // Preview beside the demo.
+    key(&mut a, KeyCode::Char('3'));
+    key(&mut a, KeyCode::Enter);
+    a.settle();
+    let s = screen(&a);
+    has(&s, "preview ready");
+    has(&s, "Imagined robot video — unsaved memory");
+    key(&mut a, KeyCode::Right);
+    has(&screen(&a), "frame 2/");
+
+    // Roll out as shown.
+    key(&mut a, KeyCode::Char('4'));
+    a.max_steps = 20;
+    has(&screen(&a), "as shown (right)");
+    key(&mut a, KeyCode::Enter);
+    a.settle();
+    let s = screen(&a);
+    has(&s, "rollout done: progress");
+    has(&s, "drink grasped");
+    has(&s, "last: deliver-drink / right");
+    key(&mut a, KeyCode::Left);
+    has(&screen(&a), "Replay step 15/20");
+
+    // Save it in the library, then it is listed and current.
+    key(&mut a, KeyCode::Char('5'));
+    key(&mut a, KeyCode::Char('S'));
+    typ(&mut a, "drink-right");
+    key(&mut a, KeyCode::Enter);
+    a.pump();
+    let s = screen(&a);
+    has(&s, "saved drink-right");
+    has(&s, "memory drink-right");
+    has(&s, "(this model)");
+    assert_eq!(a.ws.library().read("drink-right").unwrap().meta.variant.as_deref(), Some("right"));
+    // Tag, and a bad name is refused on screen.
+    key(&mut a, KeyCode::Char('T'));
+    typ(&mut a, "good");
+    key(&mut a, KeyCode::Enter);
+    a.pump();
+    has(&screen(&a), "drink-right: tags good");
+    key(&mut a, KeyCode::Char('R'));
+    for _ in 0..20 {
+        key(&mut a, KeyCode::Backspace);
+    }
+    typ(&mut a, "../x");
+    key(&mut a, KeyCode::Enter);
+    has(&screen(&a), "is not a valid memory name");
+}
+
+#[test]
+fn wam_opens_the_workstation_in_a_real_terminal() {
+    if std::process::Command::new("tmux").arg("-V").output().is_err() {
+        eprintln!("SKIPPED: tmux is not installed (scripts/setup.sh installs it)");
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let v = human_video(dir.path(), Task::StampPaper, 0, 2);
+    let sock = format!("wam-test-{}", std::process::id());
+    let tmux = |args: &[&str]| std::process::Command::new("tmux").arg("-L").arg(&sock).args(args).output().unwrap();
+    let cmd = format!("WAM_LIBRARY={} {}", dir.path().join("lib").display(), wam_bin().display());
+    assert!(tmux(&["new-session", "-d", "-x", "130", "-y", "40", &cmd]).status.success());
+    let wait_for = |what: &str| {
+        let t0 = Instant::now();
+        loop {
+            let s = String::from_utf8_lossy(&tmux(&["capture-pane", "-p"]).stdout).to_string();
+            if s.contains(what) {
+                return s;
+            }
+            assert!(t0.elapsed() < Duration::from_secs(90), "{what:?} never appeared:\n{s}");
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    };
+    wait_for("No demos yet");
+    tmux(&["send-keys", "o"]);
+    tmux(&["send-keys", "-l", v.to_str().unwrap()]);
+    tmux(&["send-keys", "Enter"]);
+    wait_for("loaded");
+    tmux(&["send-keys", "2", "Enter"]);
+    wait_for("adapted: the memory is current");
+    tmux(&["send-keys", "5", "S"]);
+    tmux(&["send-keys", "-l", "from-tmux"]);
+    tmux(&["send-keys", "Enter"]);
+    let s = wait_for("saved from-tmux");
+    assert!(s.contains("memory from-tmux"), "{s}");
+    tmux(&["send-keys", "q"]);
+    // The program exits (the session ends with it) and the memory is on disk.
+    let t0 = Instant::now();
+    while tmux(&["has-session"]).status.success() {
+        assert!(t0.elapsed() < Duration::from_secs(20), "wam did not quit");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    assert!(dir.path().join("lib/from-tmux.safetensors").exists());
+}
