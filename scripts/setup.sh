@@ -5,18 +5,28 @@
 #      EGL + Mesa (offscreen MuJoCo rendering without a GPU or X server).
 #   2. MuJoCo 3.17.0: the shared library from the PyPI wheel, into .deps/mujoco (no download at
 #      build time; mujoco-rs 7.0.0 binds exactly this version).
-#   3. cargo build --release -p wam, into $CARGO_TARGET_DIR (default ~/.cache/wam-target, so
+#   3. The browser viewer's front-end packages from npm (web/package.json + lock: three.js,
+#      embedded into the binary at build time, and playwright-core for the browser test).
+#   4. cargo build --release -p wam, into $CARGO_TARGET_DIR (default ~/.cache/wam-target, so
 #      several clones share one build).
+#
+# `--test` also installs what the tests drive: tmux (the terminal workstation) and Debian's
+# chromium (the browser viewer).
 #
 # Idempotent: each step is skipped when its result is already there, so a second run takes
 # seconds. Needs root (or sudo) only when Debian packages are missing.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+WITH_TEST_TOOLS=0
+[ "${1:-}" = "--test" ] && WITH_TEST_TOOLS=1
 ROOT=$PWD
 say() { printf '\033[1msetup:\033[0m %s\n' "$*"; }
 
-# tmux: the terminal workstation's end-to-end test drives `wam` inside it.
-APT_PACKAGES=(libopencv-dev clang libclang-dev pkg-config libegl1 libegl-mesa0 libgl1 libgl1-mesa-dri libopengl0 tmux)
+APT_PACKAGES=(libopencv-dev clang libclang-dev pkg-config libegl1 libegl-mesa0 libgl1 libgl1-mesa-dri libopengl0)
+# Node.js + npm fetch three.js for the viewer (any Node ≥ 18 will do: Debian's or another).
+command -v npm >/dev/null 2>&1 || APT_PACKAGES+=(nodejs npm)
+# The tests drive `wam` in tmux and the viewer in headless chromium.
+((WITH_TEST_TOOLS)) && APT_PACKAGES+=(tmux chromium)
 # pip fetches the MuJoCo wheel; any python3 with pip will do (Debian's or another).
 python3 -m pip --version >/dev/null 2>&1 || APT_PACKAGES+=(python3 python3-pip)
 missing=()
@@ -48,6 +58,13 @@ fi
 mkdir -p "$MJ_DIR/lib"
 ln -sfn "../mujoco/libmujoco.so.$MJ_VERSION" "$MJ_DIR/lib/libmujoco.so"
 ln -sfn "../mujoco/libmujoco.so.$MJ_VERSION" "$MJ_DIR/lib/libmujoco.so.$MJ_VERSION"
+
+if [ ! -f web/node_modules/.package-lock.json ] || [ web/package-lock.json -nt web/node_modules/.package-lock.json ]; then
+  say "installing the viewer's npm packages (web/package-lock.json)"
+  (cd web && npm ci --no-audit --no-fund --loglevel=error)
+else
+  say "viewer npm packages present"
+fi
 
 command -v cargo >/dev/null || { echo "setup: cargo not found: install a Rust toolchain (rustup) first" >&2; exit 1; }
 export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/wam-target}"

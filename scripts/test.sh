@@ -3,7 +3,7 @@
 # (one build for both). The end-to-end tests call the wam binary, which setup builds.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-bash scripts/setup.sh
+bash scripts/setup.sh --test
 export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/wam-target}"
 log=$(mktemp)
 trap 'rm -f "$log"' EXIT

@@ -27,6 +27,7 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     Ui(ui_cmd::UiArgs),
+    Serve(ui_cmd::ServeArgs),
     Render(sim_cmd::RenderArgs),
     Demo(sim_cmd::DemoArgs),
     Gallery(sim_cmd::GalleryArgs),
@@ -58,6 +59,7 @@ fn main() -> Result<()> {
     let Some(command) = cli.command else { return ui_cmd::ui(ui_cmd::UiArgs::default()) };
     match command {
         Command::Ui(a) => ui_cmd::ui(a),
+        Command::Serve(a) => ui_cmd::serve(a),
         Command::Render(a) => sim_cmd::render(a),
         Command::Demo(a) => sim_cmd::demo(a),
         Command::Gallery(a) => sim_cmd::gallery(a),

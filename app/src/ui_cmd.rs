@@ -1,11 +1,43 @@
-//! `wam` / `wam ui`: the terminal workstation.
+//! `wam` / `wam ui`: the terminal workstation with the browser viewer beside it, and
+//! `wam serve`: the viewer alone.
 
 use crate::use_cmd::{session, LibraryArgs, ModelArgs};
 use anyhow::{bail, Result};
 use clap::Args;
 use std::io::IsTerminal;
+use std::net::IpAddr;
+use std::sync::Arc;
+use wam_core::workstation::Workstation;
 
-/// Open the terminal workstation (what `wam` alone does).
+/// Where the browser viewer listens.
+#[derive(Args, Debug, Clone)]
+pub struct ViewerArgs {
+    /// Address to serve the viewer on; anything but loopback requires the token wam prints.
+    #[arg(long, default_value = "127.0.0.1")]
+    host: IpAddr,
+    /// Port (0: a free one).
+    #[arg(long, default_value_t = 0)]
+    port: u16,
+}
+
+impl Default for ViewerArgs {
+    fn default() -> Self {
+        ViewerArgs { host: IpAddr::from([127, 0, 0, 1]), port: 0 }
+    }
+}
+
+impl ViewerArgs {
+    fn start(&self, ws: Arc<Workstation>) -> Result<wam_web::Viewer> {
+        let token = (!self.host.is_loopback()).then(|| {
+            use rand::Rng;
+            let mut rng = rand::thread_rng();
+            (0..16).map(|_| format!("{:x}", rng.gen_range(0..16u8))).collect::<String>()
+        });
+        Ok(wam_web::serve(ws, wam_web::ServeOptions { host: self.host, port: self.port, token })?)
+    }
+}
+
+/// Open the terminal workstation and the browser viewer (what `wam` alone does).
 ///
 /// Example: `wam ui --library ~/memories --demo human.mp4`
 #[derive(Args, Debug, Default)]
@@ -14,6 +46,11 @@ pub struct UiArgs {
     model: ModelArgs,
     #[command(flatten)]
     library: LibraryArgs,
+    #[command(flatten)]
+    viewer: ViewerArgs,
+    /// Do not start the browser viewer.
+    #[arg(long)]
+    no_viewer: bool,
     /// Human videos to load at start.
     #[arg(long)]
     demo: Vec<std::path::PathBuf>,
@@ -25,15 +62,57 @@ impl Default for ModelArgs {
     }
 }
 
-pub fn ui(a: UiArgs) -> Result<()> {
-    if !std::io::stdout().is_terminal() || !std::io::stdin().is_terminal() {
-        bail!("the workstation needs an interactive terminal; for scripts use the subcommands (wam --help)");
-    }
+fn open(model: &ModelArgs, library: &LibraryArgs, demos: &[std::path::PathBuf]) -> Result<Arc<Workstation>> {
     eprintln!("loading the model…");
-    let ws = session(&a.model, &a.library, |_| {})?;
-    for d in &a.demo {
+    let ws = session(model, library, |_| {})?;
+    for d in demos {
         ws.load_video(d)?;
     }
-    wam_ui::term::run(ws, None)?;
+    Ok(Arc::new(ws))
+}
+
+pub fn ui(a: UiArgs) -> Result<()> {
+    if !std::io::stdout().is_terminal() || !std::io::stdin().is_terminal() {
+        bail!("the workstation needs an interactive terminal; `wam serve` runs the browser viewer alone, and the subcommands script everything (wam --help)");
+    }
+    let ws = open(&a.model, &a.library, &a.demo)?;
+    let viewer = if a.no_viewer { None } else { Some(a.viewer.start(ws.clone())?) };
+    if let Some(v) = &viewer {
+        println!("browser viewer: {}", v.url);
+    }
+    wam_ui::term::run(ws, viewer.as_ref().map(|v| v.url.clone()))?;
+    if let Some(v) = &viewer {
+        println!("the viewer at {} has stopped", v.url);
+    }
     Ok(())
+}
+
+/// Serve the browser viewer alone (no terminal UI): the simulated robot, live, in a browser.
+///
+/// Example: `wam serve --port 8080 --demo human.mp4`
+#[derive(Args, Debug)]
+pub struct ServeArgs {
+    #[command(flatten)]
+    model: ModelArgs,
+    #[command(flatten)]
+    library: LibraryArgs,
+    #[command(flatten)]
+    viewer: ViewerArgs,
+    /// Human videos to load at start.
+    #[arg(long)]
+    demo: Vec<std::path::PathBuf>,
+}
+
+pub fn serve(a: ServeArgs) -> Result<()> {
+    let ws = open(&a.model, &a.library, &a.demo)?;
+    let viewer = a.viewer.start(ws)?;
+    // Whoever started us may stop reading stdout (a script that only wanted the URL): a
+    // closed pipe is no reason to stop serving.
+    use std::io::Write;
+    let mut out = std::io::stdout();
+    let _ = writeln!(out, "browser viewer: {}\n(Ctrl-C stops it)", viewer.url);
+    let _ = out.flush();
+    loop {
+        std::thread::park();
+    }
 }

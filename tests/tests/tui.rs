@@ -13,7 +13,7 @@ use wam_ui::{view, App};
 
 fn app(dir: &Path) -> App {
     let lib = dir.join("library");
-    App::new(Workstation::new(shipped_model(), &lib, Options::for_library(&lib)).unwrap())
+    App::new(std::sync::Arc::new(Workstation::new(shipped_model(), &lib, Options::for_library(&lib)).unwrap()))
 }
 
 fn key(app: &mut App, c: KeyCode) {

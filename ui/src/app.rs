@@ -108,8 +108,8 @@ pub struct LossPoint {
 
 /// The terminal workstation.
 pub struct App {
-    /// The session.
-    pub ws: Workstation,
+    /// The session (shared with the browser viewer).
+    pub ws: Arc<Workstation>,
     events: Receiver<Event>,
     /// The screen shown.
     pub screen: Screen,
@@ -188,7 +188,7 @@ fn ok<T>(r: Result<T, impl std::fmt::Display>) -> Result<T, String> {
 
 impl App {
     /// The workstation on a session.
-    pub fn new(ws: Workstation) -> App {
+    pub fn new(ws: Arc<Workstation>) -> App {
         let events = ws.subscribe();
         let mut app = App {
             ws,

@@ -9,7 +9,7 @@ use std::time::Duration;
 use wam_core::workstation::Workstation;
 
 /// Runs the terminal workstation until the user quits.
-pub fn run(ws: Workstation, viewer_url: Option<String>) -> std::io::Result<()> {
+pub fn run(ws: std::sync::Arc<Workstation>, viewer_url: Option<String>) -> std::io::Result<()> {
     let mut app = App::new(ws);
     app.viewer_url = viewer_url;
     let mut terminal = ratatui::try_init()?;

@@ -1,0 +1,184 @@
+//! The viewer server: handshake, late joiners, bad messages, many clients, token and origin.
+use futures_util::{SinkExt, StreamExt};
+use std::sync::Arc;
+use std::time::Duration;
+use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+use tokio_tungstenite::tungstenite::Message;
+use wam_core::workstation::{Options, Workstation};
+use wam_tests::shipped_model;
+use wam_web::{serve, ServeOptions, Viewer, WebError};
+
+type Ws = tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
+
+fn start(dir: &std::path::Path) -> (Arc<Workstation>, Viewer) {
+    let lib = dir.join("lib");
+    let ws = Arc::new(Workstation::new(shipped_model(), &lib, Options::for_library(&lib)).unwrap());
+    let v = serve(ws.clone(), ServeOptions::default()).unwrap();
+    (ws, v)
+}
+
+async fn connect(v: &Viewer) -> Ws {
+    tokio_tungstenite::connect_async(format!("ws://{}/ws", v.addr)).await.expect("websocket handshake").0
+}
+
+/// Reads messages until `stop` says so (or 60 s pass); returns them as JSON or binary.
+async fn read_until(s: &mut Ws, mut stop: impl FnMut(&Message) -> bool) -> Vec<Message> {
+    let mut seen = Vec::new();
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(60);
+    loop {
+        let m = tokio::time::timeout_at(deadline, s.next()).await.expect("timed out").expect("closed").expect("websocket error");
+        let done = stop(&m);
+        seen.push(m);
+        if done {
+            return seen;
+        }
+    }
+}
+
+fn json(m: &Message) -> Option<serde_json::Value> {
+    match m {
+        Message::Text(t) => serde_json::from_str(t.as_str()).ok(),
+        _ => None,
+    }
+}
+
+fn is_type(m: &Message, t: &str) -> bool {
+    json(m).is_some_and(|v| v["type"] == t)
+}
+
+fn pose_step(m: &Message) -> Option<u32> {
+    match m {
+        Message::Binary(b) if b[0] == 1 => Some(u32::from_le_bytes([b[1], b[2], b[3], b[4]])),
+        _ => None,
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_late_joiner_gets_hello_and_the_current_scene_at_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_ws, v) = start(dir.path());
+    assert!(v.url.starts_with("http://127.0.0.1:"));
+    let mut s = connect(&v).await;
+    let msgs = read_until(&mut s, |m| pose_step(m).is_some()).await;
+    let hello = json(&msgs[0]).unwrap();
+    assert_eq!((hello["type"].as_str(), hello["version"].as_u64()), (Some("hello"), Some(1)));
+    let ids: Vec<&str> = hello["controls"].as_array().unwrap().iter().map(|c| c["id"].as_str().unwrap()).collect();
+    for id in ["task", "variant", "setting", "rollout", "preview", "stop", "checklist", "losses"] {
+        assert!(ids.contains(&id), "{id} not declared: {ids:?}");
+    }
+    assert!(is_type(&msgs[1], "scene_reset"));
+    let adds = msgs.iter().filter(|m| is_type(m, "scene_add")).count();
+    assert!(adds > 30, "{adds} nodes");
+    let Message::Binary(b) = msgs.last().unwrap() else { panic!() };
+    let n = u32::from_le_bytes([b[9], b[10], b[11], b[12]]) as usize;
+    assert_eq!(b.len(), 13 + 28 * n, "one pose per body");
+    // Pages are served too, with three.js embedded.
+    let page = http_get(&v.addr, "/");
+    assert!(page.starts_with("HTTP/1.1 200") && page.contains("importmap"), "{page}");
+    assert!(http_get(&v.addr, "/static/three.module.js").contains("200 OK"));
+    assert!(http_get(&v.addr, "/static/nope.js").starts_with("HTTP/1.1 404"));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_messages_are_refused_and_other_clients_carry_on() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_ws, v) = start(dir.path());
+    let mut a = connect(&v).await;
+    let mut b = connect(&v).await;
+    let mut big = connect(&v).await;
+    for s in [&mut a, &mut b, &mut big] {
+        read_until(s, |m| pose_step(m).is_some()).await;
+    }
+    for bad in ["not json", r#"{"type":"launch_missiles"}"#, r#"{"type":"rollout","task":"fly","variant":"left","setting":"new","seed":0}"#, r#"{"type":"apply_memory","name":"x","extra":1}"#] {
+        a.send(Message::Text(bad.into())).await.unwrap();
+        let m = read_until(&mut a, |m| is_type(m, "error")).await;
+        let e = json(m.last().unwrap()).unwrap();
+        assert!(!e["message"].as_str().unwrap().is_empty(), "{bad}");
+    }
+    a.send(Message::Binary(vec![1, 2, 3].into())).await.unwrap();
+    let m = read_until(&mut a, |m| is_type(m, "error")).await;
+    assert!(json(m.last().unwrap()).unwrap()["message"].as_str().unwrap().contains("binary"));
+    // Oversized: that connection is closed, nobody else's.
+    let _ = big.send(Message::Text("x".repeat(100_000).into())).await;
+    let closed = tokio::time::timeout(Duration::from_secs(10), async {
+        loop {
+            match big.next().await {
+                None | Some(Err(_)) | Some(Ok(Message::Close(_))) => return true,
+                Some(Ok(_)) => {}
+            }
+        }
+    })
+    .await
+    .unwrap_or(false);
+    assert!(closed, "an oversized message closes its sender");
+    // A valid command from `a` reaches `b` as a broadcast.
+    a.send(Message::Text(r#"{"type":"show_scene","task":"stamp-paper","setting":"orig","seed":3}"#.into())).await.unwrap();
+    let m = read_until(&mut b, |m| is_type(m, "scene_reset")).await;
+    assert!(json(m.last().unwrap()).unwrap()["name"].as_str().unwrap().contains("stamp-paper"));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn twenty_clients_all_receive_a_rollouts_poses() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_ws, v) = start(dir.path());
+    let mut clients = Vec::new();
+    for _ in 0..20 {
+        let mut c = connect(&v).await;
+        read_until(&mut c, |m| pose_step(m).is_some()).await;
+        clients.push(c);
+    }
+    clients[0].send(Message::Text(r#"{"type":"rollout","task":"deliver-drink","variant":"left","setting":"new","seed":4,"max_steps":12}"#.into())).await.unwrap();
+    let mut tasks = Vec::new();
+    for mut c in clients {
+        tasks.push(tokio::spawn(async move {
+            let msgs = read_until(&mut c, |m| is_type(m, "score")).await;
+            let steps: Vec<u32> = msgs.iter().filter_map(pose_step).collect();
+            let checklist = msgs.iter().any(|m| is_type(m, "checklist"));
+            let camera = msgs.iter().filter(|m| matches!(m, Message::Binary(b) if b[0] == 2 && b[1] == 0)).count();
+            (steps, checklist, camera)
+        }));
+    }
+    for t in tasks {
+        let (steps, checklist, camera) = t.await.unwrap();
+        assert_eq!(steps, (0..12).collect::<Vec<u32>>(), "every step's poses, in order");
+        assert!(checklist);
+        assert_eq!(camera, 12);
+    }
+}
+
+fn http_get(addr: &std::net::SocketAddr, path: &str) -> String {
+    use std::io::{Read, Write};
+    let mut s = std::net::TcpStream::connect(addr).unwrap();
+    write!(s, "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n").unwrap();
+    let mut out = Vec::new();
+    s.read_to_end(&mut out).unwrap();
+    String::from_utf8_lossy(&out[..out.len().min(4000)]).to_string()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn exposing_the_viewer_needs_a_token_and_cross_origin_pages_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let lib = dir.path().join("lib");
+    let ws = Arc::new(Workstation::new(shipped_model(), &lib, Options::for_library(&lib)).unwrap());
+    let open = ServeOptions { host: "0.0.0.0".parse().unwrap(), port: 0, token: None };
+    match serve(ws.clone(), open) {
+        Err(e @ WebError::NoToken(_)) => assert!(e.to_string().contains("without a token")),
+        Err(e) => panic!("{e}"),
+        Ok(_) => panic!("served on 0.0.0.0 without a token"),
+    }
+    let v = serve(ws.clone(), ServeOptions { host: "0.0.0.0".parse().unwrap(), port: 0, token: Some("s3cret".into()) }).unwrap();
+    assert!(v.url.ends_with("/?token=s3cret"), "{}", v.url);
+    let local: std::net::SocketAddr = format!("127.0.0.1:{}", v.addr.port()).parse().unwrap();
+    assert!(http_get(&local, "/").starts_with("HTTP/1.1 401"));
+    assert!(http_get(&local, "/?token=wrong").starts_with("HTTP/1.1 401"));
+    assert!(http_get(&local, "/?token=s3cret").starts_with("HTTP/1.1 200"));
+    assert!(tokio_tungstenite::connect_async(format!("ws://{local}/ws")).await.is_err(), "no token, no websocket");
+    tokio_tungstenite::connect_async(format!("ws://{local}/ws?token=s3cret")).await.expect("with the token");
+    // A page from another origin may not open the websocket.
+    let mut req = format!("ws://{local}/ws?token=s3cret").into_client_request().unwrap();
+    req.headers_mut().insert("Origin", "http://evil.example".parse().unwrap());
+    assert!(tokio_tungstenite::connect_async(req).await.is_err(), "cross-origin refused");
+    let mut req = format!("ws://{local}/ws?token=s3cret").into_client_request().unwrap();
+    req.headers_mut().insert("Origin", format!("http://{local}").parse().unwrap());
+    tokio_tungstenite::connect_async(req).await.expect("same origin accepted");
+}

@@ -1,0 +1,481 @@
+//! The HTTP + websocket server and the bridge from workstation events to protocol messages.
+
+use crate::protocol::{image_frame, poses_frame, scene_nodes, ClientMsg, Control, ServerMsg, Stream, MAX_CLIENT_MESSAGE, VERSION};
+use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
+use axum::extract::{Query, State};
+use axum::http::{header, HeaderMap, StatusCode};
+use axum::response::{IntoResponse, Response};
+use axum::routing::get;
+use axum::Router;
+use std::collections::HashMap;
+use std::net::{IpAddr, SocketAddr};
+use std::sync::{Arc, Mutex};
+use tokio::sync::broadcast;
+use wam_core::sim::describe::{describe, poses};
+use wam_core::sim::{Embodiment, SceneSpec, Setting, Task, World};
+use wam_core::workstation::{AdaptRequest, Event, Job, Outcome, PreviewRequest, RolloutRequest, VariantChoice, Workstation};
+
+const INDEX: &str = include_str!("../static/index.html");
+const APP_JS: &str = include_str!("../static/app.js");
+const STYLE: &str = include_str!("../static/style.css");
+const THREE: &[u8] = include_bytes!("../node_modules/three/build/three.module.min.js");
+const ORBIT: &[u8] = include_bytes!("../node_modules/three/examples/jsm/controls/OrbitControls.js");
+
+/// Errors starting the server.
+#[derive(Debug)]
+pub enum WebError {
+    /// Serving beyond this machine without a token.
+    NoToken(IpAddr),
+    /// The address could not be bound.
+    Bind(SocketAddr, std::io::Error),
+    /// The scene could not be built.
+    Scene(String),
+}
+
+
+impl std::fmt::Display for WebError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            WebError::NoToken(h) => write!(f, "refusing to serve the viewer on {h} without a token: anyone on the network could drive the robot; pass a token (wam generates one with --host)"),
+            WebError::Bind(a, e) => write!(f, "cannot listen on {a}: {e} (choose another --port)"),
+            WebError::Scene(e) => write!(f, "cannot build the scene: {e}"),
+        }
+    }
+}
+
+/// Where and how to serve.
+#[derive(Debug, Clone)]
+pub struct ServeOptions {
+    /// Address to bind (loopback by default).
+    pub host: IpAddr,
+    /// Port (0: any free one).
+    pub port: u16,
+    /// Token every request must carry (`?token=`); required off loopback.
+    pub token: Option<String>,
+}
+
+impl Default for ServeOptions {
+    fn default() -> Self {
+        ServeOptions { host: IpAddr::from([127, 0, 0, 1]), port: 0, token: None }
+    }
+}
+
+/// A running viewer; stops when dropped.
+pub struct Viewer {
+    /// The page's address (with the token, if any).
+    pub url: String,
+    /// The bound address.
+    pub addr: SocketAddr,
+    shutdown: Option<tokio::sync::oneshot::Sender<()>>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Drop for Viewer {
+    fn drop(&mut self) {
+        if let Some(s) = self.shutdown.take() {
+            let _ = s.send(());
+        }
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+#[derive(Clone, Debug)]
+enum Out {
+    Text(Arc<str>),
+    Binary(Arc<[u8]>),
+}
+
+impl Out {
+    fn msg(m: &ServerMsg) -> Out {
+        Out::Text(serde_json::to_string(m).unwrap_or_default().into())
+    }
+    fn message(&self) -> Message {
+        match self {
+            Out::Text(s) => Message::Text(s.to_string().into()),
+            Out::Binary(b) => Message::Binary(b.to_vec().into()),
+        }
+    }
+}
+
+/// What a page that joins now needs to catch up.
+#[derive(Default)]
+struct Replay {
+    scene: Vec<Out>,
+    poses: Option<Out>,
+    camera: Option<Out>,
+    demo: Vec<Out>,
+    preview: Vec<Out>,
+    checklist: Option<ServerMsg>,
+    adapt: Vec<Out>,
+    score: Option<Out>,
+    memory: Option<Out>,
+    job: Option<Out>,
+}
+
+impl Replay {
+    fn all(&self) -> Vec<Out> {
+        let mut v = self.scene.clone();
+        v.extend(self.poses.clone());
+        v.extend(self.camera.clone());
+        if !self.demo.is_empty() {
+            v.push(Out::msg(&ServerMsg::StreamReset { stream: Stream::Demo as u8 }));
+            v.extend(self.demo.iter().cloned());
+        }
+        if !self.preview.is_empty() {
+            v.push(Out::msg(&ServerMsg::StreamReset { stream: Stream::Preview as u8 }));
+            v.extend(self.preview.iter().cloned());
+        }
+        v.extend(self.checklist.as_ref().map(Out::msg));
+        v.extend(self.adapt.iter().cloned());
+        v.extend(self.score.clone());
+        v.extend(self.memory.clone());
+        v.extend(self.job.clone());
+        v
+    }
+}
+
+struct Hub {
+    ws: Arc<Workstation>,
+    tx: broadcast::Sender<Out>,
+    replay: Mutex<Replay>,
+    token: Option<String>,
+    hello: Out,
+}
+
+impl Hub {
+    fn replay(&self) -> std::sync::MutexGuard<'_, Replay> {
+        self.replay.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    fn send(&self, o: Out) {
+        let _ = self.tx.send(o);
+    }
+
+    /// Shows a scene (its nodes and first poses) to every page.
+    fn show_scene(&self, task: Task, setting: Setting, seed: u64) -> Result<(), String> {
+        let spec = SceneSpec { task, setting, embodiment: Embodiment::Robot, seed, resolution: self.ws.model().resolution() };
+        let world = World::new(spec).map_err(|e| e.to_string())?;
+        let d = describe(&world);
+        let p = poses_frame(&poses(&world), 0.0);
+        self.set_scene(&d, Some(p));
+        Ok(())
+    }
+
+    fn set_scene(&self, d: &wam_core::sim::describe::SceneDescription, first: Option<Vec<u8>>) {
+        let mut scene = vec![Out::msg(&ServerMsg::SceneReset { name: d.name.clone(), camera_pos: d.camera.pos })];
+        scene.extend(scene_nodes(d).into_iter().map(|node| Out::msg(&ServerMsg::SceneAdd { node })));
+        let mut r = self.replay();
+        r.scene = scene.clone();
+        r.poses = first.clone().map(|b| Out::Binary(b.into()));
+        r.camera = None;
+        drop(r);
+        for o in scene {
+            self.send(o);
+        }
+        if let Some(b) = first {
+            self.send(Out::Binary(b.into()));
+        }
+    }
+
+    /// Turns one workstation event into messages.
+    fn on_event(&self, e: Event) {
+        match e {
+            Event::Started { job, .. } => {
+                let o = Out::msg(&ServerMsg::Job { job: job_name(job).into(), state: "started".into(), error: None });
+                let mut r = self.replay();
+                r.job = Some(o.clone());
+                match job {
+                    Job::Adapt => r.adapt.clear(),
+                    Job::Preview => r.preview.clear(),
+                    Job::Rollout => {
+                        r.score = None;
+                        r.checklist = None;
+                    }
+                    Job::Record => {}
+                }
+                drop(r);
+                if job == Job::Preview {
+                    self.send(Out::msg(&ServerMsg::StreamReset { stream: Stream::Preview as u8 }));
+                }
+                self.send(o);
+            }
+            Event::Finished { job, outcome, .. } => {
+                let (state, error) = match outcome {
+                    Outcome::Done => ("done", None),
+                    Outcome::Cancelled => ("cancelled", None),
+                    Outcome::Failed(e) => ("failed", Some(e)),
+                };
+                let o = Out::msg(&ServerMsg::Job { job: job_name(job).into(), state: state.into(), error });
+                self.replay().job = Some(o.clone());
+                self.send(o);
+            }
+            Event::AdaptEncoding { .. } => {}
+            Event::AdaptProgress { step, steps, loss_vg, loss_kvm, total, .. } => {
+                let o = Out::msg(&ServerMsg::AdaptProgress { step, steps, loss_vg, loss_kvm, total });
+                self.replay().adapt.push(o.clone());
+                self.send(o);
+            }
+            Event::AdaptDone { .. } => {}
+            Event::PreviewFrame { index, frame } => {
+                let o = Out::Binary(image_frame(Stream::Preview, index, &frame).into());
+                self.replay().preview.push(o.clone());
+                self.send(o);
+            }
+            Event::Scene { description, checklist, .. } => {
+                self.set_scene(&description, None);
+                let m = ServerMsg::Checklist { milestones: checklist };
+                self.replay().checklist = Some(m.clone());
+                self.send(Out::msg(&m));
+            }
+            Event::SimState { poses, progress } => {
+                let o = Out::Binary(poses_frame(&poses, progress).into());
+                self.replay().poses = Some(o.clone());
+                self.send(o);
+            }
+            Event::CameraFrame { step, frame } => {
+                let o = Out::Binary(image_frame(Stream::Camera, step, &frame).into());
+                self.replay().camera = Some(o.clone());
+                self.send(o);
+            }
+            Event::Milestone { step, name, progress } => {
+                if let Some(ServerMsg::Checklist { milestones }) = self.replay().checklist.as_mut() {
+                    if let Some(m) = milestones.iter_mut().find(|m| m.name == name) {
+                        m.reached_at = Some(step);
+                    }
+                }
+                self.send(Out::msg(&ServerMsg::Milestone { step, name, progress }));
+            }
+            Event::RolloutScore { score, steps } => {
+                let o = Out::msg(&ServerMsg::Score { progress: score.progress, steps });
+                let mut r = self.replay();
+                r.checklist = Some(ServerMsg::Checklist { milestones: score.milestones });
+                r.score = Some(o.clone());
+                drop(r);
+                self.send(o);
+            }
+            Event::DemosChanged => {
+                // The page shows the most recently loaded demo.
+                let frames = self.ws.with_session(|s| s.demos.last().map(|d| d.frames())).unwrap_or_default();
+                let outs: Vec<Out> = frames.iter().enumerate().map(|(i, f)| Out::Binary(image_frame(Stream::Demo, i, f).into())).collect();
+                self.replay().demo = outs.clone();
+                self.send(Out::msg(&ServerMsg::StreamReset { stream: Stream::Demo as u8 }));
+                for o in outs {
+                    self.send(o);
+                }
+            }
+            Event::MemoryChanged => {
+                let name = self.ws.with_session(|s| s.memory.as_ref().map(|m| if m.meta.name.is_empty() { "unsaved".to_string() } else { m.meta.name.clone() }));
+                let o = Out::msg(&ServerMsg::Memory { name });
+                self.replay().memory = Some(o.clone());
+                self.send(o);
+            }
+            Event::LibraryChanged => {}
+        }
+    }
+
+    /// Carries out a page's command; an error is for that page only.
+    fn command(&self, text: &str) -> Result<(), String> {
+        let msg: ClientMsg = serde_json::from_str(text).map_err(|e| format!("malformed message ({e}); see web/PROTOCOL.md"))?;
+        let task = |t: &str| t.parse::<Task>().map_err(|e| e.to_string());
+        let setting = |s: &str| s.parse::<Setting>().map_err(|e| e.to_string());
+        match msg {
+            ClientMsg::Rollout { task: t, variant, setting: s, seed, max_steps } => {
+                let t = task(&t)?;
+                let v = if variant == "as-shown" { VariantChoice::AsShown } else { VariantChoice::Index(t.variant(&variant).map_err(|e| e.to_string())?) };
+                if max_steps == 0 || max_steps > 2000 {
+                    return Err(format!("max_steps must be 1 to 2000, not {max_steps}"));
+                }
+                let req = RolloutRequest { variant: v, max_steps, ..RolloutRequest::new(t, setting(&s)?, seed) };
+                self.ws.rollout(req).map(|_| ()).map_err(|e| e.to_string())
+            }
+            ClientMsg::Preview { task: t, setting: s, seed } => {
+                let req = PreviewRequest { task: task(&t)?, setting: setting(&s)?, seed, chunks: 6, use_memory: true };
+                self.ws.preview(req).map(|_| ()).map_err(|e| e.to_string())
+            }
+            ClientMsg::Adapt { task: t } => self.ws.adapt(AdaptRequest::new(task(&t)?)).map(|_| ()).map_err(|e| e.to_string()),
+            ClientMsg::Stop => {
+                self.ws.cancel();
+                Ok(())
+            }
+            ClientMsg::ApplyMemory { name } => self.ws.apply_memory(&name).map(|_| ()).map_err(|e| e.to_string()),
+            ClientMsg::ShowScene { task: t, setting: s, seed } => {
+                if self.ws.busy().is_some() {
+                    return Err("a job is running; stop it first".into());
+                }
+                self.show_scene(task(&t)?, setting(&s)?, seed)
+            }
+        }
+    }
+}
+
+fn job_name(j: Job) -> &'static str {
+    match j {
+        Job::Adapt => "adapt",
+        Job::Preview => "preview",
+        Job::Rollout => "rollout",
+        Job::Record => "record",
+    }
+}
+
+fn controls() -> Vec<Control> {
+    let tasks: serde_json::Map<String, serde_json::Value> = Task::ALL.iter().map(|t| (t.name().to_string(), serde_json::json!(t.variants()))).collect();
+    let c = |id: &str, kind: &str, label: &str, options: Vec<String>, value: serde_json::Value| Control { id: id.into(), kind: kind.into(), label: label.into(), options, value };
+    vec![
+        c("task", "dropdown", "Task", Task::ALL.iter().map(|t| t.name().to_string()).collect(), "deliver-drink".into()),
+        c("variants", "data", "Variants per task", vec![], serde_json::Value::Object(tasks)),
+        c("variant", "dropdown", "Variant", vec![], "as-shown".into()),
+        c("setting", "dropdown", "Setting", vec!["new".into(), "orig".into()], "new".into()),
+        c("seed", "number", "Scene seed", vec![], 0.into()),
+        c("rollout", "button", "Roll out", vec![], serde_json::Value::Null),
+        c("preview", "button", "Preview", vec![], serde_json::Value::Null),
+        c("adapt", "button", "Adapt on loaded demos", vec![], serde_json::Value::Null),
+        c("stop", "button", "Stop", vec![], serde_json::Value::Null),
+        c("progress", "progress", "Rubric progress", vec![], 0.0.into()),
+        c("losses", "plot", "TTT losses", vec![], serde_json::Value::Null),
+        c("checklist", "checklist", "Rubric", vec![], serde_json::Value::Null),
+    ]
+}
+
+/// Starts the viewer for a workstation. Binds at once (so a busy port is an error here), then
+/// serves on its own thread.
+pub fn serve(ws: Arc<Workstation>, opts: ServeOptions) -> Result<Viewer, WebError> {
+    if !opts.host.is_loopback() && opts.token.as_deref().is_none_or(str::is_empty) {
+        return Err(WebError::NoToken(opts.host));
+    }
+    let bind = SocketAddr::new(opts.host, opts.port);
+    let listener = std::net::TcpListener::bind(bind).map_err(|e| WebError::Bind(bind, e))?;
+    listener.set_nonblocking(true).map_err(|e| WebError::Bind(bind, e))?;
+    let addr = listener.local_addr().map_err(|e| WebError::Bind(bind, e))?;
+    let (tx, _) = broadcast::channel(8192);
+    let hello = Out::msg(&ServerMsg::Hello { version: VERSION, model: ws.model().fingerprint.clone(), controls: controls() });
+    let hub = Arc::new(Hub { ws: ws.clone(), tx, replay: Mutex::new(Replay::default()), token: opts.token.clone(), hello });
+    hub.show_scene(Task::DeliverDrink, Setting::New, 0).map_err(WebError::Scene)?;
+    // The bridge: workstation events → messages, for as long as the workstation lives.
+    let events = ws.subscribe();
+    let bridge = Arc::downgrade(&hub);
+    std::thread::spawn(move || {
+        for e in events.iter() {
+            match bridge.upgrade() {
+                Some(h) => h.on_event(e),
+                None => break,
+            }
+        }
+    });
+    let app = Router::new()
+        .route("/", get(index))
+        .route("/static/{*path}", get(asset))
+        .route("/ws", get(socket))
+        .with_state(hub);
+    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+    let thread = std::thread::Builder::new()
+        .name("wam-viewer".into())
+        .spawn(move || {
+            let rt = match tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build() {
+                Ok(rt) => rt,
+                Err(e) => return tracing::error!("viewer runtime: {e}"),
+            };
+            rt.block_on(async move {
+                let Ok(l) = tokio::net::TcpListener::from_std(listener) else { return };
+                let _ = axum::serve(l, app).with_graceful_shutdown(async move {
+                    let _ = stop_rx.await;
+                })
+                .await;
+            });
+        })
+        .map_err(|e| WebError::Bind(addr, e))?;
+    let host = if opts.host.is_unspecified() { "127.0.0.1".to_string() } else { opts.host.to_string() };
+    let url = match &opts.token {
+        Some(t) => format!("http://{host}:{}/?token={t}", addr.port()),
+        None => format!("http://{host}:{}/", addr.port()),
+    };
+    Ok(Viewer { url, addr, shutdown: Some(stop_tx), thread: Some(thread) })
+}
+
+fn authorised(hub: &Hub, q: &HashMap<String, String>) -> bool {
+    match &hub.token {
+        None => true,
+        Some(t) => q.get("token") == Some(t),
+    }
+}
+
+async fn index(State(hub): State<Arc<Hub>>, Query(q): Query<HashMap<String, String>>) -> Response {
+    if !authorised(&hub, &q) {
+        return (StatusCode::UNAUTHORIZED, "this viewer needs the token printed by wam: open the URL it printed").into_response();
+    }
+    ([(header::CONTENT_TYPE, "text/html; charset=utf-8")], INDEX).into_response()
+}
+
+async fn asset(axum::extract::Path(path): axum::extract::Path<String>) -> Response {
+    let (body, kind): (&[u8], &str) = match path.as_str() {
+        "app.js" => (APP_JS.as_bytes(), "text/javascript"),
+        "style.css" => (STYLE.as_bytes(), "text/css"),
+        "three.module.js" => (THREE, "text/javascript"),
+        "addons/OrbitControls.js" => (ORBIT, "text/javascript"),
+        _ => return (StatusCode::NOT_FOUND, "no such file").into_response(),
+    };
+    ([(header::CONTENT_TYPE, kind)], body).into_response()
+}
+
+/// Same-origin check: a page from another site may not drive this workstation.
+fn same_origin(headers: &HeaderMap) -> bool {
+    let Some(origin) = headers.get(header::ORIGIN).and_then(|o| o.to_str().ok()) else {
+        return true; // not a browser: nothing to forge
+    };
+    let host = headers.get(header::HOST).and_then(|h| h.to_str().ok()).unwrap_or("");
+    origin.strip_prefix("http://").or_else(|| origin.strip_prefix("https://")) == Some(host)
+}
+
+async fn socket(State(hub): State<Arc<Hub>>, Query(q): Query<HashMap<String, String>>, headers: HeaderMap, up: WebSocketUpgrade) -> Response {
+    if !authorised(&hub, &q) {
+        return (StatusCode::UNAUTHORIZED, "missing or wrong token").into_response();
+    }
+    if !same_origin(&headers) {
+        tracing::warn!("refused a websocket from origin {:?}", headers.get(header::ORIGIN));
+        return (StatusCode::FORBIDDEN, "cross-origin websocket refused").into_response();
+    }
+    up.max_message_size(MAX_CLIENT_MESSAGE).max_frame_size(MAX_CLIENT_MESSAGE).on_upgrade(move |s| client(s, hub))
+}
+
+async fn client(mut socket: WebSocket, hub: Arc<Hub>) {
+    // Subscribe before the snapshot: a message in between arrives twice, never not at all.
+    let mut rx = hub.tx.subscribe();
+    let catch_up = hub.replay().all();
+    for o in std::iter::once(hub.hello.clone()).chain(catch_up) {
+        if socket.send(o.message()).await.is_err() {
+            return;
+        }
+    }
+    loop {
+        tokio::select! {
+            out = rx.recv() => match out {
+                Ok(o) => if socket.send(o.message()).await.is_err() { break },
+                Err(broadcast::error::RecvError::Lagged(n)) => tracing::warn!("a slow page skipped {n} messages"),
+                Err(broadcast::error::RecvError::Closed) => break,
+            },
+            msg = socket.recv() => match msg {
+                Some(Ok(Message::Text(t))) => {
+                    if let Err(e) = hub.command(t.as_str()) {
+                        tracing::warn!("page command refused: {e}");
+                        let m = Out::msg(&ServerMsg::Error { message: e });
+                        if socket.send(m.message()).await.is_err() { break }
+                    }
+                }
+                Some(Ok(Message::Binary(_))) => {
+                    let m = Out::msg(&ServerMsg::Error { message: "binary messages are not accepted from pages".into() });
+                    if socket.send(m.message()).await.is_err() { break }
+                }
+                Some(Ok(Message::Close(_))) | None => break,
+                Some(Ok(_)) => {}
+                Some(Err(e)) => {
+                    tracing::warn!("closing a page's websocket: {e}");
+                    break;
+                }
+            },
+        }
+    }
+}
+
+
+impl std::error::Error for WebError {}
