@@ -89,7 +89,8 @@ pub fn ui(a: UiArgs) -> Result<()> {
 
 /// Serve the browser viewer alone (no terminal UI): the simulated robot, live, in a browser.
 ///
-/// Example: `wam serve --port 8080 --demo human.mp4`
+/// Example: `wam serve --port 8080 --demo human.mp4`, or `wam serve --dataset data/paired/robot --episode 3`
+/// to replay a recorded episode.
 #[derive(Args, Debug)]
 pub struct ServeArgs {
     #[command(flatten)]
@@ -101,11 +102,33 @@ pub struct ServeArgs {
     /// Human videos to load at start.
     #[arg(long)]
     demo: Vec<std::path::PathBuf>,
+    /// A LeRobot dataset (from `wam datagen`) whose robot episode to replay in the viewer.
+    #[arg(long)]
+    dataset: Option<std::path::PathBuf>,
+    /// The episode of --dataset.
+    #[arg(long, default_value_t = 0)]
+    episode: usize,
 }
 
 pub fn serve(a: ServeArgs) -> Result<()> {
+    let replayed = match &a.dataset {
+        Some(d) => {
+            let ds = wam_core::data::lerobot::Dataset::open(d)?;
+            let r = wam_core::data::replay::replay_episode(&ds, a.episode)?;
+            println!(
+                "replaying {} episode {}: {} / {} / {} seed {}, {} steps (replayed state within {:.1e} of the recorded one, progress {:.2})",
+                d.display(), a.episode, r.spec.task, r.spec.task.variants()[r.variant], r.spec.setting, r.spec.seed, r.poses.len(), r.max_state_error, r.score.progress
+            );
+            Some(r)
+        }
+        None => None,
+    };
     let ws = open(&a.model, &a.library, &a.demo)?;
     let viewer = a.viewer.start(ws)?;
+    if let Some(r) = replayed {
+        let title = format!("replay of {} episode {}", a.dataset.as_ref().map(|d| d.display().to_string()).unwrap_or_default(), a.episode);
+        viewer.play_episode(r, title).map_err(anyhow::Error::msg)?;
+    }
     // Whoever started us may stop reading stdout (a script that only wanted the URL): a
     // closed pipe is no reason to stop serving.
     use std::io::Write;

@@ -128,3 +128,26 @@ fn reader_refuses_broken_datasets_with_clear_errors() {
     .unwrap_err();
     assert!(e.to_string().contains("far-box"), "{e}");
 }
+
+#[test]
+fn a_recorded_robot_episode_replays_in_its_scene_for_the_viewer() {
+    use wam_core::data::replay::replay_episode;
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("paired");
+    small(&out);
+    let p = PairedDataset::open(&out).unwrap();
+    for i in [0, 3] {
+        let r = replay_episode(&p.robot, i).unwrap();
+        let ep = p.robot.episode(i).unwrap();
+        let info = ep.meta.info.unwrap();
+        assert_eq!((r.spec.task.name(), r.spec.seed), (info.task_name.as_str(), info.seed));
+        assert_eq!(r.poses.len(), ep.states.len() + 1, "a pose per step and the final one");
+        assert!(r.max_state_error < 1e-4, "the replay follows the recording: {}", r.max_state_error);
+        assert!((r.score.progress - info.progress).abs() < 1e-9, "{} vs {}", r.score.progress, info.progress);
+        assert_eq!(r.frames.len(), ep.states.len());
+        assert_eq!(r.description.bodies.len(), r.poses[0].poses.len());
+        assert_ne!(r.poses[0].poses, r.poses.last().unwrap().poses, "the robot moved");
+    }
+    let e = replay_episode(&p.human, 0).err().expect("human episodes have no actions").to_string();
+    assert!(e.contains("only robot episodes can be replayed"), "{e}");
+}

@@ -182,3 +182,26 @@ async fn exposing_the_viewer_needs_a_token_and_cross_origin_pages_are_refused() 
     req.headers_mut().insert("Origin", format!("http://{local}").parse().unwrap());
     tokio_tungstenite::connect_async(req).await.expect("same origin accepted");
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_recorded_episode_replays_in_the_viewer() {
+    use wam_core::data::paired::{generate, DatagenConfig, PairedDataset};
+    use wam_core::sim::{Setting, Task};
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = DatagenConfig { tasks: vec![Task::StampPaper], variants: vec!["left-mark".into()], settings: vec![Setting::New], episodes: 1, seed: 11, resolution: 64, workers: 1 };
+    generate(&cfg, &dir.path().join("d"), &mut |_| {}, &std::sync::atomic::AtomicBool::new(false)).unwrap();
+    let ds = PairedDataset::open(&dir.path().join("d")).unwrap();
+    let r = wam_core::data::replay::replay_episode(&ds.robot, 0).unwrap();
+    let steps = r.poses.len();
+    let (_ws, v) = start(dir.path());
+    let mut s = connect(&v).await;
+    read_until(&mut s, |m| pose_step(m).is_some()).await;
+    v.play_episode(r, "replay".into()).unwrap();
+    let msgs = read_until(&mut s, |m| json(m).is_some_and(|j| j["type"] == "job" && j["state"] == "done")).await;
+    let reset = msgs.iter().find_map(|m| json(m).filter(|j| j["type"] == "scene_reset")).expect("the episode's scene");
+    assert!(reset["name"].as_str().unwrap().contains("stamp-paper"));
+    assert_eq!(msgs.iter().filter_map(pose_step).count(), steps);
+    let score = msgs.iter().find_map(|m| json(m).filter(|j| j["type"] == "score")).unwrap();
+    assert!((score["progress"].as_f64().unwrap() - 1.0).abs() < 1e-9, "the expert's episode scores 1");
+    assert!(msgs.iter().filter(|m| is_type(m, "milestone")).count() >= 3);
+}

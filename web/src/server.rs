@@ -68,6 +68,41 @@ pub struct Viewer {
     pub addr: SocketAddr,
     shutdown: Option<tokio::sync::oneshot::Sender<()>>,
     thread: Option<std::thread::JoinHandle<()>>,
+    hub: Arc<Hub>,
+}
+
+impl Viewer {
+    /// Plays a recorded robot episode (replayed in its scene) to every page at the control
+    /// rate: its scene, then its poses and camera frames step by step (the page's scrubber
+    /// replays it afterwards). Returns at once; refused while the workstation runs a job.
+    pub fn play_episode(&self, r: wam_core::data::replay::Replayed, title: String) -> Result<(), String> {
+        if let Some(j) = self.hub.ws.busy() {
+            return Err(format!("the workstation is busy with {j}"));
+        }
+        let hub = self.hub.clone();
+        std::thread::spawn(move || {
+            hub.set_scene(&r.description, None);
+            let checklist = ServerMsg::Checklist { milestones: r.score.milestones.iter().map(|m| wam_core::sim::rubric::Milestone { reached_at: None, ..m.clone() }).collect() };
+            hub.replay().checklist = Some(checklist.clone());
+            hub.send(Out::msg(&checklist));
+            hub.send(Out::msg(&ServerMsg::Job { job: title.clone(), state: "started".into(), error: None }));
+            let dt = std::time::Duration::from_secs_f64(1.0 / wam_core::sim::CONTROL_HZ as f64);
+            for (t, p) in r.poses.iter().enumerate() {
+                for m in r.score.milestones.iter().filter(|m| m.reached_at == Some(t)) {
+                    hub.on_event(Event::Milestone { step: t, name: m.name.clone(), progress: 0.0 });
+                }
+                let progress: f64 = r.score.milestones.iter().filter(|m| m.reached_at.is_some_and(|s| s <= t)).map(|m| m.weight).sum();
+                hub.on_event(Event::SimState { poses: Arc::new(p.clone()), progress });
+                if let Some(f) = r.frames.get(t) {
+                    hub.on_event(Event::CameraFrame { step: t, frame: Arc::new(f.clone()) });
+                }
+                std::thread::sleep(dt);
+            }
+            hub.send(Out::msg(&ServerMsg::Score { progress: r.score.progress, steps: r.poses.len() }));
+            hub.send(Out::msg(&ServerMsg::Job { job: title, state: "done".into(), error: None }));
+        });
+        Ok(())
+    }
 }
 
 impl Drop for Viewer {
@@ -351,6 +386,7 @@ pub fn serve(ws: Arc<Workstation>, opts: ServeOptions) -> Result<Viewer, WebErro
     let (tx, _) = broadcast::channel(8192);
     let hello = Out::msg(&ServerMsg::Hello { version: VERSION, model: ws.model().fingerprint.clone(), controls: controls() });
     let hub = Arc::new(Hub { ws: ws.clone(), tx, replay: Mutex::new(Replay::default()), token: opts.token.clone(), hello });
+    let kept = hub.clone();
     hub.show_scene(Task::DeliverDrink, Setting::New, 0).map_err(WebError::Scene)?;
     // The bridge: workstation events → messages, for as long as the workstation lives.
     let events = ws.subscribe();
@@ -367,7 +403,8 @@ pub fn serve(ws: Arc<Workstation>, opts: ServeOptions) -> Result<Viewer, WebErro
         .route("/", get(index))
         .route("/static/{*path}", get(asset))
         .route("/ws", get(socket))
-        .with_state(hub);
+        .with_state(hub.clone());
+    drop(hub);
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
     let thread = std::thread::Builder::new()
         .name("wam-viewer".into())
@@ -390,7 +427,7 @@ pub fn serve(ws: Arc<Workstation>, opts: ServeOptions) -> Result<Viewer, WebErro
         Some(t) => format!("http://{host}:{}/?token={t}", addr.port()),
         None => format!("http://{host}:{}/", addr.port()),
     };
-    Ok(Viewer { url, addr, shutdown: Some(stop_tx), thread: Some(thread) })
+    Ok(Viewer { url, addr, shutdown: Some(stop_tx), thread: Some(thread), hub: kept })
 }
 
 fn authorised(hub: &Hub, q: &HashMap<String, String>) -> bool {

@@ -4,6 +4,7 @@
 
 pub mod lerobot;
 pub mod paired;
+pub mod replay;
 
 use std::path::PathBuf;
 
