@@ -10,8 +10,9 @@
 #   4. cargo build --release -p wam, into $CARGO_TARGET_DIR (default ~/.cache/wam-target, so
 #      several clones share one build).
 #
-# `--test` also installs what the tests drive: tmux (the terminal workstation) and Debian's
-# chromium (the browser viewer).
+# `--test` also installs what the tests drive: tmux (the terminal workstation), Debian's
+# chromium (the browser viewer) and the Rerun CLI (from the rerun-sdk wheel, into .deps/, to read
+# logged .rrd files back).
 #
 # Idempotent: each step is skipped when its result is already there, so a second run takes
 # seconds. Needs root (or sudo) only when Debian packages are missing.
@@ -58,6 +59,19 @@ fi
 mkdir -p "$MJ_DIR/lib"
 ln -sfn "../mujoco/libmujoco.so.$MJ_VERSION" "$MJ_DIR/lib/libmujoco.so"
 ln -sfn "../mujoco/libmujoco.so.$MJ_VERSION" "$MJ_DIR/lib/libmujoco.so.$MJ_VERSION"
+
+RR_VERSION=0.36.3
+RR_CLI=.deps/rerun-sdk/rerun_sdk/rerun_cli/rerun
+if ((WITH_TEST_TOOLS)); then
+  if [ ! -x "$RR_CLI" ] || ! "$RR_CLI" --version </dev/null 2>/dev/null | grep -q "rerun-cli $RR_VERSION"; then
+    say "installing the Rerun CLI $RR_VERSION (PyPI rerun-sdk wheel) into .deps/rerun-sdk"
+    rm -rf .deps/rerun-sdk
+    python3 -m pip install --quiet --disable-pip-version-check --no-deps --target .deps/rerun-sdk "rerun-sdk==$RR_VERSION"
+    "$RR_CLI" analytics disable </dev/null >/dev/null 2>&1 || true
+  else
+    say "Rerun CLI $RR_VERSION present"
+  fi
+fi
 
 if [ ! -f web/node_modules/.package-lock.json ] || [ web/package-lock.json -nt web/node_modules/.package-lock.json ]; then
   say "installing the viewer's npm packages (web/package-lock.json)"

@@ -4,6 +4,7 @@ mod bench;
 mod data_cmd;
 mod memory_cmd;
 mod model_cmd;
+mod rerun_log;
 mod sim_cmd;
 mod ui_cmd;
 mod use_cmd;

@@ -51,6 +51,8 @@ pub struct UiArgs {
     /// Do not start the browser viewer.
     #[arg(long)]
     no_viewer: bool,
+    #[command(flatten)]
+    rerun: crate::rerun_log::RerunArgs,
     /// Human videos to load at start.
     #[arg(long)]
     demo: Vec<std::path::PathBuf>,
@@ -76,6 +78,7 @@ pub fn ui(a: UiArgs) -> Result<()> {
         bail!("the workstation needs an interactive terminal; `wam serve` runs the browser viewer alone, and the subcommands script everything (wam --help)");
     }
     let ws = open(&a.model, &a.library, &a.demo)?;
+    let log = a.rerun.start(&ws)?;
     let viewer = if a.no_viewer { None } else { Some(a.viewer.start(ws.clone())?) };
     if let Some(v) = &viewer {
         println!("browser viewer: {}", v.url);
@@ -84,7 +87,7 @@ pub fn ui(a: UiArgs) -> Result<()> {
     if let Some(v) = &viewer {
         println!("the viewer at {} has stopped", v.url);
     }
-    Ok(())
+    crate::use_cmd::finish_log(log, &a.rerun)
 }
 
 /// Serve the browser viewer alone (no terminal UI): the simulated robot, live, in a browser.

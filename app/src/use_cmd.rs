@@ -120,6 +120,8 @@ pub struct AdaptArgs {
     /// Replace an existing memory or file of that name.
     #[arg(long)]
     force: bool,
+    #[command(flatten)]
+    rerun: crate::rerun_log::RerunArgs,
 }
 
 pub fn adapt(a: AdaptArgs) -> Result<()> {
@@ -131,6 +133,7 @@ pub fn adapt(a: AdaptArgs) -> Result<()> {
     }
     let variant = a.variant.as_deref().map(|v| a.task.variant(v)).transpose()?;
     let ws = session(&a.model, &a.library, |o| o.max_clips = a.max_clips)?;
+    let log = a.rerun.start(&ws)?;
     for v in &a.videos {
         let id = ws.load_video(v)?;
         let s = ws.session();
@@ -163,7 +166,7 @@ pub fn adapt(a: AdaptArgs) -> Result<()> {
         m.write(out, a.force)?;
         println!("wrote {} for model {fp}", out.display());
     }
-    Ok(())
+    finish_log(log, &a.rerun)
 }
 
 /// What the policy commands share: the model, the memory, the task and scene, the sampler.
@@ -188,6 +191,8 @@ pub struct PolicyArgs {
     /// Euler steps of the sampler.
     #[arg(long, default_value_t = 8)]
     ode_steps: usize,
+    #[command(flatten)]
+    rerun: crate::rerun_log::RerunArgs,
 }
 
 impl PolicyArgs {
@@ -227,6 +232,7 @@ pub struct ImagineArgs {
 pub fn imagine(a: ImagineArgs) -> Result<()> {
     let p = &a.policy;
     let ws = p.session()?;
+    let log = p.rerun.start(&ws)?;
     let rx = ws.subscribe();
     ws.preview(PreviewRequest { task: p.task, setting: p.setting, seed: p.seed, chunks: a.chunks, use_memory: true })?;
     follow(&rx, &mut |_| {})?;
@@ -241,7 +247,7 @@ pub fn imagine(a: ImagineArgs) -> Result<()> {
     }
     video::encode(&a.out, &frames, CONTROL_HZ as f64)?;
     println!("wrote {}: {} frames imagined{}", a.out.display(), frames.len(), if a.demo.is_some() { " (human demo on the left)" } else { "" });
-    Ok(())
+    finish_log(log, &p.rerun)
 }
 
 /// Roll the policy out closed-loop in the simulator and score it with the task's rubric.
@@ -276,6 +282,7 @@ pub fn rollout(a: RolloutArgs) -> Result<()> {
         None => VariantChoice::AsShown,
     };
     let variant = ws.resolve_variant(p.task, choice).map_err(|e| anyhow::anyhow!("{e} (--variant)"))?;
+    let log = p.rerun.start(&ws)?;
     let rx = ws.subscribe();
     let mut total = 0.0;
     let episodes = a.episodes.max(1);
@@ -306,5 +313,18 @@ pub fn rollout(a: RolloutArgs) -> Result<()> {
         }
     }
     println!("mean progress {:.3} over {episodes} episodes ({} / {} / {})", total / episodes as f64, p.task, p.task.variants()[variant], p.setting);
+    finish_log(log, &p.rerun)
+}
+
+/// Flushes a Rerun log and says where it went.
+pub fn finish_log(log: Option<crate::rerun_log::Logger>, a: &crate::rerun_log::RerunArgs) -> Result<()> {
+    if let Some(l) = log {
+        l.finish()?;
+        match (&a.rerun, &a.rerun_connect) {
+            (Some(f), _) => println!("logged the session to {} (open it with `rerun {}`)", f.display(), f.display()),
+            (None, Some(addr)) => println!("streamed the session to the Rerun viewer at {addr}"),
+            _ => {}
+        }
+    }
     Ok(())
 }

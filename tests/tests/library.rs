@@ -184,7 +184,11 @@ fn crash_safety_under_kill_at_random_moments() {
     let exe = std::env::current_exe().unwrap();
     let mut seen: Vec<String> = Vec::new();
     let mut interrupted = 0;
-    for round in 0..50 {
+    // Rounds until several kills have landed mid-write (at least 30, at most 200).
+    for round in 0..200 {
+        if round >= 30 && interrupted >= 3 {
+            break;
+        }
         let mut child = std::process::Command::new(&exe)
             .args(["--exact", "crash_child_writes_forever", "--ignored", "--test-threads", "1"])
             .env(CHILD_ENV, dir.path())
@@ -211,7 +215,7 @@ fn crash_safety_under_kill_at_random_moments() {
         // Temporary files of the dead writer were swept on open.
         assert_eq!(temps(dir.path()), 0, "round {round}");
     }
-    assert!(seen.len() >= 10, "the writer wrote {} memories in 50 rounds", seen.len());
+    assert!(seen.len() >= 10, "the writer wrote {} memories", seen.len());
     assert!(interrupted > 0, "no kill landed in the middle of a write: the test proved nothing");
     eprintln!("{} memories, {interrupted} writes interrupted by a kill", seen.len());
 }

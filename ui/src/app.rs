@@ -123,6 +123,8 @@ pub struct App {
     pub message: Option<Message>,
     /// The browser viewer's address, if one is serving.
     pub viewer_url: Option<String>,
+    /// The terminal's graphics protocol, if it has one (else frames are half blocks).
+    pub graphics: Option<crate::image::Graphics>,
     /// Selected demo (index in the session's list).
     pub demo_sel: usize,
     /// Playback position (frames) of the selected demo, if playing.
@@ -199,6 +201,7 @@ impl App {
             prompt: None,
             message: Some(Message { text: "welcome: press o to load a human video, ? for every key".into(), error: false }),
             viewer_url: None,
+            graphics: None,
             demo_sel: 0,
             demo_play: None,
             camera: None,
@@ -326,7 +329,7 @@ impl App {
             Event::AdaptDone { .. } => {}
             Event::PreviewFrame { frame, .. } => self.preview.push(frame),
             Event::Scene { checklist, .. } => self.checklist = checklist,
-            Event::SimState { progress, poses } => {
+            Event::SimState { progress, poses, .. } => {
                 self.live_progress = progress;
                 self.live_step = poses.step;
             }

@@ -80,6 +80,56 @@ impl Widget for Frame<'_> {
     }
 }
 
+/// Frames through the terminal's graphics protocol (kitty, sixel, iTerm2), where it has one:
+/// sharper than half blocks. Detected once at start; encoded images are cached per frame and
+/// area, so a still frame is not encoded again at every redraw.
+pub struct Graphics {
+    picker: ratatui_image::picker::Picker,
+    cache: std::cell::RefCell<Vec<(usize, Rect, ratatui_image::protocol::Protocol)>>,
+}
+
+impl Graphics {
+    /// Asks the terminal (after entering the alternate screen, before reading input) which
+    /// protocol it speaks; `None` where the answer is "half blocks only" (tmux, SSH, xterm),
+    /// for which our own half-block widget is exact.
+    pub fn detect() -> Option<Graphics> {
+        let picker = ratatui_image::picker::Picker::from_query_stdio().ok()?;
+        if picker.protocol_type() == ratatui_image::picker::ProtocolType::Halfblocks {
+            return None;
+        }
+        Some(Graphics { picker, cache: std::cell::RefCell::new(Vec::new()) })
+    }
+
+    /// The protocol's name.
+    pub fn name(&self) -> String {
+        format!("{:?}", self.picker.protocol_type()).to_lowercase()
+    }
+
+    /// Draws `img` scaled into `area` (aspect kept).
+    pub fn draw(&self, f: &mut ratatui::Frame, img: &Image, area: Rect) {
+        if !valid(img) || area.width == 0 || area.height == 0 {
+            return;
+        }
+        let key = img.rgb.as_ptr() as usize;
+        let mut cache = self.cache.borrow_mut();
+        let pos = cache.iter().position(|(k, a, _)| *k == key && *a == area);
+        let pos = match pos {
+            Some(p) => p,
+            None => {
+                let Some(buf) = ::image::RgbImage::from_raw(img.width, img.height, img.rgb.clone()) else { return };
+                let size = ratatui::layout::Size::new(area.width, area.height);
+                let Ok(p) = self.picker.new_protocol(::image::DynamicImage::ImageRgb8(buf), size, ratatui_image::Resize::Scale(None)) else { return };
+                if cache.len() >= 8 {
+                    cache.remove(0);
+                }
+                cache.push((key, area, p));
+                cache.len() - 1
+            }
+        };
+        f.render_widget(ratatui_image::Image::new(&cache[pos].2), area);
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

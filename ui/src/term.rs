@@ -13,6 +13,7 @@ pub fn run(ws: std::sync::Arc<Workstation>, viewer_url: Option<String>) -> std::
     let mut app = App::new(ws);
     app.viewer_url = viewer_url;
     let mut terminal = ratatui::try_init()?;
+    app.graphics = crate::image::Graphics::detect();
     let result = (|| -> std::io::Result<()> {
         while !app.quit {
             app.pump();

@@ -79,6 +79,14 @@ fn status_line(f: &mut Frame, app: &App, area: Rect) {
     f.render_widget(Paragraph::new(Line::from(spans)), area);
 }
 
+/// A frame, through the terminal's graphics protocol if it has one, else in half blocks.
+fn picture(f: &mut Frame, app: &App, img: &wam_core::sim::world::Image, area: Rect) {
+    match &app.graphics {
+        Some(g) => g.draw(f, img, area),
+        None => f.render_widget(Picture(img), area),
+    }
+}
+
 fn keys(f: &mut Frame, area: Rect, text: &str) {
     f.render_widget(Paragraph::new(text).dim().wrap(Wrap { trim: true }), area);
 }
@@ -113,14 +121,14 @@ fn demos(f: &mut Frame, app: &App, area: Rect) {
         f.render_widget(Paragraph::new(format!("\n\nrecording starts in {n}…")).centered().bold(), inner);
     } else if let Some(cam) = &app.camera {
         f.render_widget(pic_block.title(" Camera — recording (c stops) ").border_style(Style::new().fg(Color::Red)), pic_a);
-        f.render_widget(Picture(cam), inner);
+        picture(f, app, cam, inner);
     } else if let Some(d) = demos.get(app.demo_sel) {
-        let frames = d.frames();
-        let i = app.demo_play.map(|p| p as usize).unwrap_or(frames.len() / 2).min(frames.len().saturating_sub(1));
-        let title = if app.demo_play.is_some() { format!(" Playing {}/{} ", i + 1, frames.len()) } else { " Thumbnail (space plays) ".into() };
+        let n = d.len();
+        let i = app.demo_play.map(|p| p as usize).unwrap_or(n / 2).min(n.saturating_sub(1));
+        let title = if app.demo_play.is_some() { format!(" Playing {}/{n} ", i + 1) } else { " Thumbnail (space plays) ".into() };
         f.render_widget(pic_block.title(title), pic_a);
-        if let Some(img) = frames.get(i) {
-            f.render_widget(Picture(img), inner);
+        if let Some(img) = d.frame(i) {
+            picture(f, app, img, inner);
         }
     } else {
         f.render_widget(pic_block, pic_a);
@@ -192,16 +200,18 @@ fn preview(f: &mut Frame, app: &App, area: Rect) {
     let [l, r] = Layout::horizontal([Constraint::Percentage(50), Constraint::Percentage(50)]).areas(pics);
     let n = app.preview.len();
     let i = (app.preview_pos as usize).min(n.saturating_sub(1));
-    let demo = app.ws.with_session(|s| s.demos.get(app.demo_sel).map(|d| d.frames()));
+    let demo = app.ws.with_session(|s| s.demos.get(app.demo_sel).cloned());
     let lb = Block::bordered().title(" Human demo (phase-aligned) ");
     let li = lb.inner(l);
     f.render_widget(lb, l);
-    match &demo {
-        Some(frames) if !frames.is_empty() => {
-            let j = if n > 1 { phase_sync(i, n, frames.len()) } else { 0 };
-            f.render_widget(Picture(&frames[j]), li);
+    match demo.as_ref().filter(|d| !d.is_empty()) {
+        Some(d) => {
+            let j = if n > 1 { phase_sync(i, n, d.len()) } else { 0 };
+            if let Some(img) = d.frame(j) {
+                picture(f, app, img, li);
+            }
         }
-        _ => f.render_widget(Paragraph::new("no demo loaded").dim(), li),
+        None => f.render_widget(Paragraph::new("no demo loaded").dim(), li),
     }
     let memory = app.ws.with_session(|s| s.memory.as_ref().map(|m| if m.meta.name.is_empty() { "unsaved memory".to_string() } else { m.meta.name.clone() }));
     let rb = Block::bordered().title(format!(" Imagined robot video — {} ", memory.as_deref().unwrap_or("no memory")));
@@ -211,7 +221,7 @@ fn preview(f: &mut Frame, app: &App, area: Rect) {
         let t = if app.ws.busy() == Some(Job::Preview) { "imagining…" } else { "Enter imagines what the robot will do with the current memory" };
         f.render_widget(Paragraph::new(t).dim().wrap(Wrap { trim: true }), ri);
     } else {
-        f.render_widget(Picture(&app.preview[i]), ri);
+        picture(f, app, &app.preview[i], ri);
     }
     let state = if app.preview_playing { "▶" } else { "⏸" };
     f.render_widget(Paragraph::new(format!(" {state} frame {}/{n}   {} · {} · seed {}", if n == 0 { 0 } else { i + 1 }, app.task, app.setting, app.seed)), bar);
@@ -230,7 +240,7 @@ fn rollout(f: &mut Frame, app: &App, area: Rect) {
     let ci = cb.inner(cam);
     f.render_widget(cb, cam);
     match img {
-        Some(img) => f.render_widget(Picture(&img), ci),
+        Some(img) => picture(f, app, &img, ci),
         None => f.render_widget(Paragraph::new("Enter starts a rollout in the simulator").dim(), ci),
     }
     let variant = match app.roll_variant {
@@ -322,7 +332,7 @@ fn library(f: &mut Frame, app: &App, area: Rect) {
             }
             f.render_widget(Paragraph::new(lines).wrap(Wrap { trim: true }), text_a);
             if let Some(t) = thumbnail {
-                f.render_widget(Picture(t), thumb_a);
+                picture(f, app, t, thumb_a);
             }
         }
         Some(Entry::Corrupt { name, error }) => f.render_widget(Paragraph::new(format!("{name}\n\n{error}")).fg(Color::Red).wrap(Wrap { trim: true }), di),

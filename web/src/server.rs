@@ -92,7 +92,7 @@ impl Viewer {
                     hub.on_event(Event::Milestone { step: t, name: m.name.clone(), progress: 0.0 });
                 }
                 let progress: f64 = r.score.milestones.iter().filter(|m| m.reached_at.is_some_and(|s| s <= t)).map(|m| m.weight).sum();
-                hub.on_event(Event::SimState { poses: Arc::new(p.clone()), progress });
+                hub.on_event(Event::SimState { poses: Arc::new(p.clone()), progress, state: vec![], action: vec![] });
                 if let Some(f) = r.frames.get(t) {
                     hub.on_event(Event::CameraFrame { step: t, frame: Arc::new(f.clone()) });
                 }
@@ -264,7 +264,7 @@ impl Hub {
                 self.replay().checklist = Some(m.clone());
                 self.send(Out::msg(&m));
             }
-            Event::SimState { poses, progress } => {
+            Event::SimState { poses, progress, .. } => {
                 let o = Out::Binary(poses_frame(&poses, progress).into());
                 self.replay().poses = Some(o.clone());
                 self.send(o);

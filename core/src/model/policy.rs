@@ -119,7 +119,7 @@ pub struct Rollout {
 
 /// What a rollout reports while it runs.
 pub enum RolloutEvent<'a> {
-    /// Control step `step` was rendered (before the policy acts on it).
+    /// Control step `step` was rendered and its action chosen (not yet executed).
     Step {
         /// Control step.
         step: usize,
@@ -129,6 +129,8 @@ pub enum RolloutEvent<'a> {
         frame: &'a Image,
         /// Rubric progress so far.
         progress: f64,
+        /// The action about to be executed.
+        action: &'a [f64; ACTION_DIM],
     },
     /// A milestone was reached at `step`.
     Milestone {
@@ -175,15 +177,15 @@ pub fn rollout(
             let s = tracker.score();
             on_event(RolloutEvent::Milestone { step: steps, name: &s.milestones[i].name, progress: s.progress });
         }
-        on_event(RolloutEvent::Step { step: steps, world: &world, frame: &img, progress: tracker.score().progress });
-        if record {
-            frames.push(img);
-        }
         if plan.is_empty() {
             let (chunk, _) = policy.act(&history, &world.proprio(), &mut rng)?;
             plan = chunk.into_iter().take(execute.max(1)).rev().collect();
         }
         let a = plan.pop().unwrap_or([0.0; ACTION_DIM]);
+        on_event(RolloutEvent::Step { step: steps, world: &world, frame: &img, progress: tracker.score().progress, action: &a });
+        if record {
+            frames.push(img);
+        }
         world.step_robot(&a);
         steps += 1;
     }

@@ -118,6 +118,10 @@ pub enum Event {
         poses: Arc<PoseFrame>,
         /// Rubric progress so far.
         progress: f64,
+        /// Proprioception (`observation.state`), empty when not known.
+        state: Vec<f32>,
+        /// The action executed from this step (`action`), empty when not known.
+        action: Vec<f64>,
     },
     /// A camera frame: the robot's during a rollout, the person's while recording.
     CameraFrame {

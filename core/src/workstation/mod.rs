@@ -174,6 +174,14 @@ impl Demo {
         self.decoded[self.range.0..self.range.1].iter().step_by(self.every.max(1)).cloned().collect()
     }
 
+    /// Frame `i` of what adaptation sees (without copying), if there is one.
+    pub fn frame(&self, i: usize) -> Option<&Image> {
+        if i >= self.len() {
+            return None;
+        }
+        self.decoded.get(self.range.0 + i * self.every.max(1))
+    }
+
     /// How many frames adaptation sees.
     pub fn len(&self) -> usize {
         (self.range.1 - self.range.0).div_ceil(self.every.max(1))
@@ -681,12 +689,12 @@ impl Workstation {
             let mut all_poses = Vec::new();
             let mut frames = Vec::new();
             let r = policy::rollout(&pol, spec, variant, req.max_steps, req.execute, req.seed, false, &mut |e| match e {
-                RolloutEvent::Step { step, world, frame, progress } => {
+                RolloutEvent::Step { step, world, frame, progress, action } => {
                     let p = Arc::new(poses(world));
                     let f = Arc::new(frame.clone());
                     all_poses.push(p.clone());
                     frames.push(f.clone());
-                    sh.emit(Event::SimState { poses: p, progress });
+                    sh.emit(Event::SimState { poses: p, progress, state: world.proprio().to_vec(), action: action.to_vec() });
                     sh.emit(Event::CameraFrame { step, frame: f });
                 }
                 RolloutEvent::Milestone { step, name, progress } => sh.emit(Event::Milestone { step, name: name.into(), progress }),
