@@ -2,6 +2,7 @@
 
 mod bench;
 mod data_cmd;
+mod eval_cmd;
 mod memory_cmd;
 mod model_cmd;
 mod rerun_log;
@@ -41,6 +42,7 @@ enum Command {
     Adapt(use_cmd::AdaptArgs),
     Imagine(use_cmd::ImagineArgs),
     Rollout(use_cmd::RolloutArgs),
+    Eval(eval_cmd::EvalArgs),
     #[command(subcommand)]
     Memory(memory_cmd::MemoryCommand),
     /// Inspect datasets.
@@ -73,6 +75,7 @@ fn main() -> Result<()> {
         Command::Adapt(a) => use_cmd::adapt(a),
         Command::Imagine(a) => use_cmd::imagine(a),
         Command::Rollout(a) => use_cmd::rollout(a),
+        Command::Eval(a) => eval_cmd::eval(a),
         Command::Memory(c) => memory_cmd::run(c),
         Command::Bench(c) => bench::run(c),
     }

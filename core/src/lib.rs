@@ -4,6 +4,7 @@
 #![cfg_attr(not(test), warn(clippy::unwrap_used))]
 
 pub mod data;
+pub mod eval;
 pub mod memory;
 pub mod model;
 pub mod sim;

@@ -115,6 +115,8 @@ pub struct Rollout {
     pub steps: usize,
     /// Whether it was stopped before `max_steps`.
     pub cancelled: bool,
+    /// What the rubric saw at every step (and after the last), for judging it again.
+    pub rubric_frames: Vec<crate::sim::rubric::Frame>,
 }
 
 /// What a rollout reports while it runs.
@@ -166,6 +168,7 @@ pub fn rollout(
     let mut plan: Vec<[f64; ACTION_DIM]> = Vec::new();
     let mut steps = 0;
     let mut cancelled = false;
+    let mut rubric_frames = Vec::new();
     while steps < max_steps {
         if cancel.load(Ordering::Relaxed) {
             cancelled = true;
@@ -173,6 +176,7 @@ pub fn rollout(
         }
         let img = world.render()?;
         history.push(policy.encode(&img)?);
+        rubric_frames.push(world.frame());
         for i in tracker.update(&world.frame()) {
             let s = tracker.score();
             on_event(RolloutEvent::Milestone { step: steps, name: &s.milestones[i].name, progress: s.progress });
@@ -189,11 +193,12 @@ pub fn rollout(
         world.step_robot(&a);
         steps += 1;
     }
+    rubric_frames.push(world.frame());
     for i in tracker.update(&world.frame()) {
         let s = tracker.score();
         on_event(RolloutEvent::Milestone { step: steps, name: &s.milestones[i].name, progress: s.progress });
     }
-    Ok(Rollout { score: tracker.score(), frames, steps, cancelled })
+    Ok(Rollout { score: tracker.score(), frames, steps, cancelled, rubric_frames })
 }
 
 /// An imagined preview: from the scene's first frame, `chunks` policy calls whose imagined

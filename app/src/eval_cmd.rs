@@ -1,0 +1,295 @@
+//! `wam eval`: the paper's experiments in simulation — trials in parallel, resumable, and a
+//! report (JSON of every trial, markdown tables with 95 % bootstrap intervals, a bar chart).
+
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+use std::collections::{BTreeMap, HashSet};
+use std::io::Write;
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+use wam_core::eval::{bar_chart, load_method, mean_ci, run_trial, EvalConfig, Loaded, Method, TrialKey, TrialResult};
+use wam_core::sim::{Setting, Task};
+use wam_core::workstation::asset_path;
+
+/// Evaluate methods on the simulated benchmark: progress, steering accuracy, a report.
+///
+/// Each trial is a new scene seed and a shown variant (identical across methods), human videos
+/// of that variant in the deployment setting, adaptation (for the methods that adapt), a
+/// closed-loop rollout scored by the rubric, and the variant actually performed. Trials are
+/// appended to OUT/trials.jsonl as they finish, so an interrupted run resumes.
+///
+/// Example: `wam eval --methods all --tasks all --settings orig,new --trials 25 --out out/eval`
+#[derive(Args, Debug)]
+pub struct EvalArgs {
+    /// Methods (comma-separated) or `all`.
+    #[arg(long, default_value = "all")]
+    methods: String,
+    /// Tasks (comma-separated) or `all`.
+    #[arg(long, default_value = "all")]
+    tasks: String,
+    /// Settings (comma-separated).
+    #[arg(long, default_value = "orig,new")]
+    settings: String,
+    /// Trials per (method, task, setting).
+    #[arg(long, default_value_t = 25)]
+    trials: usize,
+    /// First scene seed of the test range (tune on another range).
+    #[arg(long, default_value_t = 100_000)]
+    seed: u64,
+    /// Human videos per trial.
+    #[arg(long, default_value_t = 1)]
+    demos: usize,
+    /// Control steps per rollout.
+    #[arg(long, default_value_t = 200)]
+    max_steps: usize,
+    /// Inner TTT steps N.
+    #[arg(long, default_value_t = 1)]
+    steps: usize,
+    /// Inner step size η.
+    #[arg(long, default_value_t = 0.01)]
+    eta: f64,
+    /// Folder with the checkpoints (wam.safetensors, wam-pretrain.safetensors, ae.safetensors, …).
+    #[arg(long)]
+    models: Option<PathBuf>,
+    /// Parallel trials.
+    #[arg(long, default_value_t = 2)]
+    workers: usize,
+    /// A reduced run fit for CI: every task, `new` only, 1 trial, 12-step rollouts.
+    #[arg(long)]
+    quick: bool,
+    /// Output folder.
+    #[arg(long, default_value = "out/eval")]
+    out: PathBuf,
+}
+
+fn list<T: std::str::FromStr>(s: &str, all: &[T]) -> Result<Vec<T>>
+where
+    T: Clone,
+    T::Err: std::fmt::Display,
+{
+    if s == "all" {
+        return Ok(all.to_vec());
+    }
+    s.split(',').map(|x| x.trim().parse::<T>().map_err(|e| anyhow::anyhow!("{e}"))).collect()
+}
+
+pub fn eval(mut a: EvalArgs) -> Result<()> {
+    if a.quick {
+        a.settings = "new".into();
+        a.trials = 1;
+        a.max_steps = 12;
+    }
+    let methods: Vec<Method> = list(&a.methods, &Method::ALL)?;
+    let tasks: Vec<Task> = list(&a.tasks, &Task::ALL)?;
+    let settings: Vec<Setting> = a.settings.split(',').map(|s| s.trim().parse::<Setting>()).collect::<Result<_, _>>()?;
+    let dir = a.models.clone().unwrap_or_else(|| asset_path("wam.safetensors").parent().map(PathBuf::from).unwrap_or_default());
+    let cfg = EvalConfig { seed: a.seed, demos: a.demos, max_steps: a.max_steps, execute: 4, ode_steps: 8, frame_stride: 4, steps: a.steps, eta: a.eta };
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+
+    // Which methods can run here; the others are reported as missing, with why.
+    let mut loaded: Vec<(Method, Arc<Loaded>, String)> = Vec::new();
+    let mut missing: Vec<(Method, String)> = Vec::new();
+    for m in &methods {
+        match load_method(&dir, *m) {
+            Ok(l) => {
+                let fp = l.wam.fingerprint.clone().unwrap_or_default();
+                loaded.push((*m, Arc::new(l), fp));
+            }
+            Err(why) => missing.push((*m, why)),
+        }
+    }
+    if loaded.is_empty() {
+        bail!("none of the methods can run: {}", missing.iter().map(|(_, w)| w.as_str()).collect::<Vec<_>>().join("; "));
+    }
+
+    // Resume: every trial already in trials.jsonl with the same configuration is kept.
+    let jsonl = a.out.join("trials.jsonl");
+    let cfg_path = a.out.join("config.json");
+    let cfg_json = serde_json::to_string(&cfg)?;
+    let mut done: Vec<TrialResult> = Vec::new();
+    if jsonl.exists() {
+        let same = std::fs::read_to_string(&cfg_path).map(|c| c == cfg_json).unwrap_or(false);
+        if !same {
+            bail!("{} holds trials of another configuration; choose another --out or remove it", a.out.display());
+        }
+        for (i, line) in std::fs::read_to_string(&jsonl)?.lines().enumerate() {
+            // A line cut by a kill is dropped (and rerun), never misread.
+            match serde_json::from_str::<TrialResult>(line) {
+                Ok(t) => done.push(t),
+                Err(_) => eprintln!("ignoring line {} of {} (incomplete)", i + 1, jsonl.display()),
+            }
+        }
+    }
+    std::fs::write(&cfg_path, &cfg_json)?;
+    let have: HashSet<TrialKey> = done.iter().map(|t| t.key).collect();
+    let mut todo = Vec::new();
+    for (m, _, _) in &loaded {
+        for t in &tasks {
+            for s in &settings {
+                for i in 0..a.trials {
+                    let key = TrialKey { method: *m, task: *t, setting: *s, index: i };
+                    if !have.contains(&key) {
+                        todo.push(key);
+                    }
+                }
+            }
+        }
+    }
+    println!("{} trials to run ({} already done), {} workers; methods: {}", todo.len(), done.len(), a.workers, loaded.iter().map(|l| l.0.name()).collect::<Vec<_>>().join(", "));
+    for (m, why) in &missing {
+        println!("  skipping {}: {why}", m.name());
+    }
+    let t0 = Instant::now();
+    let bar = ProgressBar::new(todo.len() as u64);
+    bar.set_style(ProgressStyle::with_template("{bar:40} {pos}/{len} trials  {elapsed} elapsed, ETA {eta}  {msg}").unwrap_or_else(|_| ProgressStyle::default_bar()));
+    let queue = Mutex::new(todo);
+    let file = Mutex::new(std::fs::OpenOptions::new().create(true).append(true).open(&jsonl)?);
+    let results = Mutex::new(done);
+    let failures = Mutex::new(Vec::<String>::new());
+    std::thread::scope(|s| {
+        for _ in 0..a.workers.max(1) {
+            s.spawn(|| loop {
+                let Some(key) = queue.lock().ok().and_then(|mut q| q.pop()) else { break };
+                let model = &loaded.iter().find(|l| l.0 == key.method).expect("loaded").1;
+                match run_trial(model, &cfg, key) {
+                    Ok(r) => {
+                        if let Ok(mut f) = file.lock() {
+                            let _ = writeln!(f, "{}", serde_json::to_string(&r).unwrap_or_default());
+                            let _ = f.flush();
+                        }
+                        bar.set_message(format!("{} {} {}: {:.2}", key.method.name(), key.task, key.setting, r.progress));
+                        if let Ok(mut v) = results.lock() {
+                            v.push(r);
+                        }
+                    }
+                    Err(e) => {
+                        if let Ok(mut v) = failures.lock() {
+                            v.push(format!("{key:?}: {e}"));
+                        }
+                    }
+                }
+                bar.inc(1);
+            });
+        }
+    });
+    bar.finish();
+    let failures = failures.into_inner().unwrap_or_default();
+    for f in &failures {
+        eprintln!("trial failed: {f}");
+    }
+    let results = results.into_inner().unwrap_or_default();
+    let fps: Vec<(String, String)> = loaded.iter().map(|(m, _, fp)| (m.name().to_string(), format!("{} ({fp})", m.recipe().0))).collect();
+    report(&a, &cfg, &results, &missing, &fps, &tasks, &settings, t0.elapsed().as_secs_f64())?;
+    if !failures.is_empty() {
+        bail!("{} trials failed (see above); rerun the same command to retry them", failures.len());
+    }
+    Ok(())
+}
+
+#[allow(clippy::too_many_arguments)]
+fn report(a: &EvalArgs, cfg: &EvalConfig, results: &[TrialResult], missing: &[(Method, String)], fps: &[(String, String)], tasks: &[Task], settings: &[Setting], wall: f64) -> Result<()> {
+    let methods: Vec<Method> = {
+        let mut m: Vec<Method> = results.iter().map(|r| r.key.method).collect();
+        m.sort();
+        m.dedup();
+        m
+    };
+    let sel = |m: Method, t: Option<Task>, s: Setting| -> Vec<&TrialResult> { results.iter().filter(|r| r.key.method == m && r.key.setting == s && t.is_none_or(|t| r.key.task == t)).collect() };
+    let pct = |v: f64| if v.is_finite() { format!("{:.1}", 100.0 * v) } else { "-".into() };
+    let mut md = String::new();
+    md += "# Evaluation report\n\n";
+    md += &format!("Command: `wam eval --methods {} --tasks {} --settings {} --trials {} --seed {} --demos {} --max-steps {} --steps {} --eta {}{}`  \n", a.methods, a.tasks, a.settings, a.trials, a.seed, a.demos, a.max_steps, a.steps, a.eta, if a.quick { " --quick" } else { "" });
+    md += &format!("{} trials, wall time {:.0} s on this machine ({} workers). Test scene seeds {}…{}.\n\n", results.len(), wall, a.workers, cfg.seed, cfg.seed + a.trials as u64 - 1);
+    md += "Checkpoints: ";
+    md += &fps.iter().map(|(m, f)| format!("{m} = {f}")).collect::<Vec<_>>().join("; ");
+    md += "\n\n";
+    for (m, why) in missing {
+        md += &format!("- **{}** not run: {why}\n", m.name());
+    }
+    md += "\n## Progress (%) per task, mean over trials (paper Table 1 layout)\n\n| task |";
+    for m in &methods {
+        for s in settings {
+            md += &format!(" {} {} |", m.name(), s);
+        }
+    }
+    md += "\n|---|";
+    md += &"---|".repeat(methods.len() * settings.len());
+    md += "\n";
+    for t in tasks {
+        md += &format!("| {t} |");
+        for m in &methods {
+            for s in settings {
+                let v: Vec<f64> = sel(*m, Some(*t), *s).iter().map(|r| r.progress).collect();
+                md += &format!(" {} |", pct(mean_ci(&v, 1).0));
+            }
+        }
+        md += "\n";
+    }
+    md += "| **average** [95 % CI] |";
+    let mut chart = Vec::new();
+    for m in &methods {
+        let mut bars = Vec::new();
+        for s in settings {
+            let v: Vec<f64> = sel(*m, None, *s).iter().map(|r| r.progress).collect();
+            let (mu, lo, hi) = mean_ci(&v, 2);
+            md += &format!(" **{}** [{}, {}] |", pct(mu), pct(lo), pct(hi));
+            bars.push(mu);
+        }
+        chart.push((m.name().to_string(), bars));
+    }
+    md += "\n\n## Steering accuracy: rollouts that performed the shown variant\n\n| method | setting | accuracy [95 % CI] | chance | trials |\n|---|---|---|---|---|\n";
+    for m in &methods {
+        for s in settings {
+            let rs = sel(*m, None, *s);
+            let v: Vec<f64> = rs.iter().map(|r| if r.steered() { 1.0 } else { 0.0 }).collect();
+            let chance = rs.iter().map(|r| 1.0 / r.key.task.variants().len() as f64).sum::<f64>() / rs.len().max(1) as f64;
+            let (mu, lo, hi) = mean_ci(&v, 3);
+            md += &format!("| {} | {s} | {} [{}, {}] | {} | {} |\n", m.name(), pct(mu), pct(lo), pct(hi), pct(chance), rs.len());
+        }
+    }
+    md += "\n## Protocol ablation (paper Table 2), average progress %\n\n| method |";
+    for s in settings {
+        md += &format!(" {s} |");
+    }
+    md += "\n|---|";
+    md += &"---|".repeat(settings.len());
+    md += "\n";
+    for m in [Method::WamTtt, Method::Lora, Method::NoMeta, Method::NoKvm, Method::NoTtt] {
+        md += &format!("| {} |", m.name());
+        for s in settings {
+            let v: Vec<f64> = sel(m, None, *s).iter().map(|r| r.progress).collect();
+            md += &format!(" {} |", if v.is_empty() { "not run".into() } else { pct(mean_ci(&v, 4).0) });
+        }
+        md += "\n";
+    }
+    md += "\n## Cost of adaptation\n\n| method | human video + adaptation s (mean) | memory bytes | rollout s (mean) |\n|---|---|---|---|\n";
+    for m in &methods {
+        let rs: Vec<&TrialResult> = results.iter().filter(|r| r.key.method == *m).collect();
+        let n = rs.len().max(1) as f64;
+        md += &format!("| {} | {:.2} | {} | {:.2} |\n", m.name(), rs.iter().map(|r| r.adapt_s).sum::<f64>() / n, rs.first().map(|r| r.memory_bytes).unwrap_or(0), rs.iter().map(|r| r.rollout_s).sum::<f64>() / n);
+    }
+    // The paper's main target, checked as stated.
+    if let Some(new) = settings.iter().find(|s| **s == Setting::New) {
+        let avg = |m: Method| {
+            let v: Vec<f64> = sel(m, None, *new).iter().map(|r| r.progress).collect();
+            mean_ci(&v, 5)
+        };
+        let (w, wl, _) = avg(Method::WamTtt);
+        let (n, _, nh) = avg(Method::NoTtt);
+        if w.is_finite() && n.is_finite() {
+            let met = 100.0 * (w - n) >= 13.7 && wl > nh;
+            md += &format!("\n## Target\n\nwam-ttt − no-ttt on `new`: {:+.1} points (paper: ≥ +13.7 with non-overlapping intervals): **{}**.\n", 100.0 * (w - n), if met { "met" } else { "not met" });
+        }
+    }
+    md += "\n![progress by method](chart.png)\n";
+    std::fs::write(a.out.join("report.md"), &md)?;
+    let by_key: BTreeMap<String, &TrialResult> = results.iter().map(|r| (format!("{}/{}/{}/{:04}", r.key.method.name(), r.key.task, r.key.setting, r.key.index), r)).collect();
+    std::fs::write(a.out.join("results.json"), serde_json::to_string_pretty(&serde_json::json!({ "config": cfg, "wall_s": wall, "trials": by_key }))?)?;
+    let series: Vec<&str> = settings.iter().map(|s| s.name()).collect();
+    let img = bar_chart("mean rubric progress by method", &chart, &series)?;
+    wam_core::video::write_png(&a.out.join("chart.png"), &img)?;
+    println!("wrote {}/report.md, results.json, trials.jsonl, chart.png", a.out.display());
+    Ok(())
+}

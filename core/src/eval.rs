@@ -1,0 +1,285 @@
+//! The evaluation harness (paper Table 1/2, §4.4): trials of (method, task, setting, index),
+//! each a fresh scene seed and a shown variant, human videos of that variant recorded in the
+//! deployment setting, adaptation for the methods that adapt, a closed-loop rollout scored by
+//! the task's rubric, and which variant the robot actually performed. Trials are independent
+//! and keyed, so a run resumes from its JSONL file and runs in parallel.
+
+use crate::model::adapt::{adapt, AdaptConfig};
+use crate::model::ae::TrainedAe;
+use crate::model::policy::{rollout, Policy};
+use crate::model::samples::{goal_of, video_clips};
+use crate::model::stages::TrainedWam;
+use crate::sim::expert::{human_episode, RecordOptions};
+use crate::sim::rubric::{score, Frame};
+use crate::sim::scene::Layout;
+use crate::sim::{Embodiment, SceneSpec, Setting, Task};
+use candle_core::{Device, Tensor};
+use rand::{Rng, SeedableRng};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
+
+/// The comparison set of DESIGN §5.2.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Method {
+    /// The pretrained WAM, no human data at test time.
+    NoTtt,
+    /// Co-trained on robot data + human videos, no TTT branch.
+    Cotrain,
+    /// Human video tokens in context.
+    Icl,
+    /// Low-rank adapters adapted at test time.
+    Lora,
+    /// TTT branch adapted at test time, never meta-trained.
+    NoMeta,
+    /// WAM-TTT with λ = 0.
+    NoKvm,
+    /// The full method.
+    WamTtt,
+}
+
+impl Method {
+    /// Every method, in the report's order.
+    pub const ALL: [Method; 7] = [Method::NoTtt, Method::Cotrain, Method::Icl, Method::Lora, Method::NoMeta, Method::NoKvm, Method::WamTtt];
+
+    /// Its name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::NoTtt => "no-ttt",
+            Method::Cotrain => "cotrain",
+            Method::Icl => "icl",
+            Method::Lora => "lora",
+            Method::NoMeta => "no-meta",
+            Method::NoKvm => "no-kvm",
+            Method::WamTtt => "wam-ttt",
+        }
+    }
+
+    /// The checkpoint it runs (in the model folder), whether it adapts, and its λ.
+    pub fn recipe(self) -> (&'static str, bool, f64) {
+        match self {
+            Method::NoTtt => ("wam-pretrain.safetensors", false, 0.0),
+            Method::Cotrain => ("wam-cotrain.safetensors", false, 0.0),
+            Method::Icl => ("wam-icl.safetensors", false, 0.0),
+            Method::Lora => ("wam-lora.safetensors", true, 0.0),
+            Method::NoMeta => ("wam-pretrain.safetensors", true, 0.04),
+            Method::NoKvm => ("wam-no-kvm.safetensors", true, 0.0),
+            Method::WamTtt => ("wam.safetensors", true, 0.04),
+        }
+    }
+
+    /// Whether this code base can run it yet (the others need their own training code).
+    pub fn implemented(self) -> bool {
+        matches!(self, Method::NoTtt | Method::NoMeta | Method::NoKvm | Method::WamTtt)
+    }
+}
+
+impl std::str::FromStr for Method {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Method, String> {
+        Method::ALL.into_iter().find(|m| m.name() == s).ok_or_else(|| format!("unknown method {s:?}; the methods are {}", Method::ALL.map(|m| m.name()).join(", ")))
+    }
+}
+
+/// Which variant a rollout performed: the one whose rubric it satisfies strictly best, or
+/// none when no variant-specific milestone separates them (e.g. it only grasped).
+pub fn performed_variant(layout: &Layout, frames: &[Frame]) -> Option<usize> {
+    let n = layout.task.variants().len();
+    let p: Vec<f64> = (0..n).map(|v| score(layout, v, frames).progress).collect();
+    let best = p.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+    let winners: Vec<usize> = (0..n).filter(|v| (p[*v] - best).abs() < 1e-9).collect();
+    (winners.len() == 1).then_some(winners[0])
+}
+
+/// One trial's identity.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub struct TrialKey {
+    /// Method.
+    pub method: Method,
+    /// Task.
+    pub task: Task,
+    /// Setting of the rollout (and the human videos).
+    pub setting: Setting,
+    /// Index within (method, task, setting).
+    pub index: usize,
+}
+
+/// Settings of a run.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct EvalConfig {
+    /// Seed of the test seed range: trial i uses scene seed `seed + i` (the same scene and
+    /// variant for every method, so methods are compared on identical trials).
+    pub seed: u64,
+    /// Human videos per trial.
+    pub demos: usize,
+    /// Control steps per rollout.
+    pub max_steps: usize,
+    /// Actions executed per chunk.
+    pub execute: usize,
+    /// Euler steps.
+    pub ode_steps: usize,
+    /// Control steps between context frames.
+    pub frame_stride: usize,
+    /// TTT inner steps N and step size η.
+    pub steps: usize,
+    /// Step size η.
+    pub eta: f64,
+}
+
+/// A finished trial.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct TrialResult {
+    /// Which trial.
+    pub key: TrialKey,
+    /// Scene seed.
+    pub seed: u64,
+    /// The variant the human videos showed (and the rubric judged against).
+    pub shown: String,
+    /// The variant performed, if one was.
+    pub performed: Option<String>,
+    /// Rubric progress in [0, 1].
+    pub progress: f64,
+    /// Adaptation time (s), 0 for methods that do not adapt.
+    pub adapt_s: f64,
+    /// Bytes of test-time memory (fast weights) or context the method keeps.
+    pub memory_bytes: usize,
+    /// Rollout time (s).
+    pub rollout_s: f64,
+}
+
+impl TrialResult {
+    /// Whether the robot performed the shown variant.
+    pub fn steered(&self) -> bool {
+        self.performed.as_deref() == Some(self.shown.as_str())
+    }
+}
+
+/// The scene seed and shown variant of trial `index` (method-independent).
+pub fn trial_scene(cfg: &EvalConfig, task: Task, index: usize) -> (u64, usize) {
+    let seed = cfg.seed + index as u64;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0x5445_5354);
+    (seed, rng.gen_range(0..task.variants().len()))
+}
+
+/// A method's model, loaded.
+pub struct Loaded {
+    /// The WAM.
+    pub wam: TrainedWam,
+    /// Its autoencoder.
+    pub ae: TrainedAe,
+}
+
+/// Loads the checkpoint a method runs from a model folder; a missing one says how to make it.
+pub fn load_method(dir: &Path, m: Method) -> Result<Loaded, String> {
+    if !m.implemented() {
+        return Err(format!("{} is not implemented yet (it needs its own training recipe)", m.name()));
+    }
+    let (file, _, _) = m.recipe();
+    let p: PathBuf = dir.join(file);
+    if !p.exists() {
+        return Err(format!("{} needs {} (not trained yet)", m.name(), p.display()));
+    }
+    let dev = Device::Cpu;
+    let wam = TrainedWam::load(&p, &dev).map_err(|e| e.to_string())?;
+    let ae = TrainedAe::load(&dir.join("ae.safetensors"), &dev).map_err(|e| e.to_string())?;
+    Ok(Loaded { wam, ae })
+}
+
+/// Runs one trial.
+pub fn run_trial(model: &Loaded, cfg: &EvalConfig, key: TrialKey) -> Result<TrialResult, String> {
+    let err = |e: &dyn std::fmt::Display| e.to_string();
+    let (seed, shown) = trial_scene(cfg, key.task, key.index);
+    let res = model.ae.ae.cfg.resolution as u32;
+    let (_, adapts, lambda) = key.method.recipe();
+    let mut pol = Policy { wam: &model.wam.wam, ae: &model.ae, fast: None, stride: cfg.frame_stride, ode_steps: cfg.ode_steps, goal: goal_of(key.task.name()) };
+    let t0 = std::time::Instant::now();
+    let mut memory_bytes = 0;
+    if adapts {
+        // Human videos of the shown variant, in the deployment setting, in scenes of their own.
+        let mut clips = Vec::new();
+        for d in 0..cfg.demos.max(1) {
+            let hseed = seed.wrapping_mul(31).wrapping_add(1000 + d as u64);
+            let spec = SceneSpec { task: key.task, setting: key.setting, embodiment: Embodiment::Human, seed: hseed, resolution: res };
+            let ep = human_episode(spec, shown, hseed, RecordOptions::default()).map_err(|e| err(&e))?;
+            let frames: Vec<_> = ep.steps.into_iter().filter_map(|s| s.image).collect();
+            let lat = pol.encode_all(&frames).map_err(|e| err(&e))?;
+            clips.push(video_clips(&lat, &model.wam.wam.cfg, cfg.frame_stride, 16).map_err(|e| err(&e))?);
+        }
+        let videos = Tensor::cat(&clips, 0).map_err(|e| err(&e))?;
+        let goal = Tensor::new(vec![goal_of(key.task.name()); videos.dim(0).map_err(|e| err(&e))?].as_slice(), &Device::Cpu).map_err(|e| err(&e))?;
+        let acfg = AdaptConfig { steps: cfg.steps, eta: cfg.eta, lambda, seed };
+        let (fast, _) = adapt(&model.wam.wam, &videos, &goal, &acfg, None, &mut |_| {}, &AtomicBool::new(false)).map_err(|e| err(&e))?;
+        memory_bytes = fast.iter().map(|f| f.w1.elem_count() + f.w2.as_ref().map(|t| t.elem_count()).unwrap_or(0)).sum::<usize>() * 4;
+        pol.fast = Some(fast);
+    }
+    let adapt_s = t0.elapsed().as_secs_f64();
+    let spec = SceneSpec { task: key.task, setting: key.setting, embodiment: Embodiment::Robot, seed, resolution: res };
+    let t1 = std::time::Instant::now();
+    let r = rollout(&pol, spec, shown, cfg.max_steps, cfg.execute, seed, false, &mut |_| {}, &AtomicBool::new(false)).map_err(|e| err(&e))?;
+    let layout = Layout::sample(key.task, key.setting, seed);
+    let performed = performed_variant(&layout, &r.rubric_frames);
+    let v = key.task.variants();
+    Ok(TrialResult {
+        key,
+        seed,
+        shown: v[shown].into(),
+        performed: performed.map(|p| v[p].to_string()),
+        progress: r.score.progress,
+        adapt_s,
+        memory_bytes,
+        rollout_s: t1.elapsed().as_secs_f64(),
+    })
+}
+
+/// Mean and 95 % bootstrap interval (2 000 resamples, seeded) of values.
+pub fn mean_ci(values: &[f64], seed: u64) -> (f64, f64, f64) {
+    if values.is_empty() {
+        return (f64::NAN, f64::NAN, f64::NAN);
+    }
+    let n = values.len();
+    let mean = values.iter().sum::<f64>() / n as f64;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let mut means: Vec<f64> = (0..2000).map(|_| (0..n).map(|_| values[rng.gen_range(0..n)]).sum::<f64>() / n as f64).collect();
+    means.sort_by(|a, b| a.total_cmp(b));
+    (mean, means[49], means[1949])
+}
+
+/// A bar chart (PNG-ready image): for each group (method) one bar per series (setting), with
+/// values in [0, 1] and labels.
+pub fn bar_chart(title: &str, groups: &[(String, Vec<f64>)], series: &[&str]) -> Result<crate::sim::world::Image, crate::video::VideoError> {
+    use opencv::core::{Mat, Point, Rect, Scalar, CV_8UC3};
+    use opencv::imgproc;
+    use opencv::prelude::*;
+    let (w, h) = (120 + 110 * groups.len() as i32, 420);
+    let mut m = Mat::new_rows_cols_with_default(h, w, CV_8UC3, Scalar::all(255.0))?;
+    let colors = [Scalar::new(200.0, 120.0, 40.0, 0.0), Scalar::new(40.0, 140.0, 230.0, 0.0), Scalar::new(90.0, 180.0, 90.0, 0.0)];
+    let black = Scalar::all(0.0);
+    let (x0, y0, ph) = (70, 360, 300);
+    let text = |m: &mut Mat, s: &str, x: i32, y: i32, scale: f64| imgproc::put_text(m, s, Point::new(x, y), imgproc::FONT_HERSHEY_SIMPLEX, scale, black, 1, imgproc::LINE_AA, false);
+    text(&mut m, title, 10, 24, 0.6)?;
+    for k in 0..=4 {
+        let y = y0 - ph * k / 4;
+        imgproc::line(&mut m, Point::new(x0, y), Point::new(w - 10, y), Scalar::all(220.0), 1, imgproc::LINE_8, 0)?;
+        text(&mut m, &format!("{}", k * 25), 30, y + 5, 0.45)?;
+    }
+    for (g, (name, vals)) in groups.iter().enumerate() {
+        let gx = x0 + 20 + 110 * g as i32;
+        for (s, v) in vals.iter().enumerate() {
+            let v = if v.is_finite() { v.clamp(0.0, 1.0) } else { 0.0 };
+            let bh = ((ph as f64) * v).round() as i32;
+            let x = gx + 35 * s as i32;
+            imgproc::rectangle(&mut m, Rect::new(x, y0 - bh, 30, bh.max(1)), colors[s % 3], -1, imgproc::LINE_8, 0)?;
+        }
+        text(&mut m, name, gx, y0 + 22, 0.45)?;
+    }
+    for (s, name) in series.iter().enumerate() {
+        let x = w - 200 + 90 * s as i32;
+        imgproc::rectangle(&mut m, Rect::new(x, 40, 14, 14), colors[s % 3], -1, imgproc::LINE_8, 0)?;
+        text(&mut m, name, x + 18, 52, 0.45)?;
+    }
+    text(&mut m, "progress %", 8, y0 - ph - 12, 0.45)?;
+    let mut rgb = Mat::default();
+    imgproc::cvt_color(&m, &mut rgb, imgproc::COLOR_BGR2RGB, 0)?;
+    Ok(crate::sim::world::Image { width: w as u32, height: h as u32, rgb: rgb.data_bytes()?.to_vec() })
+}

@@ -1,0 +1,70 @@
+//! The evaluation harness: the steering classifier against hand-labelled expert rollouts of
+//! every variant, trials reproducible from their seed, and `wam eval --quick` end to end with
+//! resume.
+use std::process::Command;
+use wam_core::eval::{load_method, performed_variant, run_trial, trial_scene, EvalConfig, Method, TrialKey};
+use wam_core::sim::expert::{robot_episode, RecordOptions};
+use wam_core::sim::{Embodiment, SceneSpec, Setting, Task};
+use wam_tests::wam_bin;
+
+#[test]
+fn the_steering_classifier_names_the_variant_every_expert_performed() {
+    let o = RecordOptions { render: false, max_steps: 400 };
+    for task in Task::ALL {
+        for (v, name) in task.variants().iter().enumerate() {
+            for (setting, seed) in [(Setting::Orig, 5), (Setting::New, 6)] {
+                let spec = SceneSpec { task, setting, embodiment: Embodiment::Robot, seed, resolution: 64 };
+                let ep = robot_episode(spec, v, o).unwrap();
+                let frames: Vec<_> = ep.steps.iter().map(|s| s.frame.clone()).collect();
+                assert_eq!(performed_variant(&ep.layout, &frames), Some(v), "{task} {name} {setting}: the expert performed {name}");
+            }
+        }
+    }
+    // Doing nothing performs no variant.
+    let spec = SceneSpec { task: Task::DeliverDrink, setting: Setting::New, embodiment: Embodiment::Robot, seed: 1, resolution: 64 };
+    let ep = robot_episode(spec, 0, RecordOptions { render: false, max_steps: 400 }).unwrap();
+    assert_eq!(performed_variant(&ep.layout, &[ep.steps[0].frame.clone()]), None);
+}
+
+#[test]
+fn a_trial_is_reproducible_from_its_seed() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets");
+    let cfg = EvalConfig { seed: 500, demos: 1, max_steps: 8, execute: 4, ode_steps: 4, frame_stride: 4, steps: 1, eta: 0.01 };
+    let m = load_method(&dir, Method::WamTtt).unwrap();
+    let key = TrialKey { method: Method::WamTtt, task: Task::SwapPlace, setting: Setting::New, index: 3 };
+    let a = run_trial(&m, &cfg, key).unwrap();
+    let b = run_trial(&m, &cfg, key).unwrap();
+    assert_eq!((a.seed, &a.shown, &a.performed, a.progress), (b.seed, &b.shown, &b.performed, b.progress));
+    assert_eq!(a.seed, 503);
+    assert!(Task::SwapPlace.variants().contains(&a.shown.as_str()));
+    assert!(a.memory_bytes > 0, "wam-ttt keeps a memory");
+    // Every method sees the same scene and variant for the same trial index.
+    assert_eq!(trial_scene(&cfg, Task::SwapPlace, 3), (503, Task::SwapPlace.variant(&a.shown).unwrap()));
+    assert!(load_method(&dir, Method::Icl).err().unwrap().contains("not implemented"));
+    assert!(load_method(&dir, Method::NoKvm).err().unwrap().contains("not trained yet"));
+}
+
+#[test]
+fn wam_eval_quick_writes_a_well_formed_report_and_resumes() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("eval");
+    let run = || Command::new(wam_bin()).args(["eval", "--quick", "--methods", "no-ttt,wam-ttt,icl", "--tasks", "deliver-drink,stamp-paper", "--out", out.to_str().unwrap()]).output().unwrap();
+    let o = run();
+    let (so, se) = (String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    assert!(o.status.success(), "{so}\n{se}");
+    assert!(so.contains("4 trials to run (0 already done)"), "{so}");
+    assert!(so.contains("skipping icl"), "{so}");
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    for part in ["## Progress (%) per task", "| deliver-drink |", "| stamp-paper |", "**average**", "## Steering accuracy", "## Protocol ablation", "| no-meta | not run |", "**icl** not run", "## Target", "wam-ttt − no-ttt on `new`"] {
+        assert!(md.contains(part), "{part:?} missing from\n{md}");
+    }
+    let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
+    assert_eq!(json["trials"].as_object().unwrap().len(), 4);
+    let t = &json["trials"]["wam-ttt/deliver-drink/new/0000"];
+    assert!(t["progress"].as_f64().unwrap() >= 0.0 && t["shown"].is_string());
+    assert!(std::fs::metadata(out.join("chart.png")).unwrap().len() > 1000);
+    // Run again: nothing left to do, the same report.
+    let o = run();
+    assert!(String::from_utf8_lossy(&o.stdout).contains("0 trials to run (4 already done)"));
+    assert_eq!(std::fs::read_to_string(out.join("trials.jsonl")).unwrap().lines().count(), 4);
+}
