@@ -64,9 +64,9 @@ pub struct EvalArgs {
     out: PathBuf,
 }
 
-fn list<T: std::str::FromStr>(s: &str, all: &[T]) -> Result<Vec<T>>
+fn list<T>(s: &str, all: &[T]) -> Result<Vec<T>>
 where
-    T: Clone,
+    T: Clone + std::str::FromStr,
     T::Err: std::fmt::Display,
 {
     if s == "all" {
@@ -150,8 +150,8 @@ pub fn eval(mut a: EvalArgs) -> Result<()> {
     let failures = Mutex::new(Vec::<String>::new());
     std::thread::scope(|s| {
         for _ in 0..a.workers.max(1) {
-            s.spawn(|| loop {
-                let Some(key) = queue.lock().ok().and_then(|mut q| q.pop()) else { break };
+            s.spawn(|| {
+                while let Some(key) = queue.lock().ok().and_then(|mut q| q.pop()) {
                 let model = &loaded.iter().find(|l| l.0 == key.method).expect("loaded").1;
                 match run_trial(model, &cfg, key) {
                     Ok(r) => {
@@ -171,6 +171,7 @@ pub fn eval(mut a: EvalArgs) -> Result<()> {
                     }
                 }
                 bar.inc(1);
+                }
             });
         }
     });
