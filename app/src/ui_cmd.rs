@@ -37,25 +37,32 @@ impl ViewerArgs {
     }
 }
 
-/// Open the terminal workstation and the browser viewer (what `wam` alone does).
-///
-/// Example: `wam ui --library ~/memories --demo human.mp4`
+/// What the interactive views share: the model, the library, the viewer, demos to load.
 #[derive(Args, Debug, Default)]
-pub struct UiArgs {
+pub struct SessionArgs {
     #[command(flatten)]
     model: ModelArgs,
     #[command(flatten)]
     library: LibraryArgs,
     #[command(flatten)]
     viewer: ViewerArgs,
-    /// Do not start the browser viewer.
-    #[arg(long)]
-    no_viewer: bool,
     #[command(flatten)]
     rerun: crate::rerun_log::RerunArgs,
     /// Human videos to load at start.
     #[arg(long)]
     demo: Vec<std::path::PathBuf>,
+}
+
+/// Open the terminal workstation and the browser viewer (what `wam` alone does).
+///
+/// Example: `wam ui --library ~/memories --demo human.mp4`
+#[derive(Args, Debug, Default)]
+pub struct UiArgs {
+    #[command(flatten)]
+    session: SessionArgs,
+    /// Do not start the browser viewer.
+    #[arg(long)]
+    no_viewer: bool,
 }
 
 impl Default for ModelArgs {
@@ -64,22 +71,25 @@ impl Default for ModelArgs {
     }
 }
 
-fn open(model: &ModelArgs, library: &LibraryArgs, demos: &[std::path::PathBuf]) -> Result<Arc<Workstation>> {
-    eprintln!("loading the model…");
-    let ws = session(model, library, |_| {})?;
-    for d in demos {
-        ws.load_video(d)?;
+impl SessionArgs {
+    fn open(&self) -> Result<Arc<Workstation>> {
+        eprintln!("loading the model…");
+        let ws = session(&self.model, &self.library, |_| {})?;
+        for d in &self.demo {
+            ws.load_video(d)?;
+        }
+        Ok(Arc::new(ws))
     }
-    Ok(Arc::new(ws))
 }
 
 pub fn ui(a: UiArgs) -> Result<()> {
     if !std::io::stdout().is_terminal() || !std::io::stdin().is_terminal() {
         bail!("the workstation needs an interactive terminal; `wam serve` runs the browser viewer alone, and the subcommands script everything (wam --help)");
     }
-    let ws = open(&a.model, &a.library, &a.demo)?;
-    let log = a.rerun.start(&ws)?;
-    let viewer = if a.no_viewer { None } else { Some(a.viewer.start(ws.clone())?) };
+    let s = &a.session;
+    let ws = s.open()?;
+    let log = s.rerun.start(&ws)?;
+    let viewer = if a.no_viewer { None } else { Some(s.viewer.start(ws.clone())?) };
     if let Some(v) = &viewer {
         println!("browser viewer: {}", v.url);
     }
@@ -87,7 +97,7 @@ pub fn ui(a: UiArgs) -> Result<()> {
     if let Some(v) = &viewer {
         println!("the viewer at {} has stopped", v.url);
     }
-    crate::use_cmd::finish_log(log, &a.rerun)
+    crate::use_cmd::finish_log(log, &s.rerun)
 }
 
 /// Serve the browser viewer alone (no terminal UI): the simulated robot, live, in a browser.
@@ -97,14 +107,7 @@ pub fn ui(a: UiArgs) -> Result<()> {
 #[derive(Args, Debug)]
 pub struct ServeArgs {
     #[command(flatten)]
-    model: ModelArgs,
-    #[command(flatten)]
-    library: LibraryArgs,
-    #[command(flatten)]
-    viewer: ViewerArgs,
-    /// Human videos to load at start.
-    #[arg(long)]
-    demo: Vec<std::path::PathBuf>,
+    session: SessionArgs,
     /// A LeRobot dataset (from `wam datagen`) whose robot episode to replay in the viewer.
     #[arg(long)]
     dataset: Option<std::path::PathBuf>,
@@ -126,8 +129,9 @@ pub fn serve(a: ServeArgs) -> Result<()> {
         }
         None => None,
     };
-    let ws = open(&a.model, &a.library, &a.demo)?;
-    let viewer = a.viewer.start(ws)?;
+    let ws = a.session.open()?;
+    let log = a.session.rerun.start(&ws)?;
+    let viewer = a.session.viewer.start(ws)?;
     if let Some(r) = replayed {
         let title = format!("replay of {} episode {}", a.dataset.as_ref().map(|d| d.display().to_string()).unwrap_or_default(), a.episode);
         viewer.play_episode(r, title).map_err(anyhow::Error::msg)?;
@@ -138,6 +142,8 @@ pub fn serve(a: ServeArgs) -> Result<()> {
     let mut out = std::io::stdout();
     let _ = writeln!(out, "browser viewer: {}\n(Ctrl-C stops it)", viewer.url);
     let _ = out.flush();
+    // Serves until killed (Ctrl-C); a Rerun log is flushed as events arrive.
+    let _keep = log;
     loop {
         std::thread::park();
     }

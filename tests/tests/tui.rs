@@ -85,8 +85,16 @@ fn every_screen_renders_in_its_main_states() {
     typ(&mut a, v.to_str().unwrap());
     key(&mut a, KeyCode::Enter);
     let s = screen(&a);
-    has(&s, "human-deliver-drink-2-1.mp4");
+    has(&s, "[x] human-deliver-drink-2-1.mp4");
     has(&s, "frames ·");
+    // Left out of adaptation, then back in.
+    key(&mut a, KeyCode::Char('u'));
+    has(&screen(&a), "[ ] human-deliver-drink-2-1.mp4");
+    key(&mut a, KeyCode::Char('2'));
+    key(&mut a, KeyCode::Enter);
+    has(&screen(&a), "no demo is selected for adaptation");
+    key(&mut a, KeyCode::Char('1'));
+    key(&mut a, KeyCode::Char('u'));
     assert!(s.matches('▀').count() > 500, "the thumbnail is drawn");
 
     // Adapting, with a partial loss chart.

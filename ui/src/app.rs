@@ -129,6 +129,8 @@ pub struct App {
     pub demo_sel: usize,
     /// Playback position (frames) of the selected demo, if playing.
     pub demo_play: Option<f64>,
+    /// Demos left out of adaptation (by id); every other demo is adapted on.
+    pub excluded: std::collections::HashSet<u64>,
     /// The camera's latest frame while recording.
     pub camera: Option<Arc<Image>>,
     /// Recording countdown end, before the camera starts.
@@ -204,6 +206,7 @@ impl App {
             graphics: None,
             demo_sel: 0,
             demo_play: None,
+            excluded: Default::default(),
             camera: None,
             countdown: None,
             task: Task::DeliverDrink,
@@ -483,6 +486,13 @@ impl App {
                     self.ask(Ask::Subsample(id), "keep every k-th frame (2 plays a slow demo twice as fast)", "2");
                 }
             }
+            KeyCode::Char('u') => {
+                if let Some(id) = self.selected_demo() {
+                    if !self.excluded.remove(&id) {
+                        self.excluded.insert(id);
+                    }
+                }
+            }
             _ => {}
         }
     }
@@ -506,12 +516,23 @@ impl App {
             KeyCode::Char('L') => self.cfg.lambda /= 2.0,
             KeyCode::Char('m') => self.continue_current = !self.continue_current,
             KeyCode::Enter | KeyCode::Char('a') => {
-                let req = AdaptRequest { demos: vec![], task: self.task, variant: self.shown, cfg: self.cfg, continue_current: self.continue_current };
-                let r = ok(self.ws.adapt(req)).map(|_| format!("adapting on every demo (N = {}, η = {}, λ = {})", self.cfg.steps, self.cfg.eta, self.cfg.lambda));
+                let demos = self.adapt_demos();
+                if demos.is_empty() {
+                    self.error("no demo is selected for adaptation: load one (1 Demos, o) or include one (u)");
+                    return;
+                }
+                let n = demos.len();
+                let req = AdaptRequest { demos, task: self.task, variant: self.shown, cfg: self.cfg, continue_current: self.continue_current };
+                let r = ok(self.ws.adapt(req)).map(|_| format!("adapting on {n} demo(s) (N = {}, η = {}, λ = {})", self.cfg.steps, self.cfg.eta, self.cfg.lambda));
                 self.report(r);
             }
             _ => {}
         }
+    }
+
+    /// The demos adaptation uses: every loaded one not left out.
+    pub fn adapt_demos(&self) -> Vec<u64> {
+        self.ws.with_session(|s| s.demos.iter().map(|d| d.id).filter(|id| !self.excluded.contains(id)).collect())
     }
 
     fn cycle_task(&mut self) {

@@ -105,8 +105,9 @@ fn demos(f: &mut Frame, app: &App, area: Rect) {
             .map(|d| {
                 let name = std::path::Path::new(&d.source).file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or(d.source.clone());
                 let cut = if d.range != (0, d.decoded.len()) || d.every > 1 { format!("  [{}..{} /{}]", d.range.0, d.range.1, d.every) } else { String::new() };
+                let used = if app.excluded.contains(&d.id) { "[ ] " } else { "[x] " };
                 ListItem::new(vec![
-                    Line::from(Span::styled(name, Style::new().bold())),
+                    Line::from(vec![Span::raw(used), Span::styled(name, Style::new().bold())]),
                     Line::from(format!("  {} frames · {:.1} s · {:.0} fps (source {:.0}){cut}", d.len(), d.seconds(), d.fps / d.every as f64, d.source_fps)).dim(),
                 ])
             })
@@ -133,26 +134,27 @@ fn demos(f: &mut Frame, app: &App, area: Rect) {
     } else {
         f.render_widget(pic_block, pic_a);
     }
-    keys(f, hint, "o load · r record · ↑↓ select · space play · t trim · s subsample · d remove");
+    keys(f, hint, "o load · r record · ↑↓ select · space play · u use for adaptation [x] or not · t trim · s subsample · d remove");
 }
 
 fn adapt(f: &mut Frame, app: &App, area: Rect) {
     let [info, gauge, chart, hint] = Layout::vertical([Constraint::Length(7), Constraint::Length(3), Constraint::Min(6), Constraint::Length(1)]).areas(area);
-    let (n_demos, frames) = app.ws.with_session(|s| (s.demos.len(), s.demos.iter().map(|d| d.len()).sum::<usize>()));
+    let used = app.adapt_demos();
+    let (n_demos, frames) = app.ws.with_session(|s| (s.demos.len(), s.demos.iter().filter(|d| used.contains(&d.id)).map(|d| d.len()).sum::<usize>()));
     let shown = app.shown.map(|v| app.task.variants()[v]).unwrap_or("not said");
     let lines = vec![
         Line::from(vec![Span::raw("task      "), Span::styled(app.task.name(), Style::new().bold()), Span::raw("  (t)")]),
         Line::from(format!("          {}", app.task.instruction())).dim(),
         Line::from(format!("shown     {shown}  (v)")),
         Line::from(format!("TTT       N = {} (n/N)   η = {} (e/E)   λ = {} (l/L)   defaults N = 1, η = 0.01, λ = 0.04", app.cfg.steps, app.cfg.eta, app.cfg.lambda)),
-        Line::from(format!("demos     {n_demos} ({frames} frames)   start from {}  (m)", if app.continue_current { "the current memory" } else { "W_init" })),
+        Line::from(format!("demos     {} of {n_demos} ({frames} frames; u on 1 Demos includes/excludes)   start from {}  (m)", used.len(), if app.continue_current { "the current memory" } else { "W_init" })),
     ];
     f.render_widget(Paragraph::new(lines).block(Block::bordered().title(" Adapt a skill memory ")), info);
     let running = app.ws.busy() == Some(Job::Adapt);
     let done = app.trace.len().saturating_sub(1);
     let (ratio, label) = match app.encoding {
         Some((i, n)) if running => (i as f64 / n.max(1) as f64, format!("encoding video {}/{n}", i + 1)),
-        _ if app.trace.is_empty() => (0.0, if running { "starting…".into() } else { "Enter adapts on every demo".into() }),
+        _ if app.trace.is_empty() => (0.0, if running { "starting…".into() } else { "Enter adapts on the demos marked [x]".into() }),
         _ => {
             let elapsed = app.job_started.map(|t| t.elapsed().as_secs_f64());
             let eta = match elapsed {
@@ -349,8 +351,8 @@ fn help(f: &mut Frame, area: Rect) {
 Everywhere   1-5 or Tab/Shift-Tab switch screens · ? this help · c/Esc cancel the running job · q or Ctrl-C quit
 
 1 Demos      o load a video file or image folder (Tab completes paths) · r record 5 s from camera 0
-             ↑↓ select · space play · t trim (START END) · s keep every k-th frame · d remove
-2 Adapt      Enter adapt on every demo · t task · v the variant the demos show
+             ↑↓ select · space play · u use it for adaptation or not · t trim (START END) · s keep every k-th · d remove
+2 Adapt      Enter adapt on the demos marked [x] · t task · v the variant the demos show
              n/N inner steps · e/E step size η ×2 ÷2 · l/L KVM weight λ ×2 ÷2 · m continue from the current memory
 3 Preview    Enter imagine the robot video with the current memory · space play/pause · ←→ step · r replay
              t task · s setting — the human demo is shown phase-aligned beside it
