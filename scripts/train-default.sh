@@ -15,3 +15,6 @@ $W train-ae --data data/ae --steps 2500 --warmup 100 --seed 0 --out assets/ae.sa
 $W pretrain --data data/paired --steps "$PRE" --seed 0 --out assets/wam-pretrain.safetensors --log out/pretrain.jsonl
 $W meta-train --data data/paired --init assets/wam-pretrain.safetensors --steps "$META" --seed 0 \
   --out assets/wam.safetensors --log out/meta-train.jsonl
+# The no-kvm baseline (paper Table 2): the same meta-training with λ = 0.
+$W meta-train --data data/paired --init assets/wam-pretrain.safetensors --steps "$META" --seed 0 --lambda 0 \
+  --out assets/wam-no-kvm.safetensors --log out/meta-train-no-kvm.jsonl

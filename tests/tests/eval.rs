@@ -41,7 +41,8 @@ fn a_trial_is_reproducible_from_its_seed() {
     // Every method sees the same scene and variant for the same trial index.
     assert_eq!(trial_scene(&cfg, Task::SwapPlace, 3), (503, Task::SwapPlace.variant(&a.shown).unwrap()));
     assert!(load_method(&dir, Method::Icl).err().unwrap().contains("not implemented"));
-    assert!(load_method(&dir, Method::NoKvm).err().unwrap().contains("not trained yet"));
+    let empty = tempfile::tempdir().unwrap();
+    assert!(load_method(empty.path(), Method::NoKvm).err().unwrap().contains("not trained yet"));
 }
 
 #[test]

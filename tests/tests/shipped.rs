@@ -18,9 +18,12 @@ fn shipped_models_load_and_fit_together() {
     let ae = TrainedAe::load(&asset("ae.safetensors"), &dev).expect("assets/ae.safetensors");
     let pre = TrainedWam::load(&asset("wam-pretrain.safetensors"), &dev).expect("assets/wam-pretrain.safetensors");
     let wam = TrainedWam::load(&asset("wam.safetensors"), &dev).expect("assets/wam.safetensors");
+    let no_kvm = TrainedWam::load(&asset("wam-no-kvm.safetensors"), &dev).expect("assets/wam-no-kvm.safetensors (the no-kvm baseline)");
     let afp = ae.fingerprint.clone().unwrap();
     assert_eq!(pre.ae_fingerprint, afp);
     assert_eq!(wam.ae_fingerprint, afp);
+    assert_eq!((no_kvm.ae_fingerprint.as_str(), no_kvm.stage.as_str(), &no_kvm.wam.cfg), (afp.as_str(), "meta-train", &wam.wam.cfg));
+    assert_ne!(no_kvm.fingerprint, wam.fingerprint);
     assert_eq!((pre.stage.as_str(), wam.stage.as_str()), ("pretrain", "meta-train"));
     assert_eq!(pre.wam.cfg, wam.wam.cfg);
     assert!(!wam.wam.ttt_blocks().is_empty());
