@@ -53,12 +53,23 @@ enum Command {
     Bench(bench::BenchCommand),
 }
 
-fn main() -> Result<()> {
+fn main() -> std::process::ExitCode {
     tracing_subscriber::fmt()
         .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()))
         .with_writer(std::io::stderr)
         .init();
-    let cli = Cli::parse();
+    // A user's mistake gets the message and its causes, never a stack trace (even with
+    // RUST_BACKTRACE set, which anyhow would honour).
+    match run(Cli::parse()) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
     let Some(command) = cli.command else { return ui_cmd::ui(ui_cmd::UiArgs::default()) };
     match command {
         Command::Ui(a) => ui_cmd::ui(a),
