@@ -65,12 +65,6 @@ pub struct UiArgs {
     no_viewer: bool,
 }
 
-impl Default for ModelArgs {
-    fn default() -> Self {
-        ModelArgs { model: None, ae: None, frame_stride: 4 }
-    }
-}
-
 impl SessionArgs {
     fn open(&self) -> Result<Arc<Workstation>> {
         eprintln!("loading the model…");

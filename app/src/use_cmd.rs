@@ -25,6 +25,13 @@ pub struct ModelArgs {
     pub frame_stride: usize,
 }
 
+impl Default for ModelArgs {
+    /// What the flags default to (for `wam` without a subcommand).
+    fn default() -> Self {
+        ModelArgs { model: None, ae: None, frame_stride: 4 }
+    }
+}
+
 impl ModelArgs {
     /// The WAM checkpoint's path.
     pub fn model_path(&self) -> PathBuf {

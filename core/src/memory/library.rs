@@ -238,13 +238,19 @@ impl Library {
         if src == dst {
             return Ok(());
         }
-        let io = |e: std::io::Error| if e.kind() == std::io::ErrorKind::AlreadyExists { MemoryError::Exists(to.into()) } else { MemoryError::Io(dst.clone(), e) };
+        self.move_file(&src, &dst, to, force)
+    }
+
+    /// Moves a memory file to `dst` (named `name`). Without `force` it links then unlinks: the
+    /// link fails if `dst` exists (no check-then-move race), and a crash in between leaves two
+    /// names for one memory, never none.
+    fn move_file(&self, src: &Path, dst: &Path, name: &str, force: bool) -> Result<(), MemoryError> {
+        let io = |e: std::io::Error| if e.kind() == std::io::ErrorKind::AlreadyExists { MemoryError::Exists(name.into()) } else { MemoryError::Io(dst.into(), e) };
         if force {
-            std::fs::rename(&src, &dst).map_err(io)?;
+            std::fs::rename(src, dst).map_err(io)?;
         } else {
-            // Link then unlink: a crash in between leaves two names for one memory, never none.
-            std::fs::hard_link(&src, &dst).map_err(io)?;
-            std::fs::remove_file(&src).map_err(|e| MemoryError::Io(src.clone(), e))?;
+            std::fs::hard_link(src, dst).map_err(io)?;
+            std::fs::remove_file(src).map_err(|e| MemoryError::Io(src.into(), e))?;
         }
         self.sync();
         Ok(())
@@ -312,14 +318,7 @@ impl Library {
     pub fn restore(&self, name: &str, force: bool) -> Result<PathBuf, MemoryError> {
         let t = self.trash().into_iter().find(|t| t.name == name).ok_or_else(|| MemoryError::NotFound(name.into(), self.trash_dir()))?;
         let dst = self.path_of(name)?;
-        let io = |e: std::io::Error| if e.kind() == std::io::ErrorKind::AlreadyExists { MemoryError::Exists(name.into()) } else { MemoryError::Io(dst.clone(), e) };
-        if force {
-            std::fs::rename(&t.path, &dst).map_err(io)?;
-        } else {
-            std::fs::hard_link(&t.path, &dst).map_err(io)?;
-            std::fs::remove_file(&t.path).map_err(|e| MemoryError::Io(t.path.clone(), e))?;
-        }
-        self.sync();
+        self.move_file(&t.path, &dst, name, force)?;
         Ok(dst)
     }
 
