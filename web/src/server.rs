@@ -88,10 +88,10 @@ impl Viewer {
             hub.send(Out::msg(&ServerMsg::Job { job: title.clone(), state: "started".into(), error: None }));
             let dt = std::time::Duration::from_secs_f64(1.0 / wam_core::sim::CONTROL_HZ as f64);
             for (t, p) in r.poses.iter().enumerate() {
-                for m in r.score.milestones.iter().filter(|m| m.reached_at == Some(t)) {
-                    hub.on_event(Event::Milestone { step: t, name: m.name.clone(), progress: 0.0 });
-                }
                 let progress: f64 = r.score.milestones.iter().filter(|m| m.reached_at.is_some_and(|s| s <= t)).map(|m| m.weight).sum();
+                for m in r.score.milestones.iter().filter(|m| m.reached_at == Some(t)) {
+                    hub.on_event(Event::Milestone { step: t, name: m.name.clone(), progress });
+                }
                 hub.on_event(Event::SimState { poses: Arc::new(p.clone()), progress, state: vec![], action: vec![] });
                 if let Some(f) = r.frames.get(t) {
                     hub.on_event(Event::CameraFrame { step: t, frame: Arc::new(f.clone()) });
