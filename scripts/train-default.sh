@@ -18,3 +18,8 @@ $W meta-train --data data/paired --init assets/wam-pretrain.safetensors --steps 
 # The no-kvm baseline (paper Table 2): the same meta-training with λ = 0.
 $W meta-train --data data/paired --init assets/wam-pretrain.safetensors --steps "$META" --seed 0 --lambda 0 \
   --out assets/wam-no-kvm.safetensors --log out/meta-train-no-kvm.jsonl
+# The other baselines of DESIGN §5.2, from the same pretrained WAM, data and step budget.
+for m in cotrain lora icl; do
+  $W train-baseline $m --data data/paired --init assets/wam-pretrain.safetensors --steps "$META" --seed 0 \
+    --out assets/wam-$m.safetensors --log out/train-$m.jsonl
+done

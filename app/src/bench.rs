@@ -167,7 +167,7 @@ fn model_bench(path: Option<std::path::PathBuf>, batch: usize, reps: usize) -> R
     let state = randn(&[batch, c.state_dim], &mut r, &dev)?;
     let actions = randn(&[batch, c.chunk, c.action_dim], &mut r, &dev)?;
     let goal = Tensor::new(vec![0u32; batch].as_slice(), &dev)?;
-    let fb = FlowBatch { video: &video, state: Some(&state), actions: Some(&actions), goal: &goal };
+    let fb = FlowBatch { video: &video, state: Some(&state), actions: Some(&actions), goal: &goal, context: None };
     let time = |f: &mut dyn FnMut() -> Result<()>| -> Result<f64> {
         f()?; // warm up
         let t0 = Instant::now();
@@ -204,7 +204,7 @@ fn model_bench(path: Option<std::path::PathBuf>, batch: usize, reps: usize) -> R
     let g1 = Tensor::new(&[0u32], &dev)?;
     let fast = w.init_fast(1)?;
     let pol = time(&mut || {
-        sample(w, &ctx, Some(&st1), &g1, Mode::Policy, Some(&fast), 8, &mut r)?;
+        sample(w, &ctx, None, Some(&st1), &g1, Mode::Policy, Some(&fast), 8, &mut r)?;
         Ok(())
     })?;
     println!(

@@ -38,9 +38,10 @@ pub struct EvalArgs {
     /// First scene seed of the test range (tune on another range).
     #[arg(long, default_value_t = 100_000)]
     seed: u64,
-    /// Human videos per trial.
-    #[arg(long, default_value_t = 1)]
-    demos: usize,
+    /// Human videos per trial; a list (e.g. 1,2,4,8) runs every count and adds the
+    /// demo-count scaling table (demo d is the same video at every count).
+    #[arg(long, default_value = "1")]
+    demos: String,
     /// Control steps per rollout.
     #[arg(long, default_value_t = 200)]
     max_steps: usize,
@@ -85,7 +86,8 @@ pub fn eval(mut a: EvalArgs) -> Result<()> {
     let tasks: Vec<Task> = list(&a.tasks, &Task::ALL)?;
     let settings: Vec<Setting> = a.settings.split(',').map(|s| s.trim().parse::<Setting>()).collect::<Result<_, _>>()?;
     let dir = a.models.clone().unwrap_or_else(|| asset_path("wam.safetensors").parent().map(PathBuf::from).unwrap_or_default());
-    let cfg = EvalConfig { seed: a.seed, demos: a.demos, max_steps: a.max_steps, execute: 4, ode_steps: 8, frame_stride: 4, steps: a.steps, eta: a.eta };
+    let demos: Vec<usize> = a.demos.split(',').map(|d| d.trim().parse::<usize>().ok().filter(|n| *n > 0).ok_or_else(|| anyhow::anyhow!("--demos wants counts ≥ 1 separated by commas, got {:?}", a.demos))).collect::<Result<_>>()?;
+    let cfg = EvalConfig { seed: a.seed, max_steps: a.max_steps, execute: 4, ode_steps: 8, frame_stride: 4, steps: a.steps, eta: a.eta };
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
 
     // Which methods can run here; the others are reported as missing, with why.
@@ -128,10 +130,12 @@ pub fn eval(mut a: EvalArgs) -> Result<()> {
     for (m, _, _) in &loaded {
         for t in &tasks {
             for s in &settings {
-                for i in 0..a.trials {
-                    let key = TrialKey { method: *m, task: *t, setting: *s, index: i };
-                    if !have.contains(&key) {
-                        todo.push(key);
+                for n in &demos {
+                    for i in 0..a.trials {
+                        let key = TrialKey { method: *m, task: *t, setting: *s, index: i, demos: *n };
+                        if !have.contains(&key) {
+                            todo.push(key);
+                        }
                     }
                 }
             }
@@ -182,7 +186,7 @@ pub fn eval(mut a: EvalArgs) -> Result<()> {
     }
     let results = results.into_inner().unwrap_or_default();
     let fps: Vec<(String, String)> = loaded.iter().map(|(m, _, fp)| (m.name().to_string(), format!("{} ({fp})", m.recipe().0))).collect();
-    report(&a, &cfg, &results, &missing, &fps, &tasks, &settings, t0.elapsed().as_secs_f64())?;
+    report(&a, &cfg, &results, &missing, &fps, &tasks, &settings, &demos, t0.elapsed().as_secs_f64())?;
     if !failures.is_empty() {
         bail!("{} trials failed (see above); rerun the same command to retry them", failures.len());
     }
@@ -190,7 +194,10 @@ pub fn eval(mut a: EvalArgs) -> Result<()> {
 }
 
 #[allow(clippy::too_many_arguments)]
-fn report(a: &EvalArgs, cfg: &EvalConfig, results: &[TrialResult], missing: &[(Method, String)], fps: &[(String, String)], tasks: &[Task], settings: &[Setting], wall: f64) -> Result<()> {
+fn report(a: &EvalArgs, cfg: &EvalConfig, all: &[TrialResult], missing: &[(Method, String)], fps: &[(String, String)], tasks: &[Task], settings: &[Setting], demos: &[usize], wall: f64) -> Result<()> {
+    // The main tables are over the first demo count; the scaling table over all of them.
+    let results: Vec<TrialResult> = all.iter().filter(|r| r.key.demos == demos[0]).cloned().collect();
+    let results = &results[..];
     let methods: Vec<Method> = {
         let mut m: Vec<Method> = results.iter().map(|r| r.key.method).collect();
         m.sort();
@@ -202,7 +209,7 @@ fn report(a: &EvalArgs, cfg: &EvalConfig, results: &[TrialResult], missing: &[(M
     let mut md = String::new();
     md += "# Evaluation report\n\n";
     md += &format!("Command: `wam eval --methods {} --tasks {} --settings {} --trials {} --seed {} --demos {} --max-steps {} --steps {} --eta {}{}`  \n", a.methods, a.tasks, a.settings, a.trials, a.seed, a.demos, a.max_steps, a.steps, a.eta, if a.quick { " --quick" } else { "" });
-    md += &format!("{} trials, wall time {:.0} s on this machine ({} workers). Test scene seeds {}…{}.\n\n", results.len(), wall, a.workers, cfg.seed, cfg.seed + a.trials as u64 - 1);
+    md += &format!("{} trials ({} with {} human video(s) per trial in the tables below), wall time of this invocation {:.0} s on this machine ({} workers). Test scene seeds {}…{}.\n\n", all.len(), results.len(), demos[0], wall, a.workers, cfg.seed, cfg.seed + a.trials as u64 - 1);
     md += "Checkpoints: ";
     md += &fps.iter().map(|(m, f)| format!("{m} = {f}")).collect::<Vec<_>>().join("; ");
     md += "\n\n";
@@ -284,9 +291,38 @@ fn report(a: &EvalArgs, cfg: &EvalConfig, results: &[TrialResult], missing: &[(M
             md += &format!("\n## Target\n\nwam-ttt − no-ttt on `new`: {:+.1} points (paper: ≥ +13.7 with non-overlapping intervals): **{}**.\n", 100.0 * (w - n), if met { "met" } else { "not met" });
         }
     }
+    if demos.len() > 1 {
+        md += "\n## Demo-count scaling\n\nThe same trials with more human videos of the shown variant (all settings run). Cost: human video recording + adaptation (or encoding, for icl) time, what the method keeps (fast weights, or the context's keys and values at every block), and the rollout's wall time (200 steps, dominated by the policy calls).\n\n| method | videos | progress % [95 % CI] | steering % | trials | video + adaptation s | memory KiB | rollout s |\n|---|---|---|---|---|---|---|---|\n";
+        let mut ms: Vec<Method> = all.iter().map(|r| r.key.method).collect();
+        ms.sort();
+        ms.dedup();
+        for m in ms {
+            for n in demos {
+                let rs: Vec<&TrialResult> = all.iter().filter(|r| r.key.method == m && r.key.demos == *n).collect();
+                if rs.is_empty() {
+                    continue;
+                }
+                let k = rs.len() as f64;
+                let (mu, lo, hi) = mean_ci(&rs.iter().map(|r| r.progress).collect::<Vec<_>>(), 6);
+                let steer = rs.iter().filter(|r| r.steered()).count() as f64 / k;
+                md += &format!(
+                    "| {} | {n} | {} [{}, {}] | {} | {} | {:.2} | {:.0} | {:.2} |\n",
+                    m.name(),
+                    pct(mu),
+                    pct(lo),
+                    pct(hi),
+                    pct(steer),
+                    rs.len(),
+                    rs.iter().map(|r| r.adapt_s).sum::<f64>() / k,
+                    rs.iter().map(|r| r.memory_bytes).max().unwrap_or(0) as f64 / 1024.0,
+                    rs.iter().map(|r| r.rollout_s).sum::<f64>() / k
+                );
+            }
+        }
+    }
     md += "\n![progress by method](chart.png)\n";
     std::fs::write(a.out.join("report.md"), &md)?;
-    let by_key: BTreeMap<String, &TrialResult> = results.iter().map(|r| (format!("{}/{}/{}/{:04}", r.key.method.name(), r.key.task, r.key.setting, r.key.index), r)).collect();
+    let by_key: BTreeMap<String, &TrialResult> = all.iter().map(|r| (format!("{}/{}/{}/d{}/{:04}", r.key.method.name(), r.key.task, r.key.setting, r.key.demos, r.key.index), r)).collect();
     std::fs::write(a.out.join("results.json"), serde_json::to_string_pretty(&serde_json::json!({ "config": cfg, "wall_s": wall, "trials": by_key }))?)?;
     let series: Vec<&str> = settings.iter().map(|s| s.name()).collect();
     let img = bar_chart("mean rubric progress by method", &chart, &series)?;

@@ -119,6 +119,7 @@ use wam_core::model::ae::TrainedAe;
 use wam_core::model::meta::{MetaConfig, VgGrad};
 use wam_core::model::samples::{encode_dataset, encode_pairs, SampleSpec};
 use wam_core::model::stages::{train_stage, StageData, TrainedWam, WamStep};
+use wam_core::model::ttt::FastKind;
 use wam_core::model::wam::WamConfig;
 
 /// Options shared by the WAM's training stages.
@@ -200,6 +201,90 @@ pub struct MetaTrainArgs {
     /// CANDLE_GRAD_DO_NOT_DETACH=1 in the environment).
     #[arg(long, default_value = "first-order")]
     vg: String,
+}
+
+/// Train one of the baselines of DESIGN §5.2 from the pretrained WAM, on the same paired data
+/// and (by default) the same step budget as meta-training:
+///
+/// - `cotrain`: the robot loss plus the video-generation loss on the human clips; no TTT
+///   branch in use (run at test time without human videos).
+/// - `icl`: the robot loss with `--clips` clips of a paired human video in the context (joint
+///   attention; a learned marker embedding tells them from the robot's frames); given the
+///   human videos' clips in context at test time.
+/// - `lora`: a low-rank adapter (rank `--rank` per head) in place of the TTT memory, meta-
+///   trained by algorithm 1 with λ = 0 (inner SGD on the adapter with the human-video loss, no
+///   key-value memory) and adapted the same way at test time.
+///
+/// Example: `wam train-baseline icl --data data/paired --init assets/wam-pretrain.safetensors --steps 600 --out assets/wam-icl.safetensors`
+#[derive(Args, Debug)]
+pub struct TrainBaselineArgs {
+    /// cotrain, icl or lora.
+    method: String,
+    #[command(flatten)]
+    stage: StageArgs,
+    /// The pretrained checkpoint to start from (unless --resume).
+    #[arg(long)]
+    init: Option<PathBuf>,
+    /// icl: clips of the human video in context (spread over it).
+    #[arg(long, default_value_t = 2)]
+    clips: usize,
+    /// lora: rank of the adapter per head.
+    #[arg(long, default_value_t = 4)]
+    rank: usize,
+    /// lora: inner step size η.
+    #[arg(long, default_value_t = 0.1)]
+    eta: f64,
+}
+
+pub fn train_baseline(a: TrainBaselineArgs) -> Result<()> {
+    let dev = Device::Cpu;
+    let Some(init) = a.stage.resume.as_ref().or(a.init.as_ref()) else {
+        anyhow::bail!("train-baseline starts from a pretrained model: pass --init CKPT (or --resume CKPT)");
+    };
+    let ae = TrainedAe::load(&a.stage.ae, &dev).with_context(|| format!("loading the autoencoder {}", a.stage.ae.display()))?;
+    let p = PairedDataset::open(&a.stage.data).with_context(|| format!("reading {}", a.stage.data.display()))?;
+    let pairs = encode_pairs(&p, &ae, &dev)?;
+    let mut model = if a.stage.resume.is_some() {
+        start_model(&a.stage, None, &ae, &dev)?
+    } else {
+        let base = TrainedWam::load(init, &dev).with_context(|| format!("loading {}", init.display()))?;
+        let mut cfg = base.wam.cfg.clone();
+        match a.method.as_str() {
+            "cotrain" => {}
+            "icl" if a.clips == 0 => anyhow::bail!("--clips must be at least 1"),
+            "icl" => cfg.icl_clips = a.clips,
+            "lora" => {
+                let Some((tc, _)) = cfg.ttt.as_mut() else { anyhow::bail!("{} has no TTT blocks to put the adapters in place of", init.display()) };
+                if a.rank == 0 || a.rank > tc.head_dim {
+                    anyhow::bail!("--rank must be between 1 and the head dimension {}", tc.head_dim);
+                }
+                tc.kind = FastKind::LowRank;
+                tc.fast_hidden = a.rank;
+            }
+            m => anyhow::bail!("unknown baseline {m:?}: use cotrain, icl or lora"),
+        }
+        let (m, fresh) = TrainedWam::adopt(init, cfg, &dev, a.stage.seed).with_context(|| format!("starting from {}", init.display()))?;
+        if !fresh.is_empty() {
+            println!("new parameters (seeded): {}", fresh.join(", "));
+        }
+        m
+    };
+    let ae_fp = ae.fingerprint.clone().unwrap_or_default();
+    if model.ae_fingerprint != ae_fp {
+        anyhow::bail!("the model was trained on autoencoder {} but {} is {}; pass the matching --ae", model.ae_fingerprint, a.stage.ae.display(), ae_fp);
+    }
+    println!("train-baseline {}: {} robot / {} human episodes; model {} parameters", a.method, pairs.robot.len(), pairs.human.len(), count(&model));
+    match a.method.as_str() {
+        "cotrain" => run_stage(&a.stage, "cotrain", &mut model, StageData::Cotrain(&pairs)),
+        "icl" => {
+            let clips = model.wam.cfg.icl_clips;
+            run_stage(&a.stage, "icl-train", &mut model, StageData::InContext(&pairs, clips))
+        }
+        _ => {
+            let meta = MetaConfig { steps: 1, eta: a.eta, lambda: 0.0, vg: VgGrad::FirstOrder };
+            run_stage(&a.stage, "meta-train", &mut model, StageData::Paired(&pairs, meta))
+        }
+    }
 }
 
 fn preset(name: &str) -> Result<WamConfig> {

@@ -56,23 +56,32 @@ impl Method {
         }
     }
 
-    /// The checkpoint it runs (in the model folder), whether it adapts, and its λ.
-    pub fn recipe(self) -> (&'static str, bool, f64) {
+    /// The checkpoint it runs (in the model folder) and what it does with the human videos.
+    pub fn recipe(self) -> (&'static str, Uses) {
         match self {
-            Method::NoTtt => ("wam-pretrain.safetensors", false, 0.0),
-            Method::Cotrain => ("wam-cotrain.safetensors", false, 0.0),
-            Method::Icl => ("wam-icl.safetensors", false, 0.0),
-            Method::Lora => ("wam-lora.safetensors", true, 0.0),
-            Method::NoMeta => ("wam-pretrain.safetensors", true, 0.04),
-            Method::NoKvm => ("wam-no-kvm.safetensors", true, 0.0),
-            Method::WamTtt => ("wam.safetensors", true, 0.04),
+            Method::NoTtt => ("wam-pretrain.safetensors", Uses::Nothing),
+            Method::Cotrain => ("wam-cotrain.safetensors", Uses::Nothing),
+            Method::Icl => ("wam-icl.safetensors", Uses::Context),
+            Method::Lora => ("wam-lora.safetensors", Uses::Memory { lambda: 0.0 }),
+            Method::NoMeta => ("wam-pretrain.safetensors", Uses::Memory { lambda: 0.04 }),
+            Method::NoKvm => ("wam-no-kvm.safetensors", Uses::Memory { lambda: 0.0 }),
+            Method::WamTtt => ("wam.safetensors", Uses::Memory { lambda: 0.04 }),
         }
     }
+}
 
-    /// Whether this code base can run it yet (the others need their own training code).
-    pub fn implemented(self) -> bool {
-        matches!(self, Method::NoTtt | Method::NoMeta | Method::NoKvm | Method::WamTtt)
-    }
+/// What a method does with the human videos at test time.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Uses {
+    /// Nothing: they are not recorded.
+    Nothing,
+    /// Adapts fast weights (TTT memory or low-rank adapter) with N SGD steps of L_vg + λ L_KVM.
+    Memory {
+        /// The KVM weight.
+        lambda: f64,
+    },
+    /// Reads their clips in context.
+    Context,
 }
 
 impl std::str::FromStr for Method {
@@ -103,6 +112,14 @@ pub struct TrialKey {
     pub setting: Setting,
     /// Index within (method, task, setting).
     pub index: usize,
+    /// Human videos shown (the same scene and variant for every count: demo d is the same
+    /// video in every trial that has it).
+    #[serde(default = "one")]
+    pub demos: usize,
+}
+
+fn one() -> usize {
+    1
 }
 
 /// Settings of a run.
@@ -111,8 +128,6 @@ pub struct EvalConfig {
     /// Seed of the test seed range: trial i uses scene seed `seed + i` (the same scene and
     /// variant for every method, so methods are compared on identical trials).
     pub seed: u64,
-    /// Human videos per trial.
-    pub demos: usize,
     /// Control steps per rollout.
     pub max_steps: usize,
     /// Actions executed per chunk.
@@ -142,7 +157,8 @@ pub struct TrialResult {
     pub progress: f64,
     /// Adaptation time (s), 0 for methods that do not adapt.
     pub adapt_s: f64,
-    /// Bytes of test-time memory (fast weights) or context the method keeps.
+    /// Bytes of what the method keeps from the videos at test time: the fast weights, or for
+    /// `icl` the keys and values of the context tokens at every block (its KV cache).
     pub memory_bytes: usize,
     /// Rollout time (s).
     pub rollout_s: f64,
@@ -172,13 +188,10 @@ pub struct Loaded {
 
 /// Loads the checkpoint a method runs from a model folder; a missing one says how to make it.
 pub fn load_method(dir: &Path, m: Method) -> Result<Loaded, String> {
-    if !m.implemented() {
-        return Err(format!("{} is not implemented yet (it needs its own training recipe)", m.name()));
-    }
-    let (file, _, _) = m.recipe();
+    let (file, _) = m.recipe();
     let p: PathBuf = dir.join(file);
     if !p.exists() {
-        return Err(format!("{} needs {} (not trained yet)", m.name(), p.display()));
+        return Err(format!("{} needs {} (not trained yet: scripts/train-default.sh makes it)", m.name(), p.display()));
     }
     let dev = Device::Cpu;
     let wam = TrainedWam::load(&p, &dev).map_err(|e| e.to_string())?;
@@ -191,27 +204,44 @@ pub fn run_trial(model: &Loaded, cfg: &EvalConfig, key: TrialKey) -> Result<Tria
     let err = |e: &dyn std::fmt::Display| e.to_string();
     let (seed, shown) = trial_scene(cfg, key.task, key.index);
     let res = model.ae.ae.cfg.resolution as u32;
-    let (_, adapts, lambda) = key.method.recipe();
-    let mut pol = Policy { wam: &model.wam.wam, ae: &model.ae, fast: None, stride: cfg.frame_stride, ode_steps: cfg.ode_steps, goal: goal_of(key.task.name()) };
+    let (_, uses) = key.method.recipe();
+    let wcfg = &model.wam.wam.cfg;
+    let mut pol = Policy { wam: &model.wam.wam, ae: &model.ae, fast: None, context: None, stride: cfg.frame_stride, ode_steps: cfg.ode_steps, goal: goal_of(key.task.name()) };
     let t0 = std::time::Instant::now();
     let mut memory_bytes = 0;
-    if adapts {
+    if uses != Uses::Nothing {
         // Human videos of the shown variant, in the deployment setting, in scenes of their own.
+        let per_video = match uses {
+            Uses::Context if wcfg.icl_clips == 0 => return Err(format!("{} is not an in-context model", key.method.name())),
+            Uses::Context => wcfg.icl_clips,
+            _ => 16,
+        };
         let mut clips = Vec::new();
-        for d in 0..cfg.demos.max(1) {
+        for d in 0..key.demos.max(1) {
             let hseed = seed.wrapping_mul(31).wrapping_add(1000 + d as u64);
             let spec = SceneSpec { task: key.task, setting: key.setting, embodiment: Embodiment::Human, seed: hseed, resolution: res };
             let ep = human_episode(spec, shown, hseed, RecordOptions::default()).map_err(|e| err(&e))?;
             let frames: Vec<_> = ep.steps.into_iter().filter_map(|s| s.image).collect();
             let lat = pol.encode_all(&frames).map_err(|e| err(&e))?;
-            clips.push(video_clips(&lat, &model.wam.wam.cfg, cfg.frame_stride, 16).map_err(|e| err(&e))?);
+            clips.push(video_clips(&lat, wcfg, cfg.frame_stride, per_video).map_err(|e| err(&e))?);
         }
         let videos = Tensor::cat(&clips, 0).map_err(|e| err(&e))?;
-        let goal = Tensor::new(vec![goal_of(key.task.name()); videos.dim(0).map_err(|e| err(&e))?].as_slice(), &Device::Cpu).map_err(|e| err(&e))?;
-        let acfg = AdaptConfig { steps: cfg.steps, eta: cfg.eta, lambda, seed };
-        let (fast, _) = adapt(&model.wam.wam, &videos, &goal, &acfg, None, &mut |_| {}, &AtomicBool::new(false)).map_err(|e| err(&e))?;
-        memory_bytes = fast.iter().map(|f| f.w1.elem_count() + f.w2.as_ref().map(|t| t.elem_count()).unwrap_or(0)).sum::<usize>() * 4;
-        pol.fast = Some(fast);
+        match uses {
+            Uses::Memory { lambda } => {
+                let goal = Tensor::new(vec![goal_of(key.task.name()); videos.dim(0).map_err(|e| err(&e))?].as_slice(), &Device::Cpu).map_err(|e| err(&e))?;
+                let acfg = AdaptConfig { steps: cfg.steps, eta: cfg.eta, lambda, seed };
+                let (fast, _) = adapt(&model.wam.wam, &videos, &goal, &acfg, None, &mut |_| {}, &AtomicBool::new(false)).map_err(|e| err(&e))?;
+                memory_bytes = fast.iter().map(|f| f.w1.elem_count() + f.w2.as_ref().map(|t| t.elem_count()).unwrap_or(0)).sum::<usize>() * 4;
+                pol.fast = Some(fast);
+            }
+            _ => {
+                // All the videos' clips as one context; its keys and values at every block are
+                // what attention keeps, so that is what it costs.
+                let (m, lv, td) = videos.dims3().map_err(|e| err(&e))?;
+                memory_bytes = m * lv * 2 * wcfg.dim * wcfg.blocks * 4;
+                pol.context = Some(videos.reshape((1, m * lv, td)).map_err(|e| err(&e))?);
+            }
+        }
     }
     let adapt_s = t0.elapsed().as_secs_f64();
     let spec = SceneSpec { task: key.task, setting: key.setting, embodiment: Embodiment::Robot, seed, resolution: res };

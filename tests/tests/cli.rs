@@ -12,7 +12,7 @@ fn wam(args: &[&str]) -> (bool, String, String) {
 fn help_lists_every_subcommand_with_its_purpose() {
     let (ok, out, _) = wam(&["--help"]);
     assert!(ok);
-    for (cmd, words) in [("render", "PNG"), ("demo", "expert"), ("tasks", "variants"), ("datagen", "LeRobot"), ("data", "Inspect"), ("bench", "speed"), ("train-ae", "autoencoder"), ("pretrain", "robot"), ("meta-train", "paired"), ("adapt", "memory"), ("imagine", "imagines"), ("rollout", "closed-loop"), ("memory", "library")] {
+    for (cmd, words) in [("render", "PNG"), ("demo", "expert"), ("tasks", "variants"), ("datagen", "LeRobot"), ("data", "Inspect"), ("bench", "speed"), ("train-ae", "autoencoder"), ("pretrain", "robot"), ("meta-train", "paired"), ("train-baseline", "baselines"), ("adapt", "memory"), ("imagine", "imagines"), ("rollout", "closed-loop"), ("memory", "library")] {
         let line = out.lines().find(|l| l.trim_start().starts_with(&format!("{cmd} "))).unwrap_or_else(|| panic!("{cmd} missing from\n{out}"));
         assert!(line.contains(words), "{line}");
     }
@@ -89,6 +89,22 @@ fn datagen_then_inspect() {
     assert!(out.contains("meta-train: step 2 of 2"), "{out}");
     let m = wam_core::model::stages::TrainedWam::load(&meta, &wam_core::model::candle_core::Device::Cpu).unwrap();
     assert_eq!((m.stage.as_str(), m.step), ("meta-train", 2));
+    // The three baselines train from the pretrained model with their own architectures.
+    for (method, stage) in [("cotrain", "cotrain"), ("icl", "icl-train"), ("lora", "meta-train")] {
+        let p = dir.path().join(format!("{method}.safetensors"));
+        let args: Vec<&str> = ["train-baseline", method, "--steps", "2", "--init", pre.to_str().unwrap(), "--out", p.to_str().unwrap()].into_iter().chain(common).collect();
+        let (ok, out, err) = wam(&args);
+        assert!(ok && out.contains("step 2 of 2"), "{method}: {out}{err}");
+        let m = wam_core::model::stages::TrainedWam::load(&p, &wam_core::model::candle_core::Device::Cpu).unwrap();
+        assert_eq!((m.stage.as_str(), m.step), (stage, 2), "{method}");
+        match method {
+            "icl" => assert_eq!(m.wam.cfg.icl_clips, 2),
+            "lora" => assert_eq!(m.wam.cfg.ttt.as_ref().map(|t| (t.0.kind, t.0.fast_hidden)), Some((wam_core::model::ttt::FastKind::LowRank, 4))),
+            _ => assert_eq!(m.wam.cfg, wam_core::model::stages::TrainedWam::load(&pre, &wam_core::model::candle_core::Device::Cpu).unwrap().wam.cfg),
+        }
+    }
+    let (ok, _, err) = wam(&["train-baseline", "prompting", "--data", ds, "--ae", ae, "--init", pre.to_str().unwrap(), "--out", meta.to_str().unwrap()]);
+    assert!(!ok && err.contains("unknown baseline"), "{err}");
     // A model is refused with an autoencoder it was not trained on.
     let other = dir.path().join("ae2.safetensors");
     let (ok, _, err) = wam(&["train-ae", "--data", ds, "--steps", "1", "--batch", "2", "--width", "8", "--seed", "9", "--out", other.to_str().unwrap()]);

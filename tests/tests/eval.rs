@@ -29,9 +29,9 @@ fn the_steering_classifier_names_the_variant_every_expert_performed() {
 #[test]
 fn a_trial_is_reproducible_from_its_seed() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets");
-    let cfg = EvalConfig { seed: 500, demos: 1, max_steps: 8, execute: 4, ode_steps: 4, frame_stride: 4, steps: 1, eta: 0.01 };
+    let cfg = EvalConfig { seed: 500, max_steps: 8, execute: 4, ode_steps: 4, frame_stride: 4, steps: 1, eta: 0.01 };
     let m = load_method(&dir, Method::WamTtt).unwrap();
-    let key = TrialKey { method: Method::WamTtt, task: Task::SwapPlace, setting: Setting::New, index: 3 };
+    let key = TrialKey { method: Method::WamTtt, task: Task::SwapPlace, setting: Setting::New, index: 3, demos: 1 };
     let a = run_trial(&m, &cfg, key).unwrap();
     let b = run_trial(&m, &cfg, key).unwrap();
     assert_eq!((a.seed, &a.shown, &a.performed, a.progress), (b.seed, &b.shown, &b.performed, b.progress));
@@ -40,7 +40,15 @@ fn a_trial_is_reproducible_from_its_seed() {
     assert!(a.memory_bytes > 0, "wam-ttt keeps a memory");
     // Every method sees the same scene and variant for the same trial index.
     assert_eq!(trial_scene(&cfg, Task::SwapPlace, 3), (503, Task::SwapPlace.variant(&a.shown).unwrap()));
-    assert!(load_method(&dir, Method::Icl).err().unwrap().contains("not implemented"));
+    // The baselines run on the same trial: icl keeps its context's keys and values, cotrain
+    // nothing, lora an adapter far smaller than the TTT memory.
+    let bytes = |m: Method| run_trial(&load_method(&dir, m).unwrap(), &cfg, TrialKey { method: m, ..key }).unwrap().memory_bytes;
+    let (icl, cotrain, lora) = (bytes(Method::Icl), bytes(Method::Cotrain), bytes(Method::Lora));
+    assert!(icl > 0 && cotrain == 0 && lora > 0 && lora < a.memory_bytes, "icl {icl}, cotrain {cotrain}, lora {lora}, wam-ttt {}", a.memory_bytes);
+    // Two videos double icl's context; the memory of the TTT methods stays the same size.
+    let two = |m: Method| run_trial(&load_method(&dir, m).unwrap(), &cfg, TrialKey { method: m, demos: 2, ..key }).unwrap().memory_bytes;
+    assert_eq!(two(Method::Icl), 2 * icl);
+    assert_eq!(two(Method::WamTtt), a.memory_bytes);
     let empty = tempfile::tempdir().unwrap();
     assert!(load_method(empty.path(), Method::NoKvm).err().unwrap().contains("not trained yet"));
 }
@@ -49,23 +57,43 @@ fn a_trial_is_reproducible_from_its_seed() {
 fn wam_eval_quick_writes_a_well_formed_report_and_resumes() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("eval");
-    let run = || Command::new(wam_bin()).args(["eval", "--quick", "--methods", "no-ttt,wam-ttt,icl", "--tasks", "deliver-drink,stamp-paper", "--out", out.to_str().unwrap()]).output().unwrap();
+    let run = || {
+        Command::new(wam_bin())
+            .args(["eval", "--quick", "--methods", "no-ttt,wam-ttt,icl,lora", "--tasks", "deliver-drink,stamp-paper", "--demos", "1,2", "--out", out.to_str().unwrap()])
+            .output()
+            .unwrap()
+    };
     let o = run();
     let (so, se) = (String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
     assert!(o.status.success(), "{so}\n{se}");
-    assert!(so.contains("4 trials to run (0 already done)"), "{so}");
-    assert!(so.contains("skipping icl"), "{so}");
+    assert!(so.contains("16 trials to run (0 already done)"), "{so}");
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
-    for part in ["## Progress (%) per task", "| deliver-drink |", "| stamp-paper |", "**average**", "## Steering accuracy", "## Protocol ablation", "| no-meta | not run |", "**icl** not run", "## Target", "wam-ttt − no-ttt on `new`"] {
+    for part in ["## Progress (%) per task", "| deliver-drink |", "| stamp-paper |", "**average**", "## Steering accuracy", "## Protocol ablation", "| no-meta | not run |", "## Target", "wam-ttt − no-ttt on `new`", "## Demo-count scaling", "| icl | 2 |", "| wam-ttt | 1 |"] {
         assert!(md.contains(part), "{part:?} missing from\n{md}");
     }
     let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
-    assert_eq!(json["trials"].as_object().unwrap().len(), 4);
-    let t = &json["trials"]["wam-ttt/deliver-drink/new/0000"];
+    assert_eq!(json["trials"].as_object().unwrap().len(), 16);
+    let t = &json["trials"]["wam-ttt/deliver-drink/new/d1/0000"];
     assert!(t["progress"].as_f64().unwrap() >= 0.0 && t["shown"].is_string());
     assert!(std::fs::metadata(out.join("chart.png")).unwrap().len() > 1000);
     // Run again: nothing left to do, the same report.
     let o = run();
-    assert!(String::from_utf8_lossy(&o.stdout).contains("0 trials to run (4 already done)"));
-    assert_eq!(std::fs::read_to_string(out.join("trials.jsonl")).unwrap().lines().count(), 4);
+    assert!(String::from_utf8_lossy(&o.stdout).contains("0 trials to run (16 already done)"));
+    assert_eq!(std::fs::read_to_string(out.join("trials.jsonl")).unwrap().lines().count(), 16);
+
+    // A method whose checkpoint is missing is skipped and named in the report.
+    let models = dir.path().join("models");
+    std::fs::create_dir(&models).unwrap();
+    let assets = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets");
+    for f in ["ae.safetensors", "wam-pretrain.safetensors"] {
+        std::fs::copy(assets.join(f), models.join(f)).unwrap();
+    }
+    let out2 = dir.path().join("eval2");
+    let o = Command::new(wam_bin()).args(["eval", "--quick", "--methods", "no-ttt,icl", "--tasks", "swap-place", "--models", models.to_str().unwrap(), "--out", out2.to_str().unwrap()]).output().unwrap();
+    let so = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success() && so.contains("skipping icl"), "{so}");
+    assert!(std::fs::read_to_string(out2.join("report.md")).unwrap().contains("**icl** not run"));
+    // Bad demo counts are refused.
+    let o = Command::new(wam_bin()).args(["eval", "--quick", "--demos", "0", "--out", out2.to_str().unwrap()]).output().unwrap();
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("--demos"));
 }

@@ -41,7 +41,7 @@ fn setup() -> Setup {
 fn loss(s: &Setup, cfg: &MetaConfig) -> Tensor {
     // Rebuilt from the VarMap every time, so a perturbed variable is seen everywhere.
     let w = Wam::new(WamConfig::tiny(), VarBuilder::from_varmap(&s.vm, DType::F64, &Device::Cpu)).unwrap();
-    let robot = FlowBatch { video: &s.video, state: Some(&s.state), actions: Some(&s.actions), goal: &s.goal };
+    let robot = FlowBatch { video: &s.video, state: Some(&s.state), actions: Some(&s.actions), goal: &s.goal, context: None };
     meta_loss(&w, &s.human, &robot, cfg, &mut ChaCha8Rng::seed_from_u64(23)).unwrap().outer
 }
 
@@ -64,7 +64,7 @@ fn exact_path_needs_second_order_autodiff() {
     }
     let s = setup();
     let w = Wam::new(WamConfig::tiny(), VarBuilder::from_varmap(&s.vm, DType::F64, &Device::Cpu)).unwrap();
-    let robot = FlowBatch { video: &s.video, state: Some(&s.state), actions: Some(&s.actions), goal: &s.goal };
+    let robot = FlowBatch { video: &s.video, state: Some(&s.state), actions: Some(&s.actions), goal: &s.goal, context: None };
     let e = meta_loss(&w, &s.human, &robot, &cfg(VgGrad::Exact), &mut ChaCha8Rng::seed_from_u64(1)).err().unwrap();
     assert!(e.to_string().contains("CANDLE_GRAD_DO_NOT_DETACH"), "{e}");
 }

@@ -6,7 +6,7 @@ use wam_core::model::candle_nn::{VarBuilder, VarMap};
 use wam_core::model::ttt::{adapt_kvm, FastKind, FastWeights, TttConfig, TttLayer};
 
 fn cfg(kind: FastKind) -> TttConfig {
-    TttConfig { dim: 6, heads: 2, head_dim: 3, fast_hidden: 5, kind }
+    TttConfig { dim: 6, heads: 2, head_dim: 3, fast_hidden: if kind == FastKind::LowRank { 2 } else { 5 }, kind }
 }
 
 fn randn(shape: &[usize], seed: u64) -> Tensor {
@@ -40,7 +40,7 @@ fn flat(t: &Tensor) -> Vec<f64> {
 
 #[test]
 fn analytic_kvm_gradient_matches_autodiff_and_finite_differences() {
-    for kind in [FastKind::Linear, FastKind::Mlp] {
+    for kind in [FastKind::Linear, FastKind::Mlp, FastKind::LowRank] {
         let vm = VarMap::new();
         let l = layer(&vm, cfg(kind));
         let (b, h, len, d) = (2, 2, 7, 3);
@@ -95,7 +95,7 @@ fn outer_loss(l: &TttLayer, ctx: &Tensor, z: &Tensor, target: &Tensor, steps: us
 
 #[test]
 fn outer_gradient_through_the_inner_step_matches_finite_differences() {
-    for kind in [FastKind::Linear, FastKind::Mlp] {
+    for kind in [FastKind::Linear, FastKind::Mlp, FastKind::LowRank] {
         for steps in [1, 2] {
             let vm = VarMap::new();
             let c = cfg(kind);
@@ -109,7 +109,7 @@ fn outer_gradient_through_the_inner_step_matches_finite_differences() {
             let target = randn(&[2, 4, c.dim], 7);
             let l = layer(&vm, c);
             let grads = outer_loss(&l, &ctx, &z, &target, steps).backward().unwrap();
-            for name in ["w1_init", "theta_k", "theta_v", "theta_q", "theta_o"].into_iter().chain((kind == FastKind::Mlp).then_some("w2_init")) {
+            for name in ["w1_init", "theta_k", "theta_v", "theta_q", "theta_o"].into_iter().chain((kind != FastKind::Linear).then_some("w2_init")) {
                 let var = &vars[name];
                 let g = flat(grads.get(var.as_tensor()).unwrap_or_else(|| panic!("{name} got no gradient")));
                 assert!(g.iter().any(|x| x.abs() > 1e-8), "{name}: zero gradient");

@@ -45,7 +45,7 @@ fn flat(t: &Tensor) -> Vec<f32> {
 }
 
 fn input<'a>(d: &'a Data, t: &'a Tensor, mode: Mode) -> WamInput<'a> {
-    WamInput { video: &d.video, state: Some(&d.state), actions: Some(&d.actions), t, goal: &d.goal, mode }
+    WamInput { video: &d.video, state: Some(&d.state), actions: Some(&d.actions), t, goal: &d.goal, mode, context: None }
 }
 
 #[test]
@@ -82,7 +82,7 @@ fn every_parameter_of_every_preset_gets_a_finite_nonzero_gradient() {
             .zip(w.init_fast(2).unwrap())
             .map(|((layer, k, v), w0)| wam_core::model::ttt::adapt_kvm(layer, &w0, k, v, 1, 0.1, 1.0).unwrap())
             .collect();
-        let batch = FlowBatch { video: &d.video, state: Some(&d.state), actions: Some(&d.actions), goal: &d.goal };
+        let batch = FlowBatch { video: &d.video, state: Some(&d.state), actions: Some(&d.actions), goal: &d.goal, context: None };
         let (lv, la) = flow_loss(&w, &batch, Mode::Policy, Some(&fast), &mut r).unwrap();
         let grads = (lv + la.unwrap()).unwrap().backward().unwrap();
         let data = vm.data().lock().unwrap();
@@ -135,7 +135,7 @@ fn a_tiny_wam_overfits_one_batch_and_seeds_reproduce() {
         let d = data(10);
         let mut opt = AdamW::new(vm.all_vars(), ParamsAdamW { lr: 3e-3, ..Default::default() }).unwrap();
         let mut r = ChaCha8Rng::seed_from_u64(11);
-        let batch = FlowBatch { video: &d.video, state: Some(&d.state), actions: Some(&d.actions), goal: &d.goal };
+        let batch = FlowBatch { video: &d.video, state: Some(&d.state), actions: Some(&d.actions), goal: &d.goal, context: None };
         (0..300)
             .map(|_| {
                 let (lv, la) = flow_loss(&w, &batch, Mode::Policy, None, &mut r).unwrap();
@@ -205,4 +205,39 @@ fn a_wam_checkpoint_round_trips_with_identical_outputs() {
     assert_eq!(flat(a.actions.as_ref().unwrap()), flat(b.actions.as_ref().unwrap()));
     // An autoencoder checkpoint is not a WAM.
     assert!(wam_core::model::ae::TrainedAe::load(&p, &Device::Cpu).is_err());
+}
+
+#[test]
+fn an_icl_model_reads_human_clips_in_context_and_refuses_bad_ones() {
+    let cfg = WamConfig { icl_clips: 2, ..WamConfig::tiny() };
+    let vm = VarMap::new();
+    let w = Wam::new(cfg.clone(), VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu)).unwrap();
+    wam_core::model::seeded_init(&vm, 3, |_, _| 0.2).unwrap();
+    let d = data_for(&cfg, 4);
+    let mut r = ChaCha8Rng::seed_from_u64(5);
+    let human = randn(&[2, 2 * cfg.video_tokens(), cfg.token_dim()], &mut r, &Device::Cpu).unwrap();
+    let other = randn(&[2, 2 * cfg.video_tokens(), cfg.token_dim()], &mut r, &Device::Cpu).unwrap();
+    let t = Tensor::new(&[0.3f32, 0.8], &Device::Cpu).unwrap();
+    let with = |h: Option<&Tensor>| w.forward(&WamInput { context: h, ..input(&d, &t, Mode::Policy) }, None);
+    let (a, b, none) = (with(Some(&human)).unwrap(), with(Some(&other)).unwrap(), with(None).unwrap());
+    // The context is read (other clips, other actions) but never predicted: outputs keep their shapes.
+    assert_eq!(a.video.dims(), &[2, cfg.video_tokens(), cfg.token_dim()]);
+    assert_eq!(a.block_inputs[0].dims(), none.block_inputs[0].dims());
+    let diff = |x: &Tensor, y: &Tensor| flat(&(x - y).unwrap().abs().unwrap()).into_iter().fold(0f32, f32::max);
+    assert!(diff(a.actions.as_ref().unwrap(), b.actions.as_ref().unwrap()) > 1e-4);
+    assert!(diff(&a.video, &none.video) > 1e-4);
+    // Every parameter, the context marker included, learns from a batch with context.
+    let batch = FlowBatch { video: &d.video, state: Some(&d.state), actions: Some(&d.actions), goal: &d.goal, context: Some(&human) };
+    let (lv, la) = flow_loss(&w, &batch, Mode::Policy, None, &mut ChaCha8Rng::seed_from_u64(6)).unwrap();
+    let grads = (lv + la.unwrap()).unwrap().backward().unwrap();
+    let vars = vm.data().lock().unwrap();
+    let g = grads.get(vars["context_emb"].as_tensor()).expect("the context marker gets a gradient");
+    assert!(flat(g).iter().any(|x| x.abs() > 0.0));
+    drop(vars);
+    // A context that is not whole clips, or a model that has no context, is refused.
+    let cut = human.narrow(1, 0, cfg.video_tokens() + 1).unwrap();
+    assert!(with(Some(&cut)).err().unwrap().to_string().contains("whole number"));
+    let (_, plain) = model(0, false);
+    let e = plain.forward(&WamInput { context: Some(&human), ..input(&d, &t, Mode::Policy) }, None).err().unwrap();
+    assert!(e.to_string().contains("not an icl model"), "{e}");
 }

@@ -42,7 +42,7 @@ pub struct AdaptStep {
 /// deterministic function of W for a given seed).
 pub fn adapt_losses(wam: &Wam, videos: &Tensor, goal: &Tensor, fast: &[FastWeights], seed: u64) -> Result<(Tensor, Tensor)> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let batch = FlowBatch { video: videos, state: None, actions: None, goal };
+    let batch = FlowBatch { video: videos, state: None, actions: None, goal, context: None };
     let (lvg, _) = flow_loss(wam, &batch, Mode::VideoGen, Some(fast), &mut rng)?;
     // Keys and values: the human tokens at each TTT block, all videos as one context (B = 1).
     let kv = context_keys_values(wam, videos, goal)?;
@@ -63,7 +63,7 @@ pub fn adapt_losses(wam: &Wam, videos: &Tensor, goal: &Tensor, fast: &[FastWeigh
 pub fn context_keys_values<'a>(wam: &'a Wam, videos: &Tensor, goal: &Tensor) -> Result<Vec<(&'a super::ttt::TttLayer, Tensor, Tensor)>> {
     let b = videos.dim(0)?;
     let t1 = Tensor::ones(b, videos.dtype(), videos.device())?;
-    let clean = wam.forward(&super::wam::WamInput { video: videos, state: None, actions: None, t: &t1, goal, mode: Mode::VideoGen }, None)?;
+    let clean = wam.forward(&super::wam::WamInput { video: videos, state: None, actions: None, t: &t1, goal, mode: Mode::VideoGen, context: None }, None)?;
     wam.ttt_blocks()
         .into_iter()
         .map(|bi| {

@@ -100,7 +100,7 @@ pub fn inner_adapt(wam: &Wam, human: &Tensor, goal: &Tensor, cfg: &MetaConfig, r
                 probes.push((p1, p2));
                 wp.push(FastWeights { w1: t1, w2: t2 });
             }
-            let batch = FlowBatch { video: human, state: None, actions: None, goal };
+            let batch = FlowBatch { video: human, state: None, actions: None, goal, context: None };
             let (lvg, _) = flow_loss(wam, &batch, Mode::VideoGen, Some(&wp), rng)?;
             if step == 0 {
                 vg0 = scalar(&lvg)?;

@@ -23,6 +23,8 @@ pub struct Policy<'a> {
     pub ae: &'a TrainedAe,
     /// The memory (fast weights) to read, if any.
     pub fast: Option<Vec<FastWeights>>,
+    /// Human clips in context `[1, M·Lv, token_dim]` (`icl` models only).
+    pub context: Option<Tensor>,
     /// Control steps between context frames.
     pub stride: usize,
     /// Euler steps of the sampler.
@@ -86,7 +88,7 @@ impl Policy<'_> {
         let ctx = self.context(history)?;
         let st = Tensor::from_vec(normalize_state(state), (1, cfg.state_dim), &dev)?;
         let goal = Tensor::new(&[self.goal], &dev)?;
-        let (fut, acts) = sample(self.wam, &ctx, Some(&st), &goal, Mode::Policy, self.fast.as_deref(), self.ode_steps, rng)?;
+        let (fut, acts) = sample(self.wam, &ctx, self.context.as_ref(), Some(&st), &goal, Mode::Policy, self.fast.as_deref(), self.ode_steps, rng)?;
         let lat = unpatchify(&fut, cfg.future_frames, cfg.latent_grid, cfg.patch)?.squeeze(0)?;
         let imagined = self.decode(&lat)?;
         let a = acts.ok_or_else(|| candle_core::Error::Msg("no actions sampled".into()))?.squeeze(0)?.to_vec2::<f32>()?;

@@ -176,15 +176,25 @@ pub struct Batch {
     pub actions: Tensor,
     /// Goals `[B]`.
     pub goal: Tensor,
-    /// Phase-synchronised human clips `[B, Lv, token_dim]` (meta-training batches).
+    /// Human clips `[B, Lv, token_dim]`, or `[B, n·Lv, token_dim]` spread (see [`HumanClips`]).
     pub human: Option<Tensor>,
 }
 
-/// Draws a batch of robot examples; with `pairs`, also the phase-synchronised human clip of a
-/// paired human episode for each (pairs[i] lists the human episodes of robot episode i).
+/// Which clips of a paired human episode a robot example gets.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum HumanClips {
+    /// The phase-synchronised clip `[Lv]` (meta-training, co-training).
+    Synced,
+    /// `n` clips spread evenly over the whole episode, concatenated `[n·Lv]` (the `icl`
+    /// baseline's context, as [`video_clips`] cuts a demo at test time).
+    Spread(usize),
+}
+
+/// Draws a batch of robot examples; with `pairs`, also clips of a paired human episode for
+/// each (pairs[i] lists the human episodes of robot episode i).
 pub fn draw_batch(
     robot: &[EncodedEpisode],
-    human: Option<(&[EncodedEpisode], &[Vec<usize>])>,
+    human: Option<(&[EncodedEpisode], &[Vec<usize>], HumanClips)>,
     cfg: &WamConfig,
     spec: &SampleSpec,
     b: usize,
@@ -207,13 +217,26 @@ pub fn draw_batch(
         states.extend(normalize_state(&ep.states[t]).into_iter().take(cfg.state_dim));
         acts.extend(action_chunk(ep, t, cfg));
         goals.push(ep.goal);
-        if let Some((hs, pairs)) = human {
+        if let Some((hs, pairs, which)) = human {
             let list = pairs.get(ei).filter(|l| !l.is_empty()).ok_or_else(|| candle_core::Error::Msg(format!("robot episode {ei} has no paired human episode")))?;
             let h = &hs[list[rng.gen_range(0..list.len())]];
-            let th = phase_sync(t, ep.len(), h.len());
-            // Human videos are slower or faster: stride scaled by the length ratio.
-            let hs_stride = ((spec.frame_stride as f64) * h.len() as f64 / ep.len() as f64).round().max(1.0) as usize;
-            hum.push(video_tokens(h, th, cfg, hs_stride)?);
+            match which {
+                HumanClips::Synced => {
+                    let th = phase_sync(t, ep.len(), h.len());
+                    // Human videos are slower or faster: stride scaled by the length ratio.
+                    let hs_stride = ((spec.frame_stride as f64) * h.len() as f64 / ep.len() as f64).round().max(1.0) as usize;
+                    hum.push(video_tokens(h, th, cfg, hs_stride)?);
+                }
+                // The stride a demo is cut with at test time (its speed is unknown there).
+                HumanClips::Spread(n) => {
+                    let c = video_clips(&h.latents, cfg, spec.frame_stride, n)?;
+                    let (m, lv, td) = c.dims3()?;
+                    if m != n {
+                        candle_core::bail!("a human episode of {} steps gives {m} clips, fewer than the {n} asked for", h.len());
+                    }
+                    hum.push(c.reshape((1, m * lv, td))?);
+                }
+            }
         }
     }
     Ok(Batch {

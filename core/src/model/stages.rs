@@ -4,7 +4,7 @@
 
 use super::checkpoint::{self, CheckpointError};
 use super::meta::{meta_loss, MetaConfig};
-use super::samples::{draw_batch, EncodedEpisode, EncodedPairs, SampleSpec};
+use super::samples::{draw_batch, EncodedEpisode, EncodedPairs, HumanClips, SampleSpec};
 use super::train::{clip_grad_norm, cosine_lr, TrainOptions};
 use super::wam::{flow_loss, FlowBatch, Mode, Wam, WamConfig};
 use candle_core::{DType, Device, Result};
@@ -57,6 +57,28 @@ impl TrainedWam {
         Ok(fp)
     }
 
+    /// A model of another configuration started from a checkpoint: every tensor the two share
+    /// (same name and shape) is copied, the rest keep their seeded initialisation (e.g. the
+    /// `lora` adapters or the `icl` context marker on top of the pretrained WAM). Returns the
+    /// names that were not copied.
+    pub fn adopt(path: &Path, cfg: WamConfig, device: &Device, seed: u64) -> std::result::Result<(TrainedWam, Vec<String>), CheckpointError> {
+        let src = TrainedWam::load(path, device)?;
+        let me = TrainedWam::new(cfg, device, seed, &src.ae_fingerprint)?;
+        let from = src.varmap.data().lock().map_err(|_| candle_core::Error::Msg("variable map lock poisoned".into()))?;
+        let mut fresh = Vec::new();
+        {
+            let to = me.varmap.data().lock().map_err(|_| candle_core::Error::Msg("variable map lock poisoned".into()))?;
+            for (name, var) in to.iter() {
+                match from.get(name) {
+                    Some(v) if v.dims() == var.dims() => var.set(v.as_tensor())?,
+                    _ => fresh.push(name.clone()),
+                }
+            }
+        }
+        fresh.sort();
+        Ok((me, fresh))
+    }
+
     /// Loads a checkpoint written by [`TrainedWam::save`].
     pub fn load(path: &Path, device: &Device) -> std::result::Result<TrainedWam, CheckpointError> {
         let (h, t) = checkpoint::load(path, KIND, device, DType::F32)?;
@@ -98,6 +120,12 @@ pub enum StageData<'a> {
     Robot(&'a [EncodedEpisode]),
     /// Paired episodes (meta-training) and the inner loop's settings.
     Paired(&'a EncodedPairs, MetaConfig),
+    /// Paired episodes for the `cotrain` baseline: the robot loss plus the video-generation loss
+    /// on the human clips, no TTT branch in use.
+    Cotrain(&'a EncodedPairs),
+    /// Paired episodes for the `icl` baseline: the robot loss with this many clips of a paired
+    /// human episode in context.
+    InContext(&'a EncodedPairs, usize),
 }
 
 /// Runs a stage from `model.step` up to `stop_at` (at most `opts.steps`, which the learning-rate
@@ -131,21 +159,39 @@ pub fn train_stage(
         let mut rng = ChaCha8Rng::seed_from_u64(opts.seed ^ (step as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
         let lr = cosine_lr(step, opts.steps, opts.warmup, opts.lr, opts.min_lr);
         opt.set_learning_rate(lr);
+        let scalar = |t: &candle_core::Tensor| -> Result<f64> { Ok(t.to_scalar::<f32>()? as f64) };
         let (loss, log) = match &data {
             StageData::Robot(eps) => {
                 let b = draw_batch(eps, None, &cfg, spec, opts.batch, &mut rng)?;
-                let fb = FlowBatch { video: &b.video, state: Some(&b.state), actions: Some(&b.actions), goal: &b.goal };
-                let (lv, la) = flow_loss(&model.wam, &fb, Mode::Policy, None, &mut rng)?;
-                let la = la.ok_or_else(|| candle_core::Error::Msg("no action loss".into()))?;
-                let (v, a) = (lv.to_scalar::<f32>()? as f64, la.to_scalar::<f32>()? as f64);
+                let fb = FlowBatch { video: &b.video, state: Some(&b.state), actions: Some(&b.actions), goal: &b.goal, context: None };
+                let (lv, la) = robot_loss(&model.wam, &fb, &mut rng)?;
+                let (v, a) = (scalar(&lv)?, scalar(&la)?);
                 ((lv + la)?, (v, a, 0.0, 0.0))
             }
             StageData::Paired(p, meta) => {
-                let b = draw_batch(&p.robot, Some((&p.human, &p.pairs)), &cfg, spec, opts.batch, &mut rng)?;
-                let fb = FlowBatch { video: &b.video, state: Some(&b.state), actions: Some(&b.actions), goal: &b.goal };
+                let b = draw_batch(&p.robot, Some((&p.human, &p.pairs, HumanClips::Synced)), &cfg, spec, opts.batch, &mut rng)?;
+                let fb = FlowBatch { video: &b.video, state: Some(&b.state), actions: Some(&b.actions), goal: &b.goal, context: None };
                 let human = b.human.as_ref().ok_or_else(|| candle_core::Error::Msg("no human clips".into()))?;
                 let m = meta_loss(&model.wam, human, &fb, meta, &mut rng)?;
                 (m.outer, (m.video, m.action, m.inner_vg, m.inner_kvm))
+            }
+            StageData::Cotrain(p) => {
+                let b = draw_batch(&p.robot, Some((&p.human, &p.pairs, HumanClips::Synced)), &cfg, spec, opts.batch, &mut rng)?;
+                let fb = FlowBatch { video: &b.video, state: Some(&b.state), actions: Some(&b.actions), goal: &b.goal, context: None };
+                let (lv, la) = robot_loss(&model.wam, &fb, &mut rng)?;
+                let human = b.human.as_ref().ok_or_else(|| candle_core::Error::Msg("no human clips".into()))?;
+                let hb = FlowBatch { video: human, state: None, actions: None, goal: &b.goal, context: None };
+                let (lh, _) = flow_loss(&model.wam, &hb, Mode::VideoGen, None, &mut rng)?;
+                let (v, a, h) = (scalar(&lv)?, scalar(&la)?, scalar(&lh)?);
+                // The human video loss is logged where meta-training logs its inner L_vg.
+                ((lv + la + lh)?, (v, a, h, 0.0))
+            }
+            StageData::InContext(p, clips) => {
+                let b = draw_batch(&p.robot, Some((&p.human, &p.pairs, HumanClips::Spread(*clips))), &cfg, spec, opts.batch, &mut rng)?;
+                let fb = FlowBatch { video: &b.video, state: Some(&b.state), actions: Some(&b.actions), goal: &b.goal, context: b.human.as_ref() };
+                let (lv, la) = robot_loss(&model.wam, &fb, &mut rng)?;
+                let (v, a) = (scalar(&lv)?, scalar(&la)?);
+                ((lv + la)?, (v, a, 0.0, 0.0))
             }
         };
         let mut grads = loss.backward()?;
@@ -155,4 +201,10 @@ pub fn train_stage(
         on_step(&WamStep { step, loss: log.0 + log.1, video: log.0, action: log.1, inner_vg: log.2, inner_kvm: log.3, lr, grad_norm });
     }
     Ok(())
+}
+
+/// The robot flow-matching losses (video, action) of a batch, no fast weights.
+fn robot_loss(wam: &Wam, fb: &FlowBatch, rng: &mut impl rand::Rng) -> Result<(candle_core::Tensor, candle_core::Tensor)> {
+    let (lv, la) = flow_loss(wam, fb, Mode::Policy, None, rng)?;
+    Ok((lv, la.ok_or_else(|| candle_core::Error::Msg("no action loss".into()))?))
 }

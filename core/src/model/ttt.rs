@@ -27,6 +27,9 @@ pub enum FastKind {
     Linear,
     /// f_W(x) = x + gelu(x W₁) W₂, W₁: d × f_h, W₂: f_h × d per head.
     Mlp,
+    /// f_W(x) = x W₁ W₂, W₁: d × r, W₂: r × d per head, r = `fast_hidden`: a low-rank adapter
+    /// on the video stream in place of the memory (the `lora` baseline, adapted with λ = 0).
+    LowRank,
 }
 
 /// Sizes of a TTT layer.
@@ -38,7 +41,7 @@ pub struct TttConfig {
     pub heads: usize,
     /// Head dimension d (paper: 48).
     pub head_dim: usize,
-    /// Hidden width f_h of the fast MLP (paper: 128).
+    /// Hidden width f_h of the fast MLP (paper: 128), or the rank r of a low-rank adapter.
     pub fast_hidden: usize,
     /// The fast network.
     pub kind: FastKind,
@@ -145,7 +148,8 @@ impl TttLayer {
             // Stored as the offset from the identity (added in `init_fast`), so a zero offset is
             // the identity map and the stored tensor is the variable itself.
             FastKind::Linear => (vb.get_with_hints((h, d, d), "w1_init", Init::Const(0.0))?, None),
-            FastKind::Mlp => (
+            // Low rank: W₂ starts small but not zero, or with θ_O = 0 no gradient reaches anything.
+            FastKind::Mlp | FastKind::LowRank => (
                 vb.get_with_hints((h, d, f), "w1_init", Init::Randn { mean: 0.0, stdev: (1.0 / d as f64).sqrt() })?,
                 Some(vb.get_with_hints((h, f, d), "w2_init", Init::Randn { mean: 0.0, stdev: 0.02 })?),
             ),
@@ -166,7 +170,7 @@ impl TttLayer {
                 let eye = Tensor::eye(d, self.w1_init.dtype(), self.w1_init.device())?;
                 self.w1_init.broadcast_add(&eye)?
             }
-            FastKind::Mlp => self.w1_init.clone(),
+            FastKind::Mlp | FastKind::LowRank => self.w1_init.clone(),
         };
         Ok(FastWeights { w1: rep(&w1)?, w2: self.w2_init.as_ref().map(rep).transpose()? })
     }
@@ -188,7 +192,8 @@ impl TttLayer {
             // Broadcasting matmuls: one memory (batch 1) can be read by many queries' batches.
             (FastKind::Linear, _) => x.broadcast_matmul(&fast.w1),
             (FastKind::Mlp, Some(w2)) => x + gelu(&x.broadcast_matmul(&fast.w1)?)?.broadcast_matmul(w2)?,
-            (FastKind::Mlp, None) => candle_core::bail!("MLP fast weights need W2"),
+            (FastKind::LowRank, Some(w2)) => x.broadcast_matmul(&fast.w1)?.broadcast_matmul(w2),
+            (FastKind::Mlp | FastKind::LowRank, None) => candle_core::bail!("MLP and low-rank fast weights need W2"),
         }
     }
 
@@ -223,7 +228,15 @@ impl TttLayer {
                 let gz = (ga * gelu_grad(&z)?)?;
                 Ok(FastWeights { w1: kt.matmul(&gz)?, w2: Some(gw2) })
             }
-            (FastKind::Mlp, None) => candle_core::bail!("MLP fast weights need W2"),
+            (FastKind::LowRank, Some(w2)) => {
+                // L = ‖K W₁ W₂ − V‖² / (L d):  ∂L/∂W₂ = (K W₁)ᵀ g,  ∂L/∂W₁ = Kᵀ g W₂ᵀ
+                let a = k.matmul(&fast.w1)?;
+                let g = ((a.matmul(w2)? - v)? * scale)?;
+                let gw2 = a.transpose(2, 3)?.contiguous()?.matmul(&g)?;
+                let gw1 = kt.matmul(&g.matmul(&w2.transpose(2, 3)?.contiguous()?)?)?;
+                Ok(FastWeights { w1: gw1, w2: Some(gw2) })
+            }
+            (FastKind::Mlp | FastKind::LowRank, None) => candle_core::bail!("MLP and low-rank fast weights need W2"),
         }
     }
 

@@ -47,6 +47,11 @@ pub struct WamConfig {
     pub goals: usize,
     /// The TTT branch, if any: its sizes and the blocks that carry it.
     pub ttt: Option<(TttConfig, Vec<usize>)>,
+    /// Clips per human video the model reads in its context (the `icl` baseline; 0: none).
+    /// They join the video stream for attention, marked by a learned embedding, and are not
+    /// predicted.
+    #[serde(default)]
+    pub icl_clips: usize,
 }
 
 impl WamConfig {
@@ -81,6 +86,7 @@ impl WamConfig {
             state_dim: 10,
             goals: 5,
             ttt: Some((TttConfig { dim: 128, heads: 4, head_dim: 32, fast_hidden: 64, kind: super::ttt::FastKind::Mlp }, vec![1, 3])),
+            icl_clips: 0,
         }
     }
 
@@ -101,6 +107,7 @@ impl WamConfig {
             state_dim: 3,
             goals: 2,
             ttt: Some((TttConfig { dim: 16, heads: 2, head_dim: 4, fast_hidden: 6, kind: super::ttt::FastKind::Mlp }, vec![1])),
+            icl_clips: 0,
         }
     }
 }
@@ -283,6 +290,8 @@ pub struct WamInput<'a> {
     pub goal: &'a Tensor,
     /// Mode.
     pub mode: Mode,
+    /// Human video clips in context `[B, M·Lv, token_dim]` (M whole clips; `icl` models only).
+    pub context: Option<&'a Tensor>,
 }
 
 /// Per TTT block: the fast weights to use and the context tokens' keys/values source.
@@ -319,6 +328,7 @@ pub struct Wam {
     time2: Lin,
     goal: Tensor,
     mode: Tensor,
+    context_emb: Option<Tensor>,
     /// The blocks.
     pub blocks: Vec<Block>,
     video_out: Lin,
@@ -339,6 +349,7 @@ impl Wam {
             time2: Lin::new(d, d, vb.pp("time2"))?,
             goal: vb.get((cfg.goals, d), "goal_emb")?,
             mode: vb.get((2, d), "mode_emb")?,
+            context_emb: if cfg.icl_clips > 0 { Some(vb.get((1, d), "context_emb")?) } else { None },
             blocks: (0..cfg.blocks).map(|i| Block::new(&cfg, i, vb.pp(format!("block{i}")))).collect::<Result<_>>()?,
             video_out: Lin::new(d, cfg.token_dim(), vb.pp("video_out"))?,
             action_out: Lin::new(d, cfg.action_dim, vb.pp("action_out"))?,
@@ -384,18 +395,36 @@ impl Wam {
             }
             Mode::VideoGen => None,
         };
+        // In-context human clips go in front of the video tokens: embedded like video clips,
+        // plus a marker, through the same video expert; cut off again before the output.
+        let lc = match (inp.context, &self.context_emb) {
+            (Some(h), Some(mark)) => {
+                let l = h.dim(1)?;
+                let lv = self.cfg.video_tokens();
+                if l == 0 || l % lv != 0 {
+                    candle_core::bail!("context of {l} tokens is not a whole number of {lv}-token clips");
+                }
+                let pos = self.video_pos.unsqueeze(0)?.broadcast_as((l / lv, lv, self.cfg.dim))?.reshape((l, self.cfg.dim))?;
+                let hc = self.video_in.forward(h)?.broadcast_add(&pos)?.broadcast_add(mark)?;
+                z = Tensor::cat(&[hc, z], 1)?;
+                l
+            }
+            (Some(_), None) => candle_core::bail!("this model does not read human videos in context (it is not an icl model)"),
+            (None, _) => 0,
+        };
+        let lv = z.dim(1)? - lc;
         let mut block_inputs = Vec::with_capacity(self.blocks.len());
         let mut action_inputs = Vec::new();
         let mut ti = 0;
         for b in &self.blocks {
-            block_inputs.push(z.clone());
+            block_inputs.push(z.narrow(1, lc, lv)?);
             action_inputs.extend(x.iter().cloned());
             let (zh, xh) = b.forward_base(&z, x.as_ref(), &c)?;
             z = match (&b.ttt, fast) {
                 // eq. 1–2: z^(ℓ+1) = ẑ^(ℓ+1) + θ_O f_W(θ_Q z^(ℓ)); x^(ℓ+1) = x̂^(ℓ+1)
                 (Some(t), Some(f)) => {
                     let w = f.get(ti).ok_or_else(|| candle_core::Error::Msg("fewer fast weights than TTT blocks".into()))?;
-                    (zh + t.readout(w, &block_inputs[block_inputs.len() - 1])?)?
+                    (zh + t.readout(w, &z)?)?
                 }
                 _ => zh,
             };
@@ -404,7 +433,7 @@ impl Wam {
             }
             x = xh;
         }
-        let video = self.video_out.forward(&layer_norm(&z)?)?;
+        let video = self.video_out.forward(&layer_norm(&z.narrow(1, lc, lv)?)?)?;
         action_inputs.extend(x.iter().cloned());
         let actions = match x {
             Some(x) => Some(self.action_out.forward(&layer_norm(&x.narrow(1, 1, self.cfg.chunk)?)?)?),
@@ -459,6 +488,8 @@ pub struct FlowBatch<'a> {
     pub actions: Option<&'a Tensor>,
     /// Goal indices `[B]` (u32).
     pub goal: &'a Tensor,
+    /// Human clips in context (`icl` models), see [`WamInput::context`].
+    pub context: Option<&'a Tensor>,
 }
 
 /// The flow-matching losses of a batch: (video, action) mean squared velocity errors, the
@@ -482,7 +513,7 @@ pub fn flow_loss(wam: &Wam, batch: &FlowBatch, mode: Mode, fast: Option<&[FastWe
         }
         _ => (None, None),
     };
-    let out = wam.forward(&WamInput { video: &video_in, state: batch.state, actions: act_in.as_ref(), t: &t, goal: batch.goal, mode }, fast)?;
+    let out = wam.forward(&WamInput { video: &video_in, state: batch.state, actions: act_in.as_ref(), t: &t, goal: batch.goal, mode, context: batch.context }, fast)?;
     let lv_loss = (out.video.narrow(1, ctx, lv - ctx)? - (future - eps)?)?.sqr()?.mean_all()?;
     let la = match (out.actions, act_target) {
         (Some(p), Some(tgt)) => Some((p - tgt)?.sqr()?.mean_all()?),
@@ -493,11 +524,13 @@ pub fn flow_loss(wam: &Wam, batch: &FlowBatch, mode: Mode, fast: Option<&[FastWe
 
 /// Samples the future by Euler integration of the learned flow from noise (t = 0) to data
 /// (t = 1): the imagined future video tokens `[B, Lf, token_dim]` and, in policy mode, the
-/// action chunk `[B, k, action_dim]`, generated jointly.
+/// action chunk `[B, k, action_dim]`, generated jointly. `human` are in-context clips
+/// (`icl` models).
 #[allow(clippy::too_many_arguments)]
 pub fn sample(
     wam: &Wam,
     context: &Tensor,
+    human: Option<&Tensor>,
     state: Option<&Tensor>,
     goal: &Tensor,
     mode: Mode,
@@ -518,7 +551,7 @@ pub fn sample(
     for i in 0..n {
         let t = Tensor::full(i as f32 / n as f32, b, context.device())?.to_dtype(context.dtype())?;
         let video = Tensor::cat(&[context, &x], 1)?;
-        let out = wam.forward(&WamInput { video: &video, state, actions: a.as_ref(), t: &t, goal, mode }, fast)?;
+        let out = wam.forward(&WamInput { video: &video, state, actions: a.as_ref(), t: &t, goal, mode, context: human }, fast)?;
         x = (x + (out.video.narrow(1, ctx, lf)? / n as f64)?)?;
         if let (Some(av), Some(pa)) = (a.as_ref(), out.actions.as_ref()) {
             a = Some((av + (pa / n as f64)?)?);

@@ -347,6 +347,7 @@ impl Shared {
             wam: &self.model.wam.wam,
             ae: &self.model.ae,
             fast: memory.map(|m| m.fast.clone()),
+            context: None,
             stride: self.options.frame_stride,
             ode_steps: self.options.ode_steps,
             goal: goal_of(task.name()),
