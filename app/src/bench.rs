@@ -214,6 +214,35 @@ fn model_bench(path: Option<std::path::PathBuf>, batch: usize, reps: usize) -> R
         c.chunk,
         4.0 / pol
     );
+    // Cost as demonstrations accumulate (the paper's argument): a TTT memory stays the same
+    // size and only adaptation grows; an in-context model's context, and every policy step,
+    // grows with the videos.
+    println!("  demos | adaptation ms | memory KiB | policy step ms   (10 s videos, 16 clips each for TTT, {} for icl)", c.icl_clips);
+    for n in [1usize, 2, 4, 8] {
+        if c.icl_clips > 0 {
+            let human = randn(&[1, n * c.icl_clips * c.video_tokens(), c.token_dim()], &mut r, &dev)?;
+            let p = time(&mut || {
+                sample(w, &ctx, Some(&human), Some(&st1), &g1, Mode::Policy, None, 8, &mut r)?;
+                Ok(())
+            })?;
+            let kib = (n * c.icl_clips * c.video_tokens() * 2 * c.dim * c.blocks * 4) as f64 / 1024.0;
+            println!("  {n:>5} | {:>13} | {kib:>10.0} | {:>14.1}", "-", p * 1e3);
+        } else if !w.ttt_blocks().is_empty() {
+            let vids = randn(&[16 * n, c.video_tokens(), c.token_dim()], &mut r, &dev)?;
+            let g = Tensor::new(vec![0u32; 16 * n].as_slice(), &dev)?;
+            let mut mem = Vec::new();
+            let ad = time(&mut || {
+                mem = adapt(w, &vids, &g, &AdaptConfig { steps: 1, eta: 0.01, lambda: 0.04, seed: 0 }, None, &mut |_| {}, &AtomicBool::new(false))?.0;
+                Ok(())
+            })?;
+            let kib = mem.iter().map(|f| f.w1.elem_count() + f.w2.as_ref().map(|t| t.elem_count()).unwrap_or(0)).sum::<usize>() as f64 * 4.0 / 1024.0;
+            let p = time(&mut || {
+                sample(w, &ctx, None, Some(&st1), &g1, Mode::Policy, Some(&mem), 8, &mut r)?;
+                Ok(())
+            })?;
+            println!("  {n:>5} | {:>13.1} | {kib:>10.0} | {:>14.1}", ad * 1e3, p * 1e3);
+        }
+    }
     let calls = 16usize.div_ceil(c.future_frames);
     println!("  imagined preview, 16 frames:          {:>8.1} ms ({calls} policy calls)", pol * calls as f64 * 1e3);
     // The main matmul shape: all tokens of a batch through an MLP's first layer.
