@@ -217,7 +217,8 @@ fn model_bench(path: Option<std::path::PathBuf>, batch: usize, reps: usize) -> R
     // Cost as demonstrations accumulate (the paper's argument): a TTT memory stays the same
     // size and only adaptation grows; an in-context model's context, and every policy step,
     // grows with the videos.
-    println!("  demos | adaptation ms | memory KiB | policy step ms   (10 s videos, 16 clips each for TTT, {} for icl)", c.icl_clips);
+    let per_video = if c.icl_clips > 0 { format!("{} clips each in context", c.icl_clips) } else { "16 clips each adapted on".into() };
+    println!("  demos | adaptation ms | memory KiB | policy step ms   (10 s videos, {per_video})");
     for n in [1usize, 2, 4, 8] {
         if c.icl_clips > 0 {
             let human = randn(&[1, n * c.icl_clips * c.video_tokens(), c.token_dim()], &mut r, &dev)?;
