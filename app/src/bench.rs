@@ -226,7 +226,7 @@ fn model_bench(path: Option<std::path::PathBuf>, batch: usize, reps: usize) -> R
                 sample(w, &ctx, Some(&human), Some(&st1), &g1, Mode::Policy, None, 8, &mut r)?;
                 Ok(())
             })?;
-            let kib = (n * c.icl_clips * c.video_tokens() * 2 * c.dim * c.blocks * 4) as f64 / 1024.0;
+            let kib = c.context_bytes(n * c.icl_clips * c.video_tokens()) as f64 / 1024.0;
             println!("  {n:>5} | {:>13} | {kib:>10.0} | {:>14.1}", "-", p * 1e3);
         } else if !w.ttt_blocks().is_empty() {
             let vids = randn(&[16 * n, c.video_tokens(), c.token_dim()], &mut r, &dev)?;
@@ -236,7 +236,7 @@ fn model_bench(path: Option<std::path::PathBuf>, batch: usize, reps: usize) -> R
                 mem = adapt(w, &vids, &g, &AdaptConfig { steps: 1, eta: 0.01, lambda: 0.04, seed: 0 }, None, &mut |_| {}, &AtomicBool::new(false))?.0;
                 Ok(())
             })?;
-            let kib = mem.iter().map(|f| f.w1.elem_count() + f.w2.as_ref().map(|t| t.elem_count()).unwrap_or(0)).sum::<usize>() as f64 * 4.0 / 1024.0;
+            let kib = mem.iter().map(|f| f.bytes()).sum::<usize>() as f64 / 1024.0;
             let p = time(&mut || {
                 sample(w, &ctx, None, Some(&st1), &g1, Mode::Policy, Some(&mem), 8, &mut r)?;
                 Ok(())

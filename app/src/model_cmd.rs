@@ -267,12 +267,9 @@ pub fn train_baseline(a: TrainBaselineArgs) -> Result<()> {
         if !fresh.is_empty() {
             println!("new parameters (seeded): {}", fresh.join(", "));
         }
+        same_ae(&m, &a.stage, &ae)?;
         m
     };
-    let ae_fp = ae.fingerprint.clone().unwrap_or_default();
-    if model.ae_fingerprint != ae_fp {
-        anyhow::bail!("the model was trained on autoencoder {} but {} is {}; pass the matching --ae", model.ae_fingerprint, a.stage.ae.display(), ae_fp);
-    }
     println!("train-baseline {}: {} robot / {} human episodes; model {} parameters", a.method, pairs.robot.len(), pairs.human.len(), count(&model));
     match a.method.as_str() {
         "cotrain" => run_stage(&a.stage, "cotrain", &mut model, StageData::Cotrain(&pairs)),
@@ -301,10 +298,17 @@ fn start_model(a: &StageArgs, init: Option<&PathBuf>, ae: &TrainedAe, dev: &Devi
         Some(p) => TrainedWam::load(p, dev).with_context(|| format!("loading {}", p.display()))?,
         None => TrainedWam::new(preset(&a.preset)?, dev, a.seed, &ae_fp)?,
     };
+    same_ae(&m, a, ae)?;
+    Ok(m)
+}
+
+/// A model works on the latents of the autoencoder it was trained with, and no other.
+fn same_ae(m: &TrainedWam, a: &StageArgs, ae: &TrainedAe) -> Result<()> {
+    let ae_fp = ae.fingerprint.clone().unwrap_or_default();
     if m.ae_fingerprint != ae_fp {
         anyhow::bail!("the model was trained on autoencoder {} but {} is {}; pass the matching --ae", m.ae_fingerprint, a.ae.display(), ae_fp);
     }
-    Ok(m)
+    Ok(())
 }
 
 fn run_stage(a: &StageArgs, stage: &str, model: &mut TrainedWam, data: StageData) -> Result<()> {

@@ -231,14 +231,14 @@ pub fn run_trial(model: &Loaded, cfg: &EvalConfig, key: TrialKey) -> Result<Tria
                 let goal = Tensor::new(vec![goal_of(key.task.name()); videos.dim(0).map_err(|e| err(&e))?].as_slice(), &Device::Cpu).map_err(|e| err(&e))?;
                 let acfg = AdaptConfig { steps: cfg.steps, eta: cfg.eta, lambda, seed };
                 let (fast, _) = adapt(&model.wam.wam, &videos, &goal, &acfg, None, &mut |_| {}, &AtomicBool::new(false)).map_err(|e| err(&e))?;
-                memory_bytes = fast.iter().map(|f| f.w1.elem_count() + f.w2.as_ref().map(|t| t.elem_count()).unwrap_or(0)).sum::<usize>() * 4;
+                memory_bytes = fast.iter().map(|f| f.bytes()).sum();
                 pol.fast = Some(fast);
             }
             _ => {
                 // All the videos' clips as one context; its keys and values at every block are
                 // what attention keeps, so that is what it costs.
                 let (m, lv, td) = videos.dims3().map_err(|e| err(&e))?;
-                memory_bytes = m * lv * 2 * wcfg.dim * wcfg.blocks * 4;
+                memory_bytes = wcfg.context_bytes(m * lv);
                 pol.context = Some(videos.reshape((1, m * lv, td)).map_err(|e| err(&e))?);
             }
         }

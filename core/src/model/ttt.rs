@@ -88,6 +88,11 @@ impl FastWeights {
         FastWeights { w1: self.w1.detach(), w2: self.w2.as_ref().map(|t| t.detach()) }
     }
 
+    /// Bytes of the weights (what a memory costs to keep, whatever the number of videos).
+    pub fn bytes(&self) -> usize {
+        self.tensors().iter().map(|t| t.elem_count() * t.dtype().size_in_bytes()).sum()
+    }
+
     /// The tensors, W₁ first.
     pub fn tensors(&self) -> Vec<&Tensor> {
         std::iter::once(&self.w1).chain(self.w2.iter()).collect()

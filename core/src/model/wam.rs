@@ -67,6 +67,11 @@ impl WamConfig {
     pub fn video_tokens(&self) -> usize {
         (self.context_frames + self.future_frames) * self.tokens_per_frame()
     }
+    /// Bytes of the keys and values (f32) that attention keeps for `tokens` context tokens at
+    /// every block: what an in-context model pays for its human clips.
+    pub fn context_bytes(&self, tokens: usize) -> usize {
+        tokens * 2 * self.dim * self.blocks * 4
+    }
     /// The CPU default (DESIGN §5): D 128, 4 blocks, 4 heads, 8×8×8 latents in 2×2 patches
     /// (16 tokens a frame), 2 context + 2 future frames, chunks of 8 actions, TTT on blocks 1 and
     /// 3 (4 heads of d = 32, f_h = 64).
