@@ -180,6 +180,13 @@ pub struct Batch {
     pub human: Option<Tensor>,
 }
 
+impl Batch {
+    /// The robot examples as a flow-matching batch, with `context` clips for `icl` models.
+    pub fn robot<'a>(&'a self, context: Option<&'a Tensor>) -> super::wam::FlowBatch<'a> {
+        super::wam::FlowBatch { video: &self.video, state: Some(&self.state), actions: Some(&self.actions), goal: &self.goal, context }
+    }
+}
+
 /// Which clips of a paired human episode a robot example gets.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum HumanClips {

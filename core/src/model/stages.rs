@@ -163,21 +163,21 @@ pub fn train_stage(
         let (loss, log) = match &data {
             StageData::Robot(eps) => {
                 let b = draw_batch(eps, None, &cfg, spec, opts.batch, &mut rng)?;
-                let fb = FlowBatch { video: &b.video, state: Some(&b.state), actions: Some(&b.actions), goal: &b.goal, context: None };
+                let fb = b.robot(None);
                 let (lv, la) = robot_loss(&model.wam, &fb, &mut rng)?;
                 let (v, a) = (scalar(&lv)?, scalar(&la)?);
                 ((lv + la)?, (v, a, 0.0, 0.0))
             }
             StageData::Paired(p, meta) => {
                 let b = draw_batch(&p.robot, Some((&p.human, &p.pairs, HumanClips::Synced)), &cfg, spec, opts.batch, &mut rng)?;
-                let fb = FlowBatch { video: &b.video, state: Some(&b.state), actions: Some(&b.actions), goal: &b.goal, context: None };
+                let fb = b.robot(None);
                 let human = b.human.as_ref().ok_or_else(|| candle_core::Error::Msg("no human clips".into()))?;
                 let m = meta_loss(&model.wam, human, &fb, meta, &mut rng)?;
                 (m.outer, (m.video, m.action, m.inner_vg, m.inner_kvm))
             }
             StageData::Cotrain(p) => {
                 let b = draw_batch(&p.robot, Some((&p.human, &p.pairs, HumanClips::Synced)), &cfg, spec, opts.batch, &mut rng)?;
-                let fb = FlowBatch { video: &b.video, state: Some(&b.state), actions: Some(&b.actions), goal: &b.goal, context: None };
+                let fb = b.robot(None);
                 let (lv, la) = robot_loss(&model.wam, &fb, &mut rng)?;
                 let human = b.human.as_ref().ok_or_else(|| candle_core::Error::Msg("no human clips".into()))?;
                 let hb = FlowBatch { video: human, state: None, actions: None, goal: &b.goal, context: None };
@@ -188,7 +188,7 @@ pub fn train_stage(
             }
             StageData::InContext(p, clips) => {
                 let b = draw_batch(&p.robot, Some((&p.human, &p.pairs, HumanClips::Spread(*clips))), &cfg, spec, opts.batch, &mut rng)?;
-                let fb = FlowBatch { video: &b.video, state: Some(&b.state), actions: Some(&b.actions), goal: &b.goal, context: b.human.as_ref() };
+                let fb = b.robot(b.human.as_ref());
                 let (lv, la) = robot_loss(&model.wam, &fb, &mut rng)?;
                 let (v, a) = (scalar(&lv)?, scalar(&la)?);
                 ((lv + la)?, (v, a, 0.0, 0.0))
