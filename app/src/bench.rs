@@ -27,22 +27,38 @@ pub enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
-    /// Model speed: forward and forward+backward per batch, test-time adaptation of a 10-second
-    /// video, a policy step (action chunk + imagined frames) and the control rate it allows, a
-    /// 16-frame preview, and the GFLOP/s of the main matmul shape. Uses a fresh cpu-small model
+    /// Model speed, measured on the paths that run: the training step (forward + backward) and
+    /// the meta-training step (first-order and exact second order) at a batch, and at test time
+    /// (the frozen model, as the workstation loads it) adaptation of a 10-second video (16
+    /// clips, N = 1), a policy step with its imagined frames decoded, and the 16-frame preview.
+    /// Each with the FLOPs of its matmuls and the GFLOP/s reached. Uses a fresh cpu-small model
     /// unless --model is given.
     ///
-    /// Example: `wam bench model`
+    /// Example: `wam bench model --model assets/wam.safetensors --json`, or
+    /// `wam bench model --compare /path/to/older/wam` for the speed-up over another build.
     Model {
         /// A WAM checkpoint (default: fresh cpu-small weights).
         #[arg(long)]
         model: Option<std::path::PathBuf>,
-        /// Batch size.
+        /// The autoencoder for the policy step and the preview.
+        #[arg(long, default_value = "assets/ae.safetensors")]
+        ae: std::path::PathBuf,
+        /// Batch size of the training figures.
         #[arg(long, default_value_t = 16)]
         batch: usize,
-        /// Repetitions of each measurement.
+        /// Repetitions of each measurement (the best is reported).
         #[arg(long, default_value_t = 3)]
         reps: usize,
+        /// Print JSON (keys `policy_step_ms`, `adapt_10s_ms`, `preview_16_ms`,
+        /// `train_step_b16_ms`, `meta_step_exact_b16_ms`, `train_step_b16_gflops`, …).
+        #[arg(long)]
+        json: bool,
+        /// Another `wam` binary: run its bench and ours in alternation and print the ratios.
+        #[arg(long)]
+        compare: Option<std::path::PathBuf>,
+        /// (internal) Only the exact meta-training step.
+        #[arg(long, hide = true)]
+        only_exact: bool,
     },
     /// Success rate of the scripted experts (rubric progress 1.0) over many scene seeds, per
     /// task × setting × embodiment, every variant.
@@ -62,7 +78,7 @@ pub fn run(c: BenchCommand) -> Result<()> {
     match c {
         BenchCommand::Sim { steps, frames, episodes, json } => sim(steps, frames, episodes, json),
         BenchCommand::Experts { seeds, first } => experts(first, seeds),
-        BenchCommand::Model { model, batch, reps } => model_bench(model, batch, reps),
+        BenchCommand::Model { model, ae, batch, reps, json, compare, only_exact } => crate::bench_model::run(crate::bench_model::ModelBench { model, ae, batch, reps, json, compare, only_exact }),
     }
 }
 
@@ -149,114 +165,3 @@ fn experts(first: u64, seeds: u64) -> Result<()> {
     Ok(())
 }
 
-fn model_bench(path: Option<std::path::PathBuf>, batch: usize, reps: usize) -> Result<()> {
-    use rand::SeedableRng;
-    use wam_core::model::adapt::{adapt, AdaptConfig};
-    use wam_core::model::candle_core::{Device, Tensor};
-    use wam_core::model::stages::TrainedWam;
-    use wam_core::model::wam::{flow_loss, randn, sample, FlowBatch, Mode, WamConfig};
-    let dev = Device::Cpu;
-    let m = match &path {
-        Some(p) => TrainedWam::load(p, &dev)?,
-        None => TrainedWam::new(WamConfig::cpu_small(), &dev, 0, "")?,
-    };
-    let w = &m.wam;
-    let c = w.cfg.clone();
-    let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(0);
-    let video = randn(&[batch, c.video_tokens(), c.token_dim()], &mut r, &dev)?;
-    let state = randn(&[batch, c.state_dim], &mut r, &dev)?;
-    let actions = randn(&[batch, c.chunk, c.action_dim], &mut r, &dev)?;
-    let goal = Tensor::new(vec![0u32; batch].as_slice(), &dev)?;
-    let fb = FlowBatch { video: &video, state: Some(&state), actions: Some(&actions), goal: &goal, context: None };
-    let time = |f: &mut dyn FnMut() -> Result<()>| -> Result<f64> {
-        f()?; // warm up
-        let t0 = Instant::now();
-        for _ in 0..reps.max(1) {
-            f()?;
-        }
-        Ok(t0.elapsed().as_secs_f64() / reps.max(1) as f64)
-    };
-    let params: usize = m.varmap.all_vars().iter().map(|v| v.elem_count()).sum();
-    println!("model: {} parameters, D {}, {} blocks, {} video + {} action tokens, TTT on blocks {:?}", params, c.dim, c.blocks, c.video_tokens(), c.chunk + 1, w.ttt_blocks());
-    let fwd = time(&mut || {
-        flow_loss(w, &fb, Mode::Policy, None, &mut r)?;
-        Ok(())
-    })?;
-    let bwd = time(&mut || {
-        let (a, b) = flow_loss(w, &fb, Mode::Policy, None, &mut r)?;
-        let l = (a + b.ok_or_else(|| anyhow::anyhow!("no action loss"))?)?;
-        l.backward()?;
-        Ok(())
-    })?;
-    println!("  forward, batch {batch}:                {:>8.1} ms", fwd * 1e3);
-    println!("  forward + backward, batch {batch}:     {:>8.1} ms", bwd * 1e3);
-    // A 10-second human video at 10 fps, cut into clips as `wam adapt` does (stride 4).
-    let clips = (100usize - 4 * c.future_frames - (c.context_frames - 1) * 4) / 4 + 1;
-    let vids = randn(&[clips.min(16), c.video_tokens(), c.token_dim()], &mut r, &dev)?;
-    let g = Tensor::new(vec![0u32; clips.min(16)].as_slice(), &dev)?;
-    let ad = time(&mut || {
-        adapt(w, &vids, &g, &AdaptConfig { steps: 1, eta: 0.01, lambda: 0.04, seed: 0 }, None, &mut |_| {}, &AtomicBool::new(false))?;
-        Ok(())
-    })?;
-    println!("  adaptation, 10 s video ({} clips), N = 1: {:>8.1} ms", clips.min(16), ad * 1e3);
-    let ctx = video.narrow(0, 0, 1)?.narrow(1, 0, c.context_frames * c.tokens_per_frame())?;
-    let st1 = state.narrow(0, 0, 1)?;
-    let g1 = Tensor::new(&[0u32], &dev)?;
-    let fast = w.init_fast(1)?;
-    let pol = time(&mut || {
-        sample(w, &ctx, None, Some(&st1), &g1, Mode::Policy, Some(&fast), 8, &mut r)?;
-        Ok(())
-    })?;
-    println!(
-        "  policy step (8 Euler steps):          {:>8.1} ms → {:.1} chunks/s; executing 4 of {} actions a chunk allows {:.0} Hz control",
-        pol * 1e3,
-        1.0 / pol,
-        c.chunk,
-        4.0 / pol
-    );
-    // Cost as demonstrations accumulate (the paper's argument): a TTT memory stays the same
-    // size and only adaptation grows; an in-context model's context, and every policy step,
-    // grows with the videos.
-    let per_video = if c.icl_clips > 0 { format!("{} clips each in context", c.icl_clips) } else { "16 clips each adapted on".into() };
-    println!("  demos | adaptation ms | memory KiB | policy step ms   (10 s videos, {per_video})");
-    for n in [1usize, 2, 4, 8] {
-        if c.icl_clips > 0 {
-            let human = randn(&[1, n * c.icl_clips * c.video_tokens(), c.token_dim()], &mut r, &dev)?;
-            let p = time(&mut || {
-                sample(w, &ctx, Some(&human), Some(&st1), &g1, Mode::Policy, None, 8, &mut r)?;
-                Ok(())
-            })?;
-            let kib = c.context_bytes(n * c.icl_clips * c.video_tokens()) as f64 / 1024.0;
-            println!("  {n:>5} | {:>13} | {kib:>10.0} | {:>14.1}", "-", p * 1e3);
-        } else if !w.ttt_blocks().is_empty() {
-            let vids = randn(&[16 * n, c.video_tokens(), c.token_dim()], &mut r, &dev)?;
-            let g = Tensor::new(vec![0u32; 16 * n].as_slice(), &dev)?;
-            let mut mem = Vec::new();
-            let ad = time(&mut || {
-                mem = adapt(w, &vids, &g, &AdaptConfig { steps: 1, eta: 0.01, lambda: 0.04, seed: 0 }, None, &mut |_| {}, &AtomicBool::new(false))?.0;
-                Ok(())
-            })?;
-            let kib = mem.iter().map(|f| f.bytes()).sum::<usize>() as f64 / 1024.0;
-            let p = time(&mut || {
-                sample(w, &ctx, None, Some(&st1), &g1, Mode::Policy, Some(&mem), 8, &mut r)?;
-                Ok(())
-            })?;
-            println!("  {n:>5} | {:>13.1} | {kib:>10.0} | {:>14.1}", ad * 1e3, p * 1e3);
-        }
-    }
-    let calls = 16usize.div_ceil(c.future_frames);
-    println!("  imagined preview, 16 frames:          {:>8.1} ms ({calls} policy calls)", pol * calls as f64 * 1e3);
-    // The main matmul shape: all tokens of a batch through an MLP's first layer.
-    let rows = batch * (c.video_tokens() + c.chunk + 1);
-    let a = randn(&[rows, c.dim], &mut r, &dev)?;
-    let b = randn(&[c.dim, c.mlp_ratio * c.dim], &mut r, &dev)?;
-    let mm = time(&mut || {
-        for _ in 0..10 {
-            a.matmul(&b)?;
-        }
-        Ok(())
-    })? / 10.0;
-    let flops = 2.0 * rows as f64 * c.dim as f64 * (c.mlp_ratio * c.dim) as f64;
-    println!("  matmul {rows}×{}×{}:              {:>8.3} ms = {:.1} GFLOP/s (this CPU: ~60–85 GFLOP/s peak for candle, NOTES-sim.md)", c.dim, c.mlp_ratio * c.dim, mm * 1e3, flops / mm / 1e9);
-    Ok(())
-}

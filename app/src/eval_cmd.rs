@@ -57,6 +57,10 @@ pub struct EvalArgs {
     /// Parallel trials.
     #[arg(long, default_value_t = 2)]
     workers: usize,
+    /// Also run each trial's memory-swap partner: the same scene shown the next variant, so
+    /// every pair tells whether the performed variant follows the human video.
+    #[arg(long)]
+    swap: bool,
     /// A reduced run fit for CI: every task, `new` only, 1 trial, 12-step rollouts.
     #[arg(long)]
     quick: bool,
@@ -132,9 +136,11 @@ pub fn eval(mut a: EvalArgs) -> Result<()> {
             for s in &settings {
                 for n in &demos {
                     for i in 0..a.trials {
-                        let key = TrialKey { method: *m, task: *t, setting: *s, index: i, demos: *n };
-                        if !have.contains(&key) {
-                            todo.push(key);
+                        for swap in [false, true].into_iter().take(1 + a.swap as usize) {
+                            let key = TrialKey { method: *m, task: *t, setting: *s, index: i, demos: *n, swap };
+                            if !have.contains(&key) {
+                                todo.push(key);
+                            }
                         }
                     }
                 }
@@ -196,7 +202,7 @@ pub fn eval(mut a: EvalArgs) -> Result<()> {
 #[allow(clippy::too_many_arguments)]
 fn report(a: &EvalArgs, cfg: &EvalConfig, all: &[TrialResult], missing: &[(Method, String)], fps: &[(String, String)], tasks: &[Task], settings: &[Setting], demos: &[usize], wall: f64) -> Result<()> {
     // The main tables are over the first demo count; the scaling table over all of them.
-    let results: Vec<TrialResult> = all.iter().filter(|r| r.key.demos == demos[0]).cloned().collect();
+    let results: Vec<TrialResult> = all.iter().filter(|r| r.key.demos == demos[0] && !r.key.swap).cloned().collect();
     let results = &results[..];
     let methods: Vec<Method> = {
         let mut m: Vec<Method> = results.iter().map(|r| r.key.method).collect();
@@ -291,6 +297,9 @@ fn report(a: &EvalArgs, cfg: &EvalConfig, all: &[TrialResult], missing: &[(Metho
             md += &format!("\n## Target\n\nwam-ttt − no-ttt on `new`: {:+.1} points (paper: ≥ +13.7 with non-overlapping intervals): **{}**.\n", 100.0 * (w - n), if met { "met" } else { "not met" });
         }
     }
+    if a.swap {
+        md += &swap_table(all, &methods, settings, demos[0]);
+    }
     if demos.len() > 1 {
         md += "\n## Demo-count scaling\n\nThe same trials with more human videos of the shown variant (all settings run). Cost: human video recording + adaptation (or encoding, for icl) time, what the method keeps (fast weights, or the context's keys and values at every block), and the rollout's wall time (200 steps, dominated by the policy calls).\n\n| method | videos | progress % [95 % CI] | steering % | trials | video + adaptation s | memory KiB | rollout s |\n|---|---|---|---|---|---|---|---|\n";
         let mut ms: Vec<Method> = all.iter().map(|r| r.key.method).collect();
@@ -322,11 +331,37 @@ fn report(a: &EvalArgs, cfg: &EvalConfig, all: &[TrialResult], missing: &[(Metho
     }
     md += "\n![progress by method](chart.png)\n";
     std::fs::write(a.out.join("report.md"), &md)?;
-    let by_key: BTreeMap<String, &TrialResult> = all.iter().map(|r| (format!("{}/{}/{}/d{}/{:04}", r.key.method.name(), r.key.task, r.key.setting, r.key.demos, r.key.index), r)).collect();
+    let by_key: BTreeMap<String, &TrialResult> = all.iter().map(|r| (format!("{}/{}/{}/d{}/{:04}{}", r.key.method.name(), r.key.task, r.key.setting, r.key.demos, r.key.index, if r.key.swap { "/swap" } else { "" }), r)).collect();
     std::fs::write(a.out.join("results.json"), serde_json::to_string_pretty(&serde_json::json!({ "config": cfg, "wall_s": wall, "trials": by_key }))?)?;
     let series: Vec<&str> = settings.iter().map(|s| s.name()).collect();
     let img = bar_chart("mean rubric progress by method", &chart, &series)?;
     wam_core::video::write_png(&a.out.join("chart.png"), &img)?;
     println!("wrote {}/report.md, results.json, trials.jsonl, chart.png", a.out.display());
     Ok(())
+}
+
+/// The memory-swap table: for each trial and its swap partner (same scene, the next variant
+/// shown), how often the performed variant follows what was shown, and how often both do.
+fn swap_table(all: &[TrialResult], methods: &[Method], settings: &[Setting], demos: usize) -> String {
+    let pct = |v: f64| if v.is_finite() { format!("{:.1}", 100.0 * v) } else { "-".into() };
+    let mut md = String::from("\n## Memory swap: the same scene shown two different variants\n\nEach pair is one scene (seed) with human videos of variant A, then of variant B (the next one). *Follows*: rollouts whose performed variant is the one shown; *both*: pairs where both rollouts follow; *differ*: pairs whose two rollouts performed different variants.\n\n| method | setting | follows % [95 % CI] | both % | differ % | pairs |\n|---|---|---|---|---|---|\n");
+    for m in methods {
+        for s in settings {
+            let pairs: Vec<(&TrialResult, &TrialResult)> = all
+                .iter()
+                .filter(|r| r.key.method == *m && r.key.setting == *s && r.key.demos == demos && !r.key.swap)
+                .filter_map(|a| all.iter().find(|b| b.key == TrialKey { swap: true, ..a.key }).map(|b| (a, b)))
+                .collect();
+            if pairs.is_empty() {
+                continue;
+            }
+            let follows: Vec<f64> = pairs.iter().flat_map(|(a, b)| [a.steered() as u8 as f64, b.steered() as u8 as f64]).collect();
+            let (mu, lo, hi) = mean_ci(&follows, 7);
+            let n = pairs.len() as f64;
+            let both = pairs.iter().filter(|(a, b)| a.steered() && b.steered()).count() as f64 / n;
+            let differ = pairs.iter().filter(|(a, b)| a.performed.is_some() && b.performed.is_some() && a.performed != b.performed).count() as f64 / n;
+            md += &format!("| {} | {s} | {} [{}, {}] | {} | {} | {} |\n", m.name(), pct(mu), pct(lo), pct(hi), pct(both), pct(differ), pairs.len());
+        }
+    }
+    md
 }

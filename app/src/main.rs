@@ -1,6 +1,7 @@
 //! `wam`: the WAM-TTT workstation and its tools, one subcommand per verb.
 
 mod bench;
+mod bench_model;
 mod data_cmd;
 mod eval_cmd;
 mod memory_cmd;
@@ -39,6 +40,7 @@ enum Command {
     TrainAe(model_cmd::TrainAeArgs),
     Pretrain(model_cmd::PretrainArgs),
     MetaTrain(model_cmd::MetaTrainArgs),
+    OpenLoop(model_cmd::OpenLoopArgs),
     TrainBaseline(model_cmd::TrainBaselineArgs),
     Adapt(use_cmd::AdaptArgs),
     Imagine(use_cmd::ImagineArgs),
@@ -84,6 +86,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::TrainAe(a) => model_cmd::train_ae(a),
         Command::Pretrain(a) => model_cmd::pretrain(a),
         Command::MetaTrain(a) => model_cmd::meta_train(a),
+        Command::OpenLoop(a) => model_cmd::open_loop(a),
         Command::TrainBaseline(a) => model_cmd::train_baseline(a),
         Command::Adapt(a) => use_cmd::adapt(a),
         Command::Imagine(a) => use_cmd::imagine(a),

@@ -65,7 +65,7 @@ pub fn train_ae(a: TrainAeArgs) -> Result<()> {
     let cfg = AeConfig { resolution: res, width: a.width, channels: a.channels, ..AeConfig::cpu_small() };
     cfg.validate().map_err(anyhow::Error::msg)?;
     println!("train-ae: {} frames of {res}×{res} → latents {}×{}×{}; {} steps of {}", frames.len(), cfg.latent, cfg.latent, cfg.channels, a.steps, a.batch);
-    let opts = TrainOptions { steps: a.steps, batch: a.batch, lr: a.lr, min_lr: a.lr * 0.02, warmup: a.warmup, weight_decay: 1e-4, clip: a.clip, seed: a.seed };
+    let opts = TrainOptions { steps: a.steps, batch: a.batch, lr: a.lr, min_lr: a.lr * 0.02, warmup: a.warmup, weight_decay: 1e-4, clip: a.clip, seed: a.seed, action_weight: 1.0 };
     let bar = ProgressBar::new(a.steps as u64);
     bar.set_style(
         ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} steps  {elapsed_precise} elapsed, ETA {eta}")
@@ -120,7 +120,7 @@ use wam_core::model::meta::{MetaConfig, VgGrad};
 use wam_core::model::samples::{encode_dataset, encode_pairs, SampleSpec};
 use wam_core::model::stages::{train_stage, StageData, TrainedWam, WamStep};
 use wam_core::model::ttt::FastKind;
-use wam_core::model::wam::WamConfig;
+use wam_core::model::wam::{state_on_table, StateNorm, WamConfig};
 
 /// Options shared by the WAM's training stages.
 #[derive(Args, Debug)]
@@ -158,6 +158,10 @@ pub struct StageArgs {
     /// Continue from this checkpoint of the same stage (AdamW moments restart).
     #[arg(long)]
     resume: Option<PathBuf>,
+    /// Weight of the action flow-matching loss (the video loss has weight 1): the 9 action
+    /// tokens would otherwise be outweighed by the 64 video tokens' loss in the shared layers.
+    #[arg(long, default_value_t = 1.0)]
+    action_weight: f64,
     /// Save a checkpoint every this many steps (and at the end).
     #[arg(long, default_value_t = 500)]
     save_every: usize,
@@ -176,6 +180,15 @@ pub struct StageArgs {
 pub struct PretrainArgs {
     #[command(flatten)]
     stage: StageArgs,
+    /// Feed the proprioception raw (heights less 0.75 m), as models before standardisation
+    /// did, instead of standardised from the data's statistics with heights relative to the
+    /// table top (for comparing the two).
+    #[arg(long)]
+    raw_state: bool,
+    /// Train the `oracle` diagnostic: the goal names the variant as well as the task (what
+    /// steering by a human video aims to match). Not a baseline of the paper.
+    #[arg(long)]
+    oracle: bool,
 }
 
 /// Meta-train the TTT memory on paired human/robot episodes (paper algorithm 1).
@@ -214,11 +227,14 @@ pub struct MetaTrainArgs {
 /// - `lora`: a low-rank adapter (rank `--rank` per head) in place of the TTT memory, meta-
 ///   trained by algorithm 1 with λ = 0 (inner SGD on the adapter with the human-video loss, no
 ///   key-value memory) and adapted the same way at test time.
+/// - `oracle` (a diagnostic, not a paper baseline): the robot loss with the variant named in
+///   the goal (one goal per task × variant, each starting from its task's embedding); the
+///   ceiling that steering by a human video aims for.
 ///
 /// Example: `wam train-baseline icl --data data/paired --init assets/wam-pretrain.safetensors --steps 600 --out assets/wam-icl.safetensors`
 #[derive(Args, Debug)]
 pub struct TrainBaselineArgs {
-    /// cotrain, icl or lora.
+    /// cotrain, icl, lora or oracle.
     method: String,
     #[command(flatten)]
     stage: StageArgs,
@@ -249,8 +265,15 @@ pub fn train_baseline(a: TrainBaselineArgs) -> Result<()> {
     } else {
         let base = TrainedWam::load(init, &dev).with_context(|| format!("loading {}", init.display()))?;
         let mut cfg = base.wam.cfg.clone();
+        if a.method == "oracle" && cfg.variant_goals {
+            anyhow::bail!("{} already names the variant in its goal", init.display());
+        }
         match a.method.as_str() {
             "cotrain" => {}
+            "oracle" => {
+                cfg.variant_goals = true;
+                cfg.goals = wam_core::model::samples::variant_goal_count();
+            }
             "icl" if a.clips == 0 => anyhow::bail!("--clips must be at least 1"),
             "icl" => cfg.icl_clips = a.clips,
             "lora" => {
@@ -261,9 +284,16 @@ pub fn train_baseline(a: TrainBaselineArgs) -> Result<()> {
                 tc.kind = FastKind::LowRank;
                 tc.fast_hidden = a.rank;
             }
-            m => anyhow::bail!("unknown baseline {m:?}: use cotrain, icl or lora"),
+            m => anyhow::bail!("unknown baseline {m:?}: use cotrain, icl, lora or oracle"),
         }
-        let (m, fresh) = TrainedWam::adopt(init, cfg, &dev, a.stage.seed).with_context(|| format!("starting from {}", init.display()))?;
+        let (m, mut fresh) = TrainedWam::adopt(init, cfg, &dev, a.stage.seed).with_context(|| format!("starting from {}", init.display()))?;
+        if m.wam.cfg.variant_goals && !base.wam.cfg.variant_goals {
+            // Each task × variant goal starts as its task's goal: the oracle begins as the
+            // pretrained policy and learns only what the variant adds.
+            m.seed_variant_goals(&base)?;
+            fresh.retain(|n| n != "goal_emb");
+            println!("goal_emb: one goal per task × variant, each from its task's goal");
+        }
         if !fresh.is_empty() {
             println!("new parameters (seeded): {}", fresh.join(", "));
         }
@@ -273,6 +303,7 @@ pub fn train_baseline(a: TrainBaselineArgs) -> Result<()> {
     println!("train-baseline {}: {} robot / {} human episodes; model {} parameters", a.method, pairs.robot.len(), pairs.human.len(), count(&model));
     match a.method.as_str() {
         "cotrain" => run_stage(&a.stage, "cotrain", &mut model, StageData::Cotrain(&pairs)),
+        "oracle" => run_stage(&a.stage, "oracle", &mut model, StageData::Robot(&pairs.robot)),
         "icl" => {
             let clips = model.wam.cfg.icl_clips;
             run_stage(&a.stage, "icl-train", &mut model, StageData::InContext(&pairs, clips))
@@ -312,7 +343,7 @@ fn same_ae(m: &TrainedWam, a: &StageArgs, ae: &TrainedAe) -> Result<()> {
 }
 
 fn run_stage(a: &StageArgs, stage: &str, model: &mut TrainedWam, data: StageData) -> Result<()> {
-    let opts = TrainOptions { steps: a.steps, batch: a.batch, lr: a.lr, min_lr: a.lr * 0.02, warmup: a.warmup, weight_decay: 1e-8, clip: a.clip, seed: a.seed };
+    let opts = TrainOptions { steps: a.steps, batch: a.batch, lr: a.lr, min_lr: a.lr * 0.02, warmup: a.warmup, weight_decay: 1e-8, clip: a.clip, seed: a.seed, action_weight: a.action_weight };
     let spec = SampleSpec { frame_stride: a.frame_stride };
     if model.stage != stage {
         model.stage = stage.into();
@@ -366,7 +397,22 @@ pub fn pretrain(a: PretrainArgs) -> Result<()> {
     let ae = TrainedAe::load(&a.stage.ae, &dev).with_context(|| format!("loading the autoencoder {}", a.stage.ae.display()))?;
     let ds = Dataset::open(&a.stage.data.join("robot")).or_else(|_| Dataset::open(&a.stage.data)).with_context(|| format!("reading {}", a.stage.data.display()))?;
     let eps = encode_dataset(&ds, &ae, &dev)?;
-    let mut model = start_model(&a.stage, None, &ae, &dev)?;
+    let mut model = if a.stage.resume.is_none() && (!a.raw_state || a.oracle) {
+        let mut cfg = preset(&a.stage.preset)?;
+        if !a.raw_state {
+            // Standardised proprioception: the statistics of the training episodes, heights
+            // relative to each scene's table top, stored in the model's configuration.
+            let states: Vec<Vec<f32>> = eps.iter().flat_map(|e| e.states.iter().map(|s| state_on_table(s, e.table_h))).collect();
+            cfg.state_norm = Some(StateNorm::of(&states, cfg.state_dim));
+        }
+        if a.oracle {
+            cfg.variant_goals = true;
+            cfg.goals = wam_core::model::samples::variant_goal_count();
+        }
+        TrainedWam::new(cfg, &dev, a.stage.seed, ae.fingerprint.as_deref().unwrap_or(""))?
+    } else {
+        start_model(&a.stage, None, &ae, &dev)?
+    };
     println!("pretrain: {} robot episodes, {} frames; model {} parameters", eps.len(), eps.iter().map(|e| e.len()).sum::<usize>(), count(&model));
     run_stage(&a.stage, "pretrain", &mut model, StageData::Robot(&eps))
 }
@@ -396,4 +442,70 @@ pub fn meta_train(a: MetaTrainArgs) -> Result<()> {
 
 fn count(m: &TrainedWam) -> usize {
     m.varmap.all_vars().iter().map(|v| v.elem_count()).sum()
+}
+
+/// Open-loop accuracy of a WAM's action chunks on recorded robot episodes: nMSE per action
+/// dimension (1 = no better than the mean action, 0 = exact), over the whole chunk and its
+/// first action, and the gripper's sign errors. Use a dataset the model was not trained on
+/// (another `wam datagen --seed`) to see generalisation, its training data to see fit.
+///
+/// Example: `wam open-loop --model assets/wam-pretrain.safetensors --data data/val --examples 512`
+#[derive(Args, Debug)]
+pub struct OpenLoopArgs {
+    /// The WAM checkpoint.
+    #[arg(long, default_value = "assets/wam-pretrain.safetensors")]
+    model: PathBuf,
+    /// The frozen frame autoencoder it was trained on.
+    #[arg(long, default_value = "assets/ae.safetensors")]
+    ae: PathBuf,
+    /// A dataset from `wam datagen` (its robot episodes are read).
+    #[arg(long)]
+    data: PathBuf,
+    /// Only episodes of this setting (orig or new).
+    #[arg(long)]
+    setting: Option<String>,
+    /// Examples (episode, step) drawn.
+    #[arg(long, default_value_t = 512)]
+    examples: usize,
+    /// Euler steps of the sampler.
+    #[arg(long, default_value_t = 8)]
+    ode_steps: usize,
+    /// Control steps between the video frames of an example (as trained).
+    #[arg(long, default_value_t = 4)]
+    frame_stride: usize,
+    /// Seed of the examples and the sampler's noise.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn open_loop(a: OpenLoopArgs) -> Result<()> {
+    use wam_core::model::openloop::{open_loop, DIMS};
+    let dev = Device::Cpu;
+    let ae = TrainedAe::load(&a.ae, &dev).with_context(|| format!("loading the autoencoder {}", a.ae.display()))?.frozen(&dev)?;
+    let model = TrainedWam::load(&a.model, &dev).with_context(|| format!("loading {}", a.model.display()))?.frozen()?;
+    if model.ae_fingerprint != ae.fingerprint.clone().unwrap_or_default() {
+        anyhow::bail!("{} was trained on autoencoder {}, not {}; pass the matching --ae", a.model.display(), model.ae_fingerprint, a.ae.display());
+    }
+    let ds = Dataset::open(&a.data.join("robot")).or_else(|_| Dataset::open(&a.data)).with_context(|| format!("reading {}", a.data.display()))?;
+    let mut eps = encode_dataset(&ds, &ae, &dev)?;
+    if let Some(s) = &a.setting {
+        eps.retain(|e| &e.setting == s);
+    }
+    if eps.is_empty() {
+        anyhow::bail!("no robot episodes to score in {}", a.data.display());
+    }
+    let r = open_loop(&model.wam, &eps, &SampleSpec { frame_stride: a.frame_stride }, a.examples, a.ode_steps, None, a.seed)?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+        return Ok(());
+    }
+    println!("open loop: {} examples from {} episodes of {}", r.examples, eps.len(), a.data.display());
+    println!("  nMSE (1 = the mean action)  {}", DIMS.iter().map(|d| format!("{d:>6}")).collect::<String>());
+    println!("  whole chunk                 {}", r.chunk.iter().map(|v| format!("{v:>6.3}")).collect::<String>());
+    println!("  first action                {}", r.first.iter().map(|v| format!("{v:>6.3}")).collect::<String>());
+    println!("  gripper sign wrong: {:.1} %", r.grip_sign_error * 100.0);
+    Ok(())
 }

@@ -168,7 +168,7 @@ mod imp {
                     rec.set_time_sequence("frame_index", step as i64);
                     rec.log("rubric", &rerun::TextLog::new(format!("step {step}: {name} (progress {progress:.2})")))?;
                 }
-                Event::RolloutScore { score, steps } => {
+                Event::RolloutScore { score, steps, .. } => {
                     rec.log("rubric", &rerun::TextLog::new(format!("score {:.2} after {steps} steps", score.progress)))?;
                 }
                 Event::AdaptProgress { loss_vg, loss_kvm, total, .. } => {

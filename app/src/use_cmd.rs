@@ -160,7 +160,11 @@ pub fn adapt(a: AdaptArgs) -> Result<()> {
         Event::AdaptProgress { step, loss_vg, loss_kvm, total, elapsed, .. } => {
             println!("  step {step:>3}: L_vg {loss_vg:.5}  L_KVM {loss_kvm:.5}  total {total:.5}  ({:.1} s)", elapsed.as_secs_f64())
         }
-        Event::AdaptDone { loss_before, loss_after } => println!("L_adapt {loss_before:.5} → {loss_after:.5}"),
+        Event::AdaptDone { loss_before, loss_after, stats } => {
+            println!("L_adapt {loss_before:.5} → {loss_after:.5}");
+            let list = |v: &[f64]| v.iter().map(|x| format!("{x:.2e}")).collect::<Vec<_>>().join(", ");
+            println!("memory: ‖W_N − W_init‖ / ‖W_init‖ per TTT block: {}; TTT residual / block output on the demos: {}", list(&stats.change), list(&stats.residual_share));
+        }
         _ => {}
     })?;
     let fp = ws.model().fingerprint.clone();
@@ -296,7 +300,8 @@ pub fn rollout(a: RolloutArgs) -> Result<()> {
     for e in 0..episodes {
         let seed = p.seed + e as u64;
         let t0 = std::time::Instant::now();
-        let req = RolloutRequest { variant: VariantChoice::Index(variant), max_steps: a.max_steps, execute: a.execute, ..RolloutRequest::new(p.task, p.setting, seed) };
+        let choice = variant.map(VariantChoice::Index).unwrap_or(VariantChoice::AsShown);
+        let req = RolloutRequest { variant: choice, max_steps: a.max_steps, execute: a.execute, ..RolloutRequest::new(p.task, p.setting, seed) };
         ws.rollout(req)?;
         follow(&rx, &mut |e| {
             if let Event::Milestone { step, name, .. } = e {
@@ -306,7 +311,12 @@ pub fn rollout(a: RolloutArgs) -> Result<()> {
         let s = ws.session();
         let r = s.rollout.as_ref().context("no rollout")?;
         total += r.score.progress;
-        println!("episode {e} (seed {seed}): progress {:.2} after {} steps ({:.1} s)", r.score.progress, r.poses.len(), t0.elapsed().as_secs_f64());
+        let v = r.task.variants();
+        let performed = r.performed.map(|p| v[p]).unwrap_or("none");
+        match r.shown {
+            Some(s) => println!("episode {e} (seed {seed}): progress {:.2} after {} steps ({:.1} s); shown {}, performed {performed}", r.score.progress, r.poses.len(), t0.elapsed().as_secs_f64(), v[s]),
+            None => println!("episode {e} (seed {seed}): performed {performed}, un-gated progress {:.2} after {} steps ({:.1} s) (the memory does not record its demos' variant)", r.score.progress, r.poses.len(), t0.elapsed().as_secs_f64()),
+        }
         for m in &r.score.milestones {
             println!("  [{}] {:.2}  {}", if m.reached_at.is_some() { "x" } else { " " }, m.weight, m.name);
         }
@@ -319,7 +329,7 @@ pub fn rollout(a: RolloutArgs) -> Result<()> {
             println!("wrote {}", path.display());
         }
     }
-    println!("mean progress {:.3} over {episodes} episodes ({} / {} / {})", total / episodes as f64, p.task, p.task.variants()[variant], p.setting);
+    println!("mean progress {:.3} over {episodes} episodes ({} / {} / {})", total / episodes as f64, p.task, variant.map(|v| p.task.variants()[v]).unwrap_or("variant as performed"), p.setting);
     finish_log(log, &p.rerun)
 }
 

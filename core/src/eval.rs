@@ -7,7 +7,7 @@
 use crate::model::adapt::{adapt, AdaptConfig};
 use crate::model::ae::TrainedAe;
 use crate::model::policy::{rollout, Policy};
-use crate::model::samples::{goal_of, video_clips};
+use crate::model::samples::{goal_index, goal_of, video_clips};
 use crate::model::stages::TrainedWam;
 use crate::sim::expert::{human_episode, RecordOptions};
 use crate::sim::rubric::{score, Frame};
@@ -37,11 +37,14 @@ pub enum Method {
     NoKvm,
     /// The full method.
     WamTtt,
+    /// Diagnostic, not a paper baseline: the WAM told the variant in its goal (the ceiling
+    /// that steering by a human video aims for); no human data.
+    Oracle,
 }
 
 impl Method {
     /// Every method, in the report's order.
-    pub const ALL: [Method; 7] = [Method::NoTtt, Method::Cotrain, Method::Icl, Method::Lora, Method::NoMeta, Method::NoKvm, Method::WamTtt];
+    pub const ALL: [Method; 8] = [Method::NoTtt, Method::Cotrain, Method::Icl, Method::Lora, Method::NoMeta, Method::NoKvm, Method::WamTtt, Method::Oracle];
 
     /// Its name.
     pub fn name(self) -> &'static str {
@@ -53,6 +56,7 @@ impl Method {
             Method::NoMeta => "no-meta",
             Method::NoKvm => "no-kvm",
             Method::WamTtt => "wam-ttt",
+            Method::Oracle => "oracle",
         }
     }
 
@@ -66,6 +70,7 @@ impl Method {
             Method::NoMeta => ("wam-pretrain.safetensors", Uses::Memory { lambda: 0.04 }),
             Method::NoKvm => ("wam-no-kvm.safetensors", Uses::Memory { lambda: 0.0 }),
             Method::WamTtt => ("wam.safetensors", Uses::Memory { lambda: 0.04 }),
+            Method::Oracle => ("wam-oracle.safetensors", Uses::Nothing),
         }
     }
 }
@@ -116,6 +121,10 @@ pub struct TrialKey {
     /// video in every trial that has it).
     #[serde(default = "one")]
     pub demos: usize,
+    /// The memory-swap partner of trial `index`: the same scene, shown the next variant
+    /// instead (so the pair tells whether what the robot does follows what it was shown).
+    #[serde(default)]
+    pub swap: bool,
 }
 
 fn one() -> usize {
@@ -194,8 +203,9 @@ pub fn load_method(dir: &Path, m: Method) -> Result<Loaded, String> {
         return Err(format!("{} needs {} (not trained yet: scripts/train-default.sh makes it)", m.name(), p.display()));
     }
     let dev = Device::Cpu;
-    let wam = TrainedWam::load(&p, &dev).map_err(|e| e.to_string())?;
-    let ae = TrainedAe::load(&dir.join("ae.safetensors"), &dev).map_err(|e| e.to_string())?;
+    // Frozen: at test time only the fast weights ever carry a gradient.
+    let wam = TrainedWam::load(&p, &dev).map_err(|e| e.to_string())?.frozen().map_err(|e| e.to_string())?;
+    let ae = TrainedAe::load(&dir.join("ae.safetensors"), &dev).map_err(|e| e.to_string())?.frozen(&dev).map_err(|e| e.to_string())?;
     Ok(Loaded { wam, ae })
 }
 
@@ -203,14 +213,16 @@ pub fn load_method(dir: &Path, m: Method) -> Result<Loaded, String> {
 pub fn run_trial(model: &Loaded, cfg: &EvalConfig, key: TrialKey) -> Result<TrialResult, String> {
     let err = |e: &dyn std::fmt::Display| e.to_string();
     let (seed, shown) = trial_scene(cfg, key.task, key.index);
+    let shown = if key.swap { (shown + 1) % key.task.variants().len() } else { shown };
     let res = model.ae.ae.cfg.resolution as u32;
     let (_, uses) = key.method.recipe();
     let wcfg = &model.wam.wam.cfg;
-    let mut pol = Policy { wam: &model.wam.wam, ae: &model.ae, fast: None, context: None, stride: cfg.frame_stride, ode_steps: cfg.ode_steps, goal: goal_of(key.task.name()) };
+    let mut pol = Policy { wam: &model.wam.wam, ae: &model.ae, fast: None, context: None, stride: cfg.frame_stride, ode_steps: cfg.ode_steps, goal: goal_index(wcfg, key.task.name(), shown) };
     let t0 = std::time::Instant::now();
     let mut memory_bytes = 0;
     if uses != Uses::Nothing {
-        // Human videos of the shown variant, in the deployment setting, in scenes of their own.
+        // Human videos of the shown variant, recorded in the trial's own scene (the paper
+        // re-records the human in the deployment scene); each video its own human motion.
         let per_video = match uses {
             Uses::Context if wcfg.icl_clips == 0 => return Err(format!("{} is not an in-context model", key.method.name())),
             Uses::Context => wcfg.icl_clips,
@@ -219,7 +231,7 @@ pub fn run_trial(model: &Loaded, cfg: &EvalConfig, key: TrialKey) -> Result<Tria
         let mut clips = Vec::new();
         for d in 0..key.demos.max(1) {
             let hseed = seed.wrapping_mul(31).wrapping_add(1000 + d as u64);
-            let spec = SceneSpec { task: key.task, setting: key.setting, embodiment: Embodiment::Human, seed: hseed, resolution: res };
+            let spec = SceneSpec { task: key.task, setting: key.setting, embodiment: Embodiment::Human, seed, resolution: res };
             let ep = human_episode(spec, shown, hseed, RecordOptions::default()).map_err(|e| err(&e))?;
             let frames: Vec<_> = ep.steps.into_iter().filter_map(|s| s.image).collect();
             let lat = pol.encode_all(&frames).map_err(|e| err(&e))?;

@@ -107,7 +107,7 @@ fn every_parameter_of_every_preset_gets_a_finite_nonzero_gradient() {
 }
 
 fn opts(steps: usize, seed: u64) -> TrainOptions {
-    TrainOptions { steps, batch: 4, lr: 5e-3, min_lr: 1e-4, warmup: 5, weight_decay: 0.0, clip: 1.0, seed }
+    TrainOptions { steps, batch: 4, lr: 5e-3, min_lr: 1e-4, warmup: 5, weight_decay: 0.0, clip: 1.0, seed, action_weight: 1.0 }
 }
 
 #[test]

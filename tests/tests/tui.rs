@@ -248,3 +248,50 @@ fn wam_opens_the_workstation_in_a_real_terminal() {
     }
     assert!(dir.path().join("lib/from-tmux.safetensors").exists());
 }
+
+#[test]
+fn a_newcomer_shows_an_avatar_demo_adapts_and_rolls_out_without_naming_the_variant() {
+    if std::process::Command::new("tmux").arg("-V").output().is_err() {
+        eprintln!("SKIPPED: tmux is not installed (scripts/setup.sh installs it)");
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let sock = format!("wam-test-avatar-{}", std::process::id());
+    let tmux = |args: &[&str]| std::process::Command::new("tmux").arg("-L").arg(&sock).args(args).output().unwrap();
+    let cmd = format!("WAM_LIBRARY={} {} ui --no-viewer", dir.path().join("lib").display(), wam_bin().display());
+    assert!(tmux(&["new-session", "-d", "-x", "140", "-y", "42", &cmd]).status.success());
+    let wait_for = |what: &str| {
+        let t0 = Instant::now();
+        loop {
+            let s = String::from_utf8_lossy(&tmux(&["capture-pane", "-p"]).stdout).to_string();
+            if s.contains(what) {
+                return s;
+            }
+            assert!(t0.elapsed() < Duration::from_secs(120), "{what:?} never appeared:\n{s}");
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    };
+    wait_for("No demos yet");
+    // h: the built-in human avatar performs one variant (the prompt's default: deliver-drink,
+    // its first variant, the new setting, seed 0).
+    tmux(&["send-keys", "h"]);
+    wait_for("human avatar demo");
+    tmux(&["send-keys", "Enter"]);
+    wait_for("made a human demo of deliver-drink");
+    // Adapt without saying which variant the demo shows.
+    tmux(&["send-keys", "2", "Enter"]);
+    wait_for("adapted: the memory is current");
+    // Roll out "as shown": the memory does not record the variant, so the rollout runs and
+    // reports what the robot performed, un-gated.
+    tmux(&["send-keys", "4"]);
+    wait_for("judged by what the robot does");
+    tmux(&["send-keys", "Enter"]);
+    let s = wait_for("shown unknown, performed");
+    assert!(!s.contains("does not record which variant"), "{s}");
+    tmux(&["send-keys", "q"]);
+    let t0 = Instant::now();
+    while tmux(&["has-session"]).status.success() {
+        assert!(t0.elapsed() < Duration::from_secs(20), "wam did not quit");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}

@@ -55,7 +55,8 @@ fn shapes_in_both_modes_and_patchify_round_trip() {
     let d = data(1);
     let t = Tensor::new(&[0.3f32, 0.8], &Device::Cpu).unwrap();
     let out = w.forward(&input(&d, &t, Mode::Policy), None).unwrap();
-    assert_eq!(out.video.dims(), &[2, c.video_tokens(), c.token_dim()]);
+    // Only the future tokens are predicted.
+    assert_eq!(out.video.dims(), &[2, c.future_frames * c.tokens_per_frame(), c.token_dim()]);
     assert_eq!(out.actions.unwrap().dims(), &[2, c.chunk, c.action_dim]);
     let vg = w.forward(&WamInput { state: None, actions: None, ..input(&d, &t, Mode::VideoGen) }, None).unwrap();
     assert!(vg.actions.is_none() && vg.action_inputs.is_empty());
@@ -221,7 +222,7 @@ fn an_icl_model_reads_human_clips_in_context_and_refuses_bad_ones() {
     let with = |h: Option<&Tensor>| w.forward(&WamInput { context: h, ..input(&d, &t, Mode::Policy) }, None);
     let (a, b, none) = (with(Some(&human)).unwrap(), with(Some(&other)).unwrap(), with(None).unwrap());
     // The context is read (other clips, other actions) but never predicted: outputs keep their shapes.
-    assert_eq!(a.video.dims(), &[2, cfg.video_tokens(), cfg.token_dim()]);
+    assert_eq!(a.video.dims(), &[2, cfg.future_frames * cfg.tokens_per_frame(), cfg.token_dim()]);
     assert_eq!(a.block_inputs[0].dims(), none.block_inputs[0].dims());
     let diff = |x: &Tensor, y: &Tensor| flat(&(x - y).unwrap().abs().unwrap()).into_iter().fold(0f32, f32::max);
     assert!(diff(a.actions.as_ref().unwrap(), b.actions.as_ref().unwrap()) > 1e-4);

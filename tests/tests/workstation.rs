@@ -79,7 +79,7 @@ fn a_scripted_session_adapts_previews_rolls_out_saves_and_replays_identically() 
     assert!(states.windows(2).all(|w| w[1].step == w[0].step + 1), "a state per control step");
     assert_ne!(states[0].poses, states[23].poses, "the robot moved");
     assert_eq!(events.iter().filter(|e| matches!(e, Event::CameraFrame { .. })).count(), 24);
-    let Some(Event::RolloutScore { score, steps }) = events.iter().find(|e| matches!(e, Event::RolloutScore { .. })).cloned() else { panic!("no score") };
+    let Some(Event::RolloutScore { score, steps, .. }) = events.iter().find(|e| matches!(e, Event::RolloutScore { .. })).cloned() else { panic!("no score") };
     assert_eq!(steps, 24);
     let streamed: Vec<String> = events.iter().filter_map(|e| if let Event::Milestone { name, .. } = e { Some(name.clone()) } else { None }).collect();
     let reached: Vec<String> = score.milestones.iter().filter(|m| m.reached_at.is_some()).map(|m| m.name.clone()).collect();

@@ -49,6 +49,8 @@ impl Screen {
 pub enum Ask {
     /// A video file or image folder to load.
     LoadPath,
+    /// `task variant setting seed` of a demo by the built-in human avatar.
+    Avatar,
     /// `start end` frames of a demo.
     Trim(u64),
     /// Keep every k-th frame of a demo.
@@ -201,7 +203,7 @@ impl App {
             help: false,
             quit: false,
             prompt: None,
-            message: Some(Message { text: "welcome: press o to load a human video, ? for every key".into(), error: false }),
+            message: Some(Message { text: "welcome: press h for a human demo by the built-in avatar, o to load a video, ? for every key".into(), error: false }),
             viewer_url: None,
             graphics: None,
             demo_sel: 0,
@@ -457,6 +459,10 @@ impl App {
         let n = self.ws.with_session(|s| s.demos.len());
         match k.code {
             KeyCode::Char('o') => self.ask(Ask::LoadPath, "load a video file or image folder (Tab completes)", ""),
+            KeyCode::Char('h') => {
+                let default = format!("{} {} {} {}", self.task, self.task.variants()[0], self.setting, self.seed);
+                self.ask(Ask::Avatar, "human avatar demo: TASK VARIANT SETTING SEED (`wam tasks` lists them)", &default);
+            }
             KeyCode::Char('r') => {
                 self.countdown = Some(Instant::now() + Duration::from_secs(3));
                 self.info("recording from camera 0 in 3 s — get ready (c cancels)");
@@ -707,6 +713,27 @@ impl App {
                 self.demo_sel = s.demos.iter().position(|d| d.id == id).unwrap_or(0);
                 let d = &s.demos[self.demo_sel];
                 Ok(format!("loaded {}: {} frames, {:.1} s at {:.0} fps", path.display(), d.len(), d.seconds(), d.fps))
+            }
+            Ask::Avatar => {
+                let w: Vec<&str> = input.split_whitespace().collect();
+                let [task, variant, setting, seed] = w[..] else { return Err("type four words: TASK VARIANT SETTING SEED, e.g. deliver-drink right new 0".into()) };
+                let task: Task = ok(task.parse())?;
+                let v = ok(task.variant(variant))?;
+                let setting: Setting = ok(setting.parse())?;
+                let seed: u64 = seed.parse().map_err(|_| format!("{seed:?} is not a seed (a whole number)"))?;
+                let id = ok(self.ws.avatar_demo(task, v, setting, seed))?;
+                let s = self.ws.session();
+                self.demo_sel = s.demos.iter().position(|d| d.id == id).unwrap_or(0);
+                let n = s.demos[self.demo_sel].len();
+                drop(s);
+                // Adapt and roll out the task the demo shows; its variant is not passed on:
+                // what the robot does is to come from the video alone.
+                self.task = task;
+                self.setting = setting;
+                self.seed = seed;
+                self.shown = None;
+                self.roll_variant = VariantChoice::AsShown;
+                Ok(format!("made a human demo of {task} / {variant} in {setting} (seed {seed}): {n} frames; now 2 Adapt"))
             }
             Ask::Trim(id) => {
                 let v: Vec<usize> = input.split_whitespace().filter_map(|s| s.parse().ok()).collect();

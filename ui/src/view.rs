@@ -97,7 +97,7 @@ fn demos(f: &mut Frame, app: &App, area: Rect) {
     let demos = app.ws.with_session(|s| s.demos.clone());
     let block = Block::bordered().title(format!(" Human demos ({}) ", demos.len()));
     if demos.is_empty() {
-        let t = "No demos yet.\n\n  o  load a video file or image folder (mp4, avi, webm, mkv, png…)\n  r  record 5 s from the camera\n\nThen go to 2 Adapt.";
+        let t = "No demos yet.\n\n  o  load a video file or image folder (mp4, avi, webm, mkv, png…)\n  h  make one with the built-in human avatar (task, variant, setting, seed)\n  r  record 5 s from the camera\n\nThen go to 2 Adapt.";
         f.render_widget(Paragraph::new(t).block(block), list_a);
     } else {
         let items: Vec<ListItem> = demos
@@ -247,7 +247,8 @@ fn rollout(f: &mut Frame, app: &App, area: Rect) {
     }
     let variant = match app.roll_variant {
         VariantChoice::AsShown => match app.ws.resolve_variant(app.task, VariantChoice::AsShown) {
-            Ok(v) => format!("as shown ({})", app.task.variants()[v]),
+            Ok(Some(v)) => format!("as shown ({})", app.task.variants()[v]),
+            Ok(None) => "as shown (not recorded: judged by what the robot does)".into(),
             Err(_) => "as shown (unknown: press v)".into(),
         },
         VariantChoice::Index(v) => app.task.variants().get(v).copied().unwrap_or("?").to_string(),
@@ -272,7 +273,10 @@ fn rollout(f: &mut Frame, app: &App, area: Rect) {
     }
     if let Some(r) = &rec {
         lines.push(Line::from(""));
-        lines.push(Line::from(format!("last: {} / {} — progress {:.2}{}", r.task, r.task.variants()[r.variant], r.score.progress, if r.cancelled { " (stopped)" } else { "" })).dim());
+        let v = r.task.variants();
+        let performed = r.performed.map(|p| v[p]).unwrap_or("none");
+        let shown = r.shown.map(|s| v[s]).unwrap_or("unknown");
+        lines.push(Line::from(format!("last: {} — shown {shown}, performed {performed} — progress {:.2}{}", r.task, r.score.progress, if r.cancelled { " (stopped)" } else { "" })).dim());
     }
     f.render_widget(Paragraph::new(lines).block(Block::bordered().title(" Rollout ")).wrap(Wrap { trim: false }), side);
     f.render_widget(
@@ -350,7 +354,7 @@ fn help(f: &mut Frame, area: Rect) {
     let text = "\
 Everywhere   1-5 or Tab/Shift-Tab switch screens · ? this help · c/Esc cancel the running job · q or Ctrl-C quit
 
-1 Demos      o load a video file or image folder (Tab completes paths) · r record 5 s from camera 0
+1 Demos      o load a video file or image folder (Tab completes paths) · h a human avatar demo · r record 5 s from camera 0
              ↑↓ select · space play · u use it for adaptation or not · t trim (START END) · s keep every k-th · d remove
 2 Adapt      Enter adapt on the demos marked [x] · t task · v the variant the demos show
              n/N inner steps · e/E step size η ×2 ÷2 · l/L KVM weight λ ×2 ÷2 · m continue from the current memory

@@ -282,7 +282,7 @@ impl Hub {
                 }
                 self.send(Out::msg(&ServerMsg::Milestone { step, name, progress }));
             }
-            Event::RolloutScore { score, steps } => {
+            Event::RolloutScore { score, steps, .. } => {
                 let o = Out::msg(&ServerMsg::Score { progress: score.progress, steps });
                 let mut r = self.replay();
                 r.checklist = Some(ServerMsg::Checklist { milestones: score.milestones });

@@ -149,6 +149,16 @@ pub fn utc(secs: u64) -> String {
     format!("{y:04}-{m:02}-{d:02} {h:02}:{mi:02}")
 }
 
+/// SHA-256 of bytes (first 16 hex digits), e.g. a generated video's pixels.
+pub fn bytes_hash<'a>(parts: impl IntoIterator<Item = &'a [u8]>) -> String {
+    use sha2::{Digest, Sha256};
+    let mut h = Sha256::new();
+    for p in parts {
+        h.update(p);
+    }
+    h.finalize().iter().take(8).map(|b| format!("{b:02x}")).collect()
+}
+
 /// SHA-256 of a file (first 16 hex digits); empty when it is not a readable file.
 pub fn file_hash(p: &Path) -> String {
     use sha2::{Digest, Sha256};

@@ -37,15 +37,23 @@ pub struct AdaptStep {
     pub total: f64,
 }
 
+/// Keys and values of the TTT blocks for a set of videos: per block (layer, K, V).
+pub type ContextKv<'a> = Vec<(&'a super::ttt::TttLayer, Tensor, Tensor)>;
+
 /// The adaptation objective for `fast` on human video tokens `[M, Lv, token_dim]`:
 /// (L_vg, Σ_ℓ L_KVM^(ℓ)), with the diffusion noise drawn from `seed` (so the objective is a
 /// deterministic function of W for a given seed).
 pub fn adapt_losses(wam: &Wam, videos: &Tensor, goal: &Tensor, fast: &[FastWeights], seed: u64) -> Result<(Tensor, Tensor)> {
+    let kv = context_keys_values(wam, videos, goal)?;
+    adapt_losses_with(wam, videos, goal, &kv, fast, seed)
+}
+
+/// [`adapt_losses`] with the keys and values computed once beforehand (they do not depend on W).
+pub fn adapt_losses_with(wam: &Wam, videos: &Tensor, goal: &Tensor, kv: &ContextKv, fast: &[FastWeights], seed: u64) -> Result<(Tensor, Tensor)> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let batch = FlowBatch { video: videos, state: None, actions: None, goal, context: None };
     let (lvg, _) = flow_loss(wam, &batch, Mode::VideoGen, Some(fast), &mut rng)?;
     // Keys and values: the human tokens at each TTT block, all videos as one context (B = 1).
-    let kv = context_keys_values(wam, videos, goal)?;
     let mut kvm = Tensor::zeros((), videos.dtype(), videos.device())?;
     for (fi, (layer, k, v)) in kv.iter().enumerate() {
         let (b, h, l, d) = k.dims4()?;
@@ -59,16 +67,19 @@ pub fn adapt_losses(wam: &Wam, videos: &Tensor, goal: &Tensor, fast: &[FastWeigh
 /// example `[B, H, Lv, d]`: the clean videos' tokens at the block's input, in
 /// video-generation mode, from the WAM *without* its TTT residuals. Keys that do not depend on
 /// the fast weights keep L_KVM's dependence on W exactly f_W (so its gradient is analytic), and
-/// the memory's keys do not shift while it is being written.
-pub fn context_keys_values<'a>(wam: &'a Wam, videos: &Tensor, goal: &Tensor) -> Result<Vec<(&'a super::ttt::TttLayer, Tensor, Tensor)>> {
+/// the memory's keys do not shift while it is being written. The pass stops at the last TTT
+/// block's input.
+pub fn context_keys_values<'a>(wam: &'a Wam, videos: &Tensor, goal: &Tensor) -> Result<ContextKv<'a>> {
+    let blocks = wam.ttt_blocks();
+    let Some(&last) = blocks.last() else { return Ok(Vec::new()) };
     let b = videos.dim(0)?;
     let t1 = Tensor::ones(b, videos.dtype(), videos.device())?;
-    let clean = wam.forward(&super::wam::WamInput { video: videos, state: None, actions: None, t: &t1, goal, mode: Mode::VideoGen, context: None }, None)?;
-    wam.ttt_blocks()
+    let inputs = wam.block_inputs_upto(&super::wam::WamInput { video: videos, state: None, actions: None, t: &t1, goal, mode: Mode::VideoGen, context: None }, last)?;
+    blocks
         .into_iter()
         .map(|bi| {
             let layer = wam.blocks[bi].ttt.as_ref().ok_or_else(|| candle_core::Error::Msg("TTT block without layer".into()))?;
-            let (k, v) = layer.keys_values(&clean.block_inputs[bi])?;
+            let (k, v) = layer.keys_values(&inputs[bi])?;
             Ok((layer, k, v))
         })
         .collect()
@@ -96,6 +107,8 @@ pub fn adapt(
         }
     }
     let mut w: Vec<FastWeights> = start.unwrap_or(&init).iter().map(|f| f.detach()).collect();
+    // The videos' keys and values do not depend on W: once, outside the loop, cut from any graph.
+    let kv: ContextKv = context_keys_values(wam, videos, goal)?.into_iter().map(|(l, k, v)| (l, k.detach(), v.detach())).collect();
     let mut trace = Vec::new();
     for step in 0..=cfg.steps {
         // Fresh leaves for this step: the gradient is w.r.t. W_i only, nothing else is touched.
@@ -106,7 +119,7 @@ pub fn adapt(
         let fw: Vec<FastWeights> = vars.iter().map(|(a, b)| FastWeights { w1: a.as_tensor().clone(), w2: b.as_ref().map(|v| v.as_tensor().clone()) }).collect();
         // The same noise at every step: the trace is one objective at successive W.
         let seed = cfg.seed;
-        let (lvg, kvm) = adapt_losses(wam, videos, goal, &fw, seed)?;
+        let (lvg, kvm) = adapt_losses_with(wam, videos, goal, &kv, &fw, seed)?;
         let total = (&lvg + (&kvm * cfg.lambda)?)?;
         let s = AdaptStep {
             step,
@@ -134,4 +147,41 @@ pub fn adapt(
         w = next;
     }
     Ok((w, trace))
+}
+
+/// How much a memory matters, per TTT block (issue: an inert memory cannot steer).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MemoryStats {
+    /// ‖W_N − W_init‖ / ‖W_init‖ (W₁ and W₂ together), per TTT block.
+    pub change: Vec<f64>,
+    /// ‖θ_O f_W(θ_Q z)‖ / ‖block output‖ on the given clips, per TTT block: the residual's
+    /// share of what the block passes on.
+    pub residual_share: Vec<f64>,
+}
+
+/// [`MemoryStats`] of the memory `fast` on clips `[M, Lv, token_dim]` (clean, video generation).
+pub fn memory_stats(wam: &Wam, videos: &Tensor, goal: &Tensor, fast: &[FastWeights]) -> Result<MemoryStats> {
+    let norm = |ts: &[&Tensor]| -> Result<f64> {
+        let mut s = 0.0;
+        for t in ts {
+            s += t.sqr()?.sum_all()?.to_dtype(candle_core::DType::F64)?.to_scalar::<f64>()?;
+        }
+        Ok(s.sqrt())
+    };
+    let init = wam.init_fast(1)?;
+    let mut change = Vec::new();
+    for (w, w0) in fast.iter().zip(&init) {
+        let d: Vec<Tensor> = w.tensors().iter().zip(w0.tensors()).map(|(a, b)| *a - b).collect::<Result<_>>()?;
+        change.push(norm(&d.iter().collect::<Vec<_>>())? / norm(&w0.tensors())?.max(1e-12));
+    }
+    let b = videos.dim(0)?;
+    let t1 = Tensor::ones(b, videos.dtype(), videos.device())?;
+    let out = wam.forward(&super::wam::WamInput { video: videos, state: None, actions: None, t: &t1, goal, mode: Mode::VideoGen, context: None }, Some(fast))?;
+    let mut residual_share = Vec::new();
+    for (fi, bi) in wam.ttt_blocks().into_iter().enumerate() {
+        let layer = wam.blocks[bi].ttt.as_ref().ok_or_else(|| candle_core::Error::Msg("TTT block without layer".into()))?;
+        let r = layer.readout(&fast[fi], &out.block_inputs[bi])?;
+        residual_share.push(norm(&[&r])? / norm(&[&out.block_outputs[bi]])?.max(1e-12));
+    }
+    Ok(MemoryStats { change, residual_share })
 }

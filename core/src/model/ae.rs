@@ -236,6 +236,18 @@ impl TrainedAe {
         Ok(fp)
     }
 
+    /// The same weights as plain tensors (see [`super::stages::TrainedWam::frozen`]): encoding
+    /// and decoding at test time record no graph.
+    pub fn frozen(mut self, device: &Device) -> Result<TrainedAe> {
+        let t: HashMap<String, Tensor> = checkpoint::varmap_tensors(&self.varmap)
+            .map_err(|e| candle_core::Error::Msg(e.to_string()))?
+            .into_iter()
+            .map(|(k, v)| (k, v.detach()))
+            .collect();
+        self.ae = Autoencoder::new(self.ae.cfg, VarBuilder::from_tensors(t, DType::F32, device))?;
+        Ok(self)
+    }
+
     /// Loads a checkpoint written by [`TrainedAe::save`].
     pub fn load(path: &Path, device: &Device) -> std::result::Result<TrainedAe, CheckpointError> {
         let (h, mut t) = checkpoint::load(path, KIND, device, DType::F32)?;

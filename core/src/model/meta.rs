@@ -50,6 +50,8 @@ pub fn second_order_enabled() -> bool {
 pub struct MetaLoss {
     /// The outer loss L_WAM^robot (video + action), to backpropagate.
     pub outer: Tensor,
+    /// Its action part, as a tensor (to weight it).
+    pub action_loss: Tensor,
     /// Its video part.
     pub video: f64,
     /// Its action part.
@@ -138,5 +140,5 @@ pub fn meta_loss(wam: &Wam, human: &Tensor, robot: &FlowBatch, cfg: &MetaConfig,
     let (w, inner_vg, inner_kvm) = inner_adapt(wam, human, robot.goal, cfg, rng)?;
     let (lv, la) = flow_loss(wam, robot, Mode::Policy, Some(&w), rng)?;
     let la = la.ok_or_else(|| candle_core::Error::Msg("the robot batch needs actions".into()))?;
-    Ok(MetaLoss { video: scalar(&lv)?, action: scalar(&la)?, outer: (lv + la)?, inner_vg, inner_kvm })
+    Ok(MetaLoss { video: scalar(&lv)?, action: scalar(&la)?, outer: (lv + &la)?, action_loss: la, inner_vg, inner_kvm })
 }

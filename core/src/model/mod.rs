@@ -8,8 +8,10 @@
 
 pub mod adapt;
 pub mod ae;
+pub mod kernels;
 pub mod checkpoint;
 pub mod meta;
+pub mod openloop;
 pub mod policy;
 pub mod samples;
 pub mod stages;

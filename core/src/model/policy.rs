@@ -4,7 +4,7 @@
 //! future frames jointly (the paper's eq. 8 with the memory W_N fixed).
 
 use super::ae::{images_to_tensor, tensor_to_images, TrainedAe};
-use super::samples::{denormalize_action, normalize_state};
+use super::samples::denormalize_action;
 use super::ttt::FastWeights;
 use super::wam::{patchify, sample, unpatchify, Mode, Wam};
 use crate::sim::rubric::{Score, Tracker};
@@ -78,15 +78,16 @@ impl Policy<'_> {
         patchify(&Tensor::stack(&frames, 0)?.unsqueeze(0)?, self.wam.cfg.patch)
     }
 
-    /// One policy call: the action chunk (robot units) and the imagined future frames.
-    pub fn act(&self, history: &[Tensor], state: &[f32], rng: &mut ChaCha8Rng) -> Result<(Vec<[f64; ACTION_DIM]>, Vec<Image>)> {
+    /// One policy call: the action chunk (robot units) and the imagined future frames, from
+    /// the frame history, the proprioception and the table-top height it is measured against.
+    pub fn act(&self, history: &[Tensor], state: &[f32], table_h: f64, rng: &mut ChaCha8Rng) -> Result<(Vec<[f64; ACTION_DIM]>, Vec<Image>)> {
         if history.is_empty() {
             candle_core::bail!("the policy needs at least one frame");
         }
         let cfg = &self.wam.cfg;
         let dev = Device::Cpu;
         let ctx = self.context(history)?;
-        let st = Tensor::from_vec(normalize_state(state), (1, cfg.state_dim), &dev)?;
+        let st = Tensor::from_vec(cfg.normalize_state(state, table_h), (1, cfg.state_dim), &dev)?;
         let goal = Tensor::new(&[self.goal], &dev)?;
         let (fut, acts) = sample(self.wam, &ctx, self.context.as_ref(), Some(&st), &goal, Mode::Policy, self.fast.as_deref(), self.ode_steps, rng)?;
         let lat = unpatchify(&fut, cfg.future_frames, cfg.latent_grid, cfg.patch)?.squeeze(0)?;
@@ -184,7 +185,7 @@ pub fn rollout(
             on_event(RolloutEvent::Milestone { step: steps, name: &s.milestones[i].name, progress: s.progress });
         }
         if plan.is_empty() {
-            let (chunk, _) = policy.act(&history, &world.proprio(), &mut rng)?;
+            let (chunk, _) = policy.act(&history, &world.proprio(), world.layout().table_h, &mut rng)?;
             plan = chunk.into_iter().take(execute.max(1)).rev().collect();
         }
         let a = plan.pop().unwrap_or([0.0; ACTION_DIM]);
@@ -217,6 +218,7 @@ pub fn imagine(
     let mut world = World::new(spec)?;
     let first = world.render()?;
     let state = world.proprio();
+    let table_h = world.layout().table_h;
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut history = vec![policy.encode(&first)?];
     on_frame(0, &first);
@@ -225,7 +227,7 @@ pub fn imagine(
         if cancel.load(Ordering::Relaxed) {
             break;
         }
-        let (_, imagined) = policy.act(&history, &state, &mut rng)?;
+        let (_, imagined) = policy.act(&history, &state, table_h, &mut rng)?;
         for f in imagined {
             // Imagined frames are `stride` steps apart: repeat each to keep real time (the
             // history holds one latent per control step).

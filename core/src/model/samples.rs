@@ -34,6 +34,10 @@ pub struct EncodedEpisode {
     pub task: String,
     /// Variant name.
     pub variant: String,
+    /// Setting name (`orig`, `new`).
+    pub setting: String,
+    /// Height of the scene's table top (heights in the state are relative to it).
+    pub table_h: f64,
 }
 
 impl EncodedEpisode {
@@ -50,6 +54,26 @@ impl EncodedEpisode {
 /// The goal index of a task name.
 pub fn goal_of(task: &str) -> u32 {
     Task::ALL.iter().position(|t| t.name() == task).unwrap_or(0) as u32
+}
+
+/// Goals of a model whose goal names the variant too: one per task × variant.
+pub fn variant_goal_count() -> usize {
+    Task::ALL.iter().map(|t| t.variants().len()).sum()
+}
+
+/// The goal index a model of `cfg` is given for `task` performed as `variant` (the variant
+/// only counts for models with [`WamConfig::variant_goals`]).
+pub fn goal_index(cfg: &WamConfig, task: &str, variant: usize) -> u32 {
+    if !cfg.variant_goals {
+        return goal_of(task);
+    }
+    let t = goal_of(task) as usize;
+    (Task::ALL[..t].iter().map(|t| t.variants().len()).sum::<usize>() + variant) as u32
+}
+
+/// The index of a variant name within its task (0 when unknown).
+pub fn variant_index(task: &str, variant: &str) -> usize {
+    task.parse::<Task>().ok().and_then(|t| t.variants().iter().position(|v| *v == variant)).unwrap_or(0)
 }
 
 /// Encodes every episode of a dataset with the autoencoder (normalised by its latent stats).
@@ -76,10 +100,17 @@ pub fn encode_dataset(ds: &Dataset, ae: &TrainedAe, device: &Device) -> Result<V
             actions: ep.actions,
             goal: info.as_ref().map(|i| goal_of(&i.task_name)).unwrap_or(0),
             task: info.as_ref().map(|i| i.task_name.clone()).unwrap_or_default(),
+            setting: info.as_ref().map(|i| i.setting.clone()).unwrap_or_default(),
+            table_h: info.as_ref().and_then(|i| table_height(&i.layout_json)).unwrap_or(0.75),
             variant: info.map(|i| i.variant).unwrap_or_default(),
         });
     }
     Ok(out)
+}
+
+/// The table-top height recorded in an episode's scene layout.
+fn table_height(layout_json: &str) -> Option<f64> {
+    serde_json::from_str::<serde_json::Value>(layout_json).ok()?.get("table_h")?.as_f64()
 }
 
 /// Frame indices of an example at step `t`: context frames ending at t, future frames after it,
@@ -129,11 +160,6 @@ pub fn denormalize_action(a: &[f32]) -> Vec<f64> {
         .collect()
 }
 
-/// State to the model's units: heights relative to a 0.75 m table (the household table moves).
-pub fn normalize_state(s: &[f32]) -> Vec<f32> {
-    s.iter().enumerate().map(|(i, v)| if i % 5 == 2 { v - 0.75 } else { *v }).collect()
-}
-
 /// The action chunk `[k, action_dim]` from step `t` in model units, padded past the end with
 /// zero motion and the last gripper command.
 pub fn action_chunk(ep: &EncodedEpisode, t: usize, cfg: &WamConfig) -> Vec<f32> {
@@ -157,7 +183,7 @@ pub fn action_chunk(ep: &EncodedEpisode, t: usize, cfg: &WamConfig) -> Vec<f32> 
 /// frames `stride` apart, as tokens `[M, Lv, token_dim]` (at most `max_clips`, evenly spread).
 pub fn video_clips(latents: &Tensor, cfg: &WamConfig, stride: usize, max_clips: usize) -> candle_core::Result<Tensor> {
     let t = latents.dim(0)?;
-    let ep = EncodedEpisode { latents: latents.clone(), states: vec![Vec::new(); t], actions: None, goal: 0, task: String::new(), variant: String::new() };
+    let ep = EncodedEpisode { latents: latents.clone(), states: vec![Vec::new(); t], actions: None, goal: 0, task: String::new(), variant: String::new(), setting: String::new(), table_h: 0.0 };
     let first = (cfg.context_frames - 1) * stride;
     let last = t.saturating_sub(1 + cfg.future_frames * stride).max(first);
     let starts: Vec<usize> = (first..=last).step_by(stride.max(1)).collect();
@@ -221,9 +247,9 @@ pub fn draw_batch(
         let ep = &robot[ei];
         let t = rng.gen_range(0..ep.len());
         vids.push(video_tokens(ep, t, cfg, spec.frame_stride)?);
-        states.extend(normalize_state(&ep.states[t]).into_iter().take(cfg.state_dim));
+        states.extend(cfg.normalize_state(&ep.states[t], ep.table_h).into_iter().take(cfg.state_dim));
         acts.extend(action_chunk(ep, t, cfg));
-        goals.push(ep.goal);
+        goals.push(if cfg.variant_goals { goal_index(cfg, &ep.task, variant_index(&ep.task, &ep.variant)) } else { ep.goal });
         if let Some((hs, pairs, which)) = human {
             let list = pairs.get(ei).filter(|l| !l.is_empty()).ok_or_else(|| candle_core::Error::Msg(format!("robot episode {ei} has no paired human episode")))?;
             let h = &hs[list[rng.gen_range(0..list.len())]];

@@ -79,6 +79,35 @@ impl TrainedWam {
         Ok((me, fresh))
     }
 
+    /// The same weights as plain tensors, for test time (adaptation, sampling, rollouts):
+    /// nothing records a gradient for them, so a backward pass only reaches the fast weights
+    /// and a forward pass keeps no graph. The variable map stays as it was (for saving and
+    /// counting), but training the frozen model does nothing.
+    pub fn frozen(mut self) -> Result<TrainedWam> {
+        let t: std::collections::HashMap<String, candle_core::Tensor> = checkpoint::varmap_tensors(&self.varmap)
+            .map_err(|e| candle_core::Error::Msg(e.to_string()))?
+            .into_iter()
+            .map(|(k, v)| (k, v.detach()))
+            .collect();
+        let dev = self.wam.video_pos_device();
+        self.wam = Wam::new(self.wam.cfg.clone(), VarBuilder::from_tensors(t, DType::F32, &dev))?;
+        Ok(self)
+    }
+
+    /// Sets each task × variant goal embedding of this (variant-goal) model to its task's goal
+    /// embedding in `base` (a task-goal model).
+    pub fn seed_variant_goals(&self, base: &TrainedWam) -> Result<()> {
+        let src = base.varmap.data().lock().map_err(|_| candle_core::Error::Msg("variable map lock poisoned".into()))?;
+        let dst = self.varmap.data().lock().map_err(|_| candle_core::Error::Msg("variable map lock poisoned".into()))?;
+        let (Some(from), Some(to)) = (src.get("goal_emb"), dst.get("goal_emb")) else { candle_core::bail!("no goal embedding") };
+        let rows: Vec<u32> = crate::sim::Task::ALL.iter().enumerate().flat_map(|(i, t)| std::iter::repeat_n(i as u32, t.variants().len())).collect();
+        if rows.len() != to.dim(0)? {
+            candle_core::bail!("the goal table has {} rows, not one per task × variant ({})", to.dim(0)?, rows.len());
+        }
+        let ids = candle_core::Tensor::new(rows.as_slice(), from.device())?;
+        to.set(&from.as_tensor().index_select(&ids, 0)?)
+    }
+
     /// Loads a checkpoint written by [`TrainedWam::save`].
     pub fn load(path: &Path, device: &Device) -> std::result::Result<TrainedWam, CheckpointError> {
         let (h, t) = checkpoint::load(path, KIND, device, DType::F32)?;
@@ -166,14 +195,14 @@ pub fn train_stage(
                 let fb = b.robot(None);
                 let (lv, la) = robot_loss(&model.wam, &fb, &mut rng)?;
                 let (v, a) = (scalar(&lv)?, scalar(&la)?);
-                ((lv + la)?, (v, a, 0.0, 0.0))
+                ((lv + (la * opts.action_weight)?)?, (v, a, 0.0, 0.0))
             }
             StageData::Paired(p, meta) => {
                 let b = draw_batch(&p.robot, Some((&p.human, &p.pairs, HumanClips::Synced)), &cfg, spec, opts.batch, &mut rng)?;
                 let fb = b.robot(None);
                 let human = b.human.as_ref().ok_or_else(|| candle_core::Error::Msg("no human clips".into()))?;
                 let m = meta_loss(&model.wam, human, &fb, meta, &mut rng)?;
-                (m.outer, (m.video, m.action, m.inner_vg, m.inner_kvm))
+                ((&m.outer + (&m.action_loss * (opts.action_weight - 1.0))?)?, (m.video, m.action, m.inner_vg, m.inner_kvm))
             }
             StageData::Cotrain(p) => {
                 let b = draw_batch(&p.robot, Some((&p.human, &p.pairs, HumanClips::Synced)), &cfg, spec, opts.batch, &mut rng)?;
@@ -184,14 +213,14 @@ pub fn train_stage(
                 let (lh, _) = flow_loss(&model.wam, &hb, Mode::VideoGen, None, &mut rng)?;
                 let (v, a, h) = (scalar(&lv)?, scalar(&la)?, scalar(&lh)?);
                 // The human video loss is logged where meta-training logs its inner L_vg.
-                ((lv + la + lh)?, (v, a, h, 0.0))
+                ((lv + (la * opts.action_weight)? + lh)?, (v, a, h, 0.0))
             }
             StageData::InContext(p, clips) => {
                 let b = draw_batch(&p.robot, Some((&p.human, &p.pairs, HumanClips::Spread(*clips))), &cfg, spec, opts.batch, &mut rng)?;
                 let fb = b.robot(b.human.as_ref());
                 let (lv, la) = robot_loss(&model.wam, &fb, &mut rng)?;
                 let (v, a) = (scalar(&lv)?, scalar(&la)?);
-                ((lv + la)?, (v, a, 0.0, 0.0))
+                ((lv + (la * opts.action_weight)?)?, (v, a, 0.0, 0.0))
             }
         };
         let mut grads = loss.backward()?;

@@ -90,6 +90,13 @@ pub struct TrainOptions {
     pub clip: f64,
     /// Seed of batch sampling.
     pub seed: u64,
+    /// Weight of the action flow-matching loss against the video loss (WAM stages).
+    #[serde(default = "one")]
+    pub action_weight: f64,
+}
+
+fn one() -> f64 {
+    1.0
 }
 
 /// One logged training step.

@@ -13,8 +13,7 @@
 //!
 //! The fast network is either linear, f_W(x) = x W (the witness of appendix A), or a residual
 //! MLP, f_W(x) = x + gelu(x W₁) W₂ (TTT-MLP without its LayerNorm, which keeps the analytic
-//! gradient short). GELU is composed from primitive ops so that every path stays
-//! differentiable (candle's fused ops drop gradients, NOTES-sim.md).
+//! gradient short). GELU is our fused kernel ([`super::kernels`]), differentiable twice.
 
 use candle_core::{DType, Result, Tensor, D};
 use candle_nn::{Init, VarBuilder};
@@ -99,25 +98,8 @@ impl FastWeights {
     }
 }
 
-/// √(2/π), for the tanh form of GELU.
-const GELU_C: f64 = 0.797_884_560_802_865_4;
-
-/// GELU (tanh form), from primitive ops: 0.5 x (1 + tanh(c (x + 0.044715 x³))).
-pub fn gelu(x: &Tensor) -> Result<Tensor> {
-    let inner = ((x + (x.powf(3.0)? * 0.044715)?)? * GELU_C)?;
-    (x * ((inner.tanh()? + 1.0)? * 0.5)?)?.contiguous()
-}
-
-/// d gelu / dx for the tanh form, from primitive ops.
-pub fn gelu_grad(x: &Tensor) -> Result<Tensor> {
-    let x2 = x.sqr()?;
-    let inner = ((x + (x.powf(3.0)? * 0.044715)?)? * GELU_C)?;
-    let t = inner.tanh()?;
-    let sech2 = (1.0 - t.sqr()?)?;
-    let dinner = (((x2 * (3.0 * 0.044715))? + 1.0)? * GELU_C)?;
-    // d/dx [0.5 x (1 + t)] = 0.5 (1 + t) + 0.5 x sech²(inner) inner'
-    ((t + 1.0)? * 0.5)? + (((x * sech2)? * dinner)? * 0.5)?
-}
+/// GELU (tanh form), fused ([`super::kernels`]).
+pub use super::kernels::{gelu, gelu_grad};
 
 /// Slow parameters of one TTT layer.
 #[derive(Debug, Clone)]
@@ -182,8 +164,9 @@ impl TttLayer {
 
     /// `[B, L, D]` tokens through a projection `[D, H·d]`, split into heads `[B, H, L, d]`.
     pub fn heads(&self, x: &Tensor, theta: &Tensor) -> Result<Tensor> {
-        let (b, l, _) = x.dims3()?;
-        x.broadcast_matmul(theta)?.reshape((b, l, self.cfg.heads, self.cfg.head_dim))?.transpose(1, 2)?.contiguous()
+        let (b, l, dm) = x.dims3()?;
+        // One [B·L, D] GEMM rather than B broadcast ones.
+        x.reshape((b * l, dm))?.matmul(theta)?.reshape((b, l, self.cfg.heads, self.cfg.head_dim))?.transpose(1, 2)?.contiguous()
     }
 
     /// Keys and values of context tokens `h` `[B, L_h, D]`.
@@ -249,8 +232,8 @@ impl TttLayer {
     pub fn readout(&self, fast: &FastWeights, z: &Tensor) -> Result<Tensor> {
         let (b, l, _) = z.dims3()?;
         let q = self.heads(z, &self.theta_q)?;
-        let y = self.apply(fast, &q)?.transpose(1, 2)?.contiguous()?.reshape((b, l, self.cfg.inner()))?;
-        y.broadcast_matmul(&self.theta_o)
+        let y = self.apply(fast, &q)?.transpose(1, 2)?.contiguous()?.reshape((b * l, self.cfg.inner()))?;
+        y.matmul(&self.theta_o)?.reshape((b, l, self.cfg.dim))
     }
 
     /// The slow parameters, for optimisers and gradient checks.

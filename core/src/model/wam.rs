@@ -52,6 +52,55 @@ pub struct WamConfig {
     /// predicted.
     #[serde(default)]
     pub icl_clips: usize,
+    /// How proprioception enters the model: standardised per dimension from the training data,
+    /// heights relative to the table top. `None` (checkpoints from before it existed): raw,
+    /// with heights less a fixed 0.75 m.
+    #[serde(default)]
+    pub state_norm: Option<StateNorm>,
+    /// The goal names the variant as well as the task (one goal per task × variant): the
+    /// `oracle` diagnostic, told what a human video would have to show.
+    #[serde(default)]
+    pub variant_goals: bool,
+}
+
+/// Per-dimension mean and standard deviation of the proprioception (heights relative to the
+/// table top) over a model's training episodes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StateNorm {
+    /// Means.
+    pub mean: Vec<f32>,
+    /// Standard deviations (at least [`StateNorm::MIN_STD`]).
+    pub std: Vec<f32>,
+}
+
+impl StateNorm {
+    /// A dimension that barely varies (yaw, here) is scaled as if it varied by this much, so
+    /// the noise of a new scene is not blown up.
+    pub const MIN_STD: f32 = 0.01;
+
+    /// The statistics of `states` (already relative to the table top).
+    pub fn of(states: &[Vec<f32>], dim: usize) -> StateNorm {
+        let n = states.len().max(1) as f64;
+        let mean: Vec<f64> = (0..dim).map(|i| states.iter().map(|s| s[i] as f64).sum::<f64>() / n).collect();
+        let std = (0..dim).map(|i| ((states.iter().map(|s| (s[i] as f64 - mean[i]).powi(2)).sum::<f64>() / n).sqrt() as f32).max(StateNorm::MIN_STD)).collect();
+        StateNorm { mean: mean.into_iter().map(|m| m as f32).collect(), std }
+    }
+}
+
+/// Proprioception (per arm x, y, z, yaw, gripper) with heights relative to a table top at
+/// `table_h`: the robot's own frame, mounted on the table.
+pub fn state_on_table(s: &[f32], table_h: f64) -> Vec<f32> {
+    s.iter().enumerate().map(|(i, v)| if i % 5 == 2 { v - table_h as f32 } else { *v }).collect()
+}
+
+impl WamConfig {
+    /// Proprioception to the model's input units (see [`WamConfig::state_norm`]).
+    pub fn normalize_state(&self, s: &[f32], table_h: f64) -> Vec<f32> {
+        match &self.state_norm {
+            Some(n) => state_on_table(s, table_h).iter().zip(n.mean.iter().zip(&n.std)).map(|(v, (m, sd))| (v - m) / sd).collect(),
+            None => s.iter().enumerate().map(|(i, v)| if i % 5 == 2 { v - 0.75 } else { *v }).collect(),
+        }
+    }
 }
 
 impl WamConfig {
@@ -92,6 +141,8 @@ impl WamConfig {
             goals: 5,
             ttt: Some((TttConfig { dim: 128, heads: 4, head_dim: 32, fast_hidden: 64, kind: super::ttt::FastKind::Mlp }, vec![1, 3])),
             icl_clips: 0,
+            state_norm: None,
+            variant_goals: false,
         }
     }
 
@@ -113,6 +164,8 @@ impl WamConfig {
             goals: 2,
             ttt: Some((TttConfig { dim: 16, heads: 2, head_dim: 4, fast_hidden: 6, kind: super::ttt::FastKind::Mlp }, vec![1])),
             icl_clips: 0,
+            state_norm: None,
+            variant_goals: false,
         }
     }
 }
@@ -138,9 +191,13 @@ impl Lin {
     pub fn new(i: usize, o: usize, vb: VarBuilder) -> Result<Lin> {
         Ok(Lin { w: vb.get((i, o), "weight")?, b: vb.get(o, "bias")? })
     }
-    /// Applies it.
+    /// Applies it. A `[B, L, in]` input runs as one `[B·L, in] × [in, out]` GEMM: candle's
+    /// broadcast matmul would run B small ones (and B more in the backward pass).
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        x.broadcast_matmul(&self.w)?.broadcast_add(&self.b)
+        match x.dims() {
+            &[b, l, i] => x.reshape((b * l, i))?.matmul(&self.w)?.broadcast_add(&self.b)?.reshape((b, l, self.w.dim(1)?)),
+            _ => x.broadcast_matmul(&self.w)?.broadcast_add(&self.b),
+        }
     }
 }
 
@@ -153,7 +210,7 @@ pub fn layer_norm(x: &Tensor) -> Result<Tensor> {
 }
 
 fn gelu(x: &Tensor) -> Result<Tensor> {
-    super::ttt::gelu(x)
+    super::kernels::gelu(x)
 }
 
 /// One stream's expert inside a block.
@@ -237,7 +294,8 @@ impl Block {
         let mut out = Vec::new();
         let mut start = 0;
         for ((_, e), len) in parts.iter().zip(lens) {
-            out.push(e.proj.forward(&o.narrow(1, start, len)?)?);
+            // A contiguous slice: the projection then runs as one GEMM.
+            out.push(e.proj.forward(&o.narrow(1, start, len)?.contiguous()?)?);
             start += len;
         }
         Ok(out)
@@ -307,8 +365,8 @@ pub struct TttState {
 
 /// What a forward pass returns.
 pub struct WamOutput {
-    /// Predicted velocity of every video token `[B, Lv, token_dim]` (only the future ones are
-    /// trained).
+    /// Predicted velocity of the future video tokens `[B, Lf, token_dim]` (the context tokens
+    /// are given, so the output head never runs on them).
     pub video: Tensor,
     /// Predicted velocity of the action chunk `[B, k, action_dim]` (policy mode).
     pub actions: Option<Tensor>,
@@ -317,6 +375,8 @@ pub struct WamOutput {
     pub block_inputs: Vec<Tensor>,
     /// The action stream's input to every block, and its final output (policy mode).
     pub action_inputs: Vec<Tensor>,
+    /// The video stream's output of every block `[B, Lv, D]` (TTT residual included).
+    pub block_outputs: Vec<Tensor>,
 }
 
 /// The world-action model.
@@ -375,6 +435,11 @@ impl Wam {
         }
     }
 
+    /// The device the weights live on.
+    pub fn video_pos_device(&self) -> candle_core::Device {
+        self.video_pos.device().clone()
+    }
+
     /// Indices of the blocks with a TTT branch.
     pub fn ttt_blocks(&self) -> Vec<usize> {
         self.blocks.iter().enumerate().filter(|(_, b)| b.ttt.is_some()).map(|(i, _)| i).collect()
@@ -388,6 +453,17 @@ impl Wam {
     /// One forward pass. `fast` gives the fast weights of each TTT block (in block order);
     /// `None` runs the WAM without its TTT residuals.
     pub fn forward(&self, inp: &WamInput, fast: Option<&[FastWeights]>) -> Result<WamOutput> {
+        self.run(inp, fast, None)
+    }
+
+    /// The video stream's input to every block up to and including `last` (`[B, Lv, D]` each),
+    /// without TTT residuals: all that the keys and values of context videos need. The blocks
+    /// after `last` and the output heads do not run.
+    pub fn block_inputs_upto(&self, inp: &WamInput, last: usize) -> Result<Vec<Tensor>> {
+        Ok(self.run(inp, None, Some(last))?.block_inputs)
+    }
+
+    fn run(&self, inp: &WamInput, fast: Option<&[FastWeights]>, stop_after: Option<usize>) -> Result<WamOutput> {
         let c = self.conditioning(inp.t, inp.goal, inp.mode)?;
         let mut z = self.video_in.forward(inp.video)?.broadcast_add(&self.video_pos)?;
         let mut x = match inp.mode {
@@ -421,9 +497,14 @@ impl Wam {
         let mut block_inputs = Vec::with_capacity(self.blocks.len());
         let mut action_inputs = Vec::new();
         let mut ti = 0;
-        for b in &self.blocks {
+        let mut block_outputs = Vec::with_capacity(self.blocks.len());
+        for (bi, b) in self.blocks.iter().enumerate() {
             block_inputs.push(z.narrow(1, lc, lv)?);
             action_inputs.extend(x.iter().cloned());
+            if stop_after == Some(bi) {
+                let none = Tensor::zeros(0, z.dtype(), z.device())?;
+                return Ok(WamOutput { video: none, actions: None, block_inputs, action_inputs, block_outputs: Vec::new() });
+            }
             let (zh, xh) = b.forward_base(&z, x.as_ref(), &c)?;
             z = match (&b.ttt, fast) {
                 // eq. 1–2: z^(ℓ+1) = ẑ^(ℓ+1) + θ_O f_W(θ_Q z^(ℓ)); x^(ℓ+1) = x̂^(ℓ+1)
@@ -436,15 +517,18 @@ impl Wam {
             if b.ttt.is_some() {
                 ti += 1;
             }
+            block_outputs.push(z.narrow(1, lc, lv)?);
             x = xh;
         }
-        let video = self.video_out.forward(&layer_norm(&z.narrow(1, lc, lv)?)?)?;
+        // Only the future tokens are predicted: the head skips the context frames.
+        let ctx = self.cfg.context_frames * self.cfg.tokens_per_frame();
+        let video = self.video_out.forward(&layer_norm(&z.narrow(1, lc + ctx, lv - ctx)?.contiguous()?)?)?;
         action_inputs.extend(x.iter().cloned());
         let actions = match x {
-            Some(x) => Some(self.action_out.forward(&layer_norm(&x.narrow(1, 1, self.cfg.chunk)?)?)?),
+            Some(x) => Some(self.action_out.forward(&layer_norm(&x.narrow(1, 1, self.cfg.chunk)?.contiguous()?)?)?),
             None => None,
         };
-        Ok(WamOutput { video, actions, block_inputs, action_inputs })
+        Ok(WamOutput { video, actions, block_inputs, action_inputs, block_outputs })
     }
 
     fn conditioning(&self, t: &Tensor, goal: &Tensor, mode: Mode) -> Result<Tensor> {
@@ -519,7 +603,7 @@ pub fn flow_loss(wam: &Wam, batch: &FlowBatch, mode: Mode, fast: Option<&[FastWe
         _ => (None, None),
     };
     let out = wam.forward(&WamInput { video: &video_in, state: batch.state, actions: act_in.as_ref(), t: &t, goal: batch.goal, mode, context: batch.context }, fast)?;
-    let lv_loss = (out.video.narrow(1, ctx, lv - ctx)? - (future - eps)?)?.sqr()?.mean_all()?;
+    let lv_loss = (out.video - (future - eps)?)?.sqr()?.mean_all()?;
     let la = match (out.actions, act_target) {
         (Some(p), Some(tgt)) => Some((p - tgt)?.sqr()?.mean_all()?),
         _ => None,
@@ -552,14 +636,15 @@ pub fn sample(
         Mode::VideoGen => None,
     };
     let n = steps.max(1);
-    let ctx = context.dim(1)?;
     for i in 0..n {
         let t = Tensor::full(i as f32 / n as f32, b, context.device())?.to_dtype(context.dtype())?;
         let video = Tensor::cat(&[context, &x], 1)?;
         let out = wam.forward(&WamInput { video: &video, state, actions: a.as_ref(), t: &t, goal, mode, context: human }, fast)?;
-        x = (x + (out.video.narrow(1, ctx, lf)? / n as f64)?)?;
+        // Detached every step: nothing differentiates through the sampler, and a graph kept
+        // across steps grows with steps × batch (a model loaded as variables records one).
+        x = (x + (out.video / n as f64)?)?.detach();
         if let (Some(av), Some(pa)) = (a.as_ref(), out.actions.as_ref()) {
-            a = Some((av + (pa / n as f64)?)?);
+            a = Some((av + (pa / n as f64)?)?.detach());
         }
     }
     Ok((x.detach(), a.map(|t| t.detach())))

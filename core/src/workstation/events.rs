@@ -89,6 +89,9 @@ pub enum Event {
         loss_before: f64,
         /// L_TTT after.
         loss_after: f64,
+        /// How much the memory matters: its change from W_init and its residual's share of
+        /// each TTT block's output on the demos.
+        stats: crate::model::adapt::MemoryStats,
     },
     /// A frame of the imagined preview.
     PreviewFrame {
@@ -141,10 +144,15 @@ pub enum Event {
     },
     /// A rollout's final score.
     RolloutScore {
-        /// The rubric's verdict.
+        /// The rubric's verdict: against the variant shown, or, when the demos' variant is
+        /// unknown, against the variant the robot performed (un-gated progress).
         score: Score,
         /// Control steps run.
         steps: usize,
+        /// The variant the demos show, if known.
+        shown: Option<usize>,
+        /// The variant the robot performed (the one whose rubric it satisfies strictly best).
+        performed: Option<usize>,
     },
     /// The demo list changed.
     DemosChanged,

@@ -14,7 +14,7 @@ pub use events::{Event, Job, Outcome};
 
 use crate::memory::library::Trashed;
 use crate::memory::{self, Library, Memory, MemoryError, MemoryMeta, SourceVideo};
-use crate::model::adapt::{adapt, AdaptConfig};
+use crate::model::adapt::{adapt, memory_stats, AdaptConfig};
 use crate::model::ae::TrainedAe;
 use crate::model::checkpoint::CheckpointError;
 use crate::model::policy::{self, Policy, RolloutEvent};
@@ -97,8 +97,10 @@ impl Model {
     pub fn load(model: &Path, ae: &Path) -> Res<Model> {
         let dev = Device::Cpu;
         let what = |p: &Path, e: CheckpointError| WorkstationError::Model(format!("loading {}: {e}", p.display()));
-        let ae_m = TrainedAe::load(ae, &dev).map_err(|e| what(ae, e))?;
-        let wam = TrainedWam::load(model, &dev).map_err(|e| what(model, e))?;
+        // Frozen: at test time only the fast weights ever carry a gradient.
+        let frozen = |p: &Path, e: candle_core::Error| WorkstationError::Model(format!("loading {}: {e}", p.display()));
+        let ae_m = TrainedAe::load(ae, &dev).map_err(|e| what(ae, e))?.frozen(&dev).map_err(|e| frozen(ae, e))?;
+        let wam = TrainedWam::load(model, &dev).map_err(|e| what(model, e))?.frozen().map_err(|e| frozen(model, e))?;
         let afp = ae_m.fingerprint.clone().unwrap_or_default();
         if wam.ae_fingerprint != afp {
             return Err(WorkstationError::Model(format!(
@@ -203,8 +205,12 @@ impl Demo {
 pub struct RolloutRecord {
     /// Task.
     pub task: Task,
-    /// The variant the rubric judged against.
+    /// The variant the rubric judged against (the shown one, else the performed one).
     pub variant: usize,
+    /// The variant the demos show, if known.
+    pub shown: Option<usize>,
+    /// The variant the robot performed, if one.
+    pub performed: Option<usize>,
     /// Setting.
     pub setting: Setting,
     /// Scene seed.
@@ -483,6 +489,22 @@ impl Workstation {
         Ok(id)
     }
 
+    /// Makes a human demo with the built-in avatar: the scripted human performs `variant` of
+    /// `task` in the scene (`setting`, `seed`), filmed by the egocentric camera; returns its id.
+    /// A newcomer has no human video at hand: this is one, in a second.
+    pub fn avatar_demo(&self, task: Task, variant: usize, setting: Setting, seed: u64) -> Res<u64> {
+        if variant >= task.variants().len() {
+            return Err(WorkstationError::Invalid(format!("task {task} has no variant {variant}; its variants are {}", task.variants().join(", "))));
+        }
+        let spec = SceneSpec { task, setting, embodiment: Embodiment::Human, seed, resolution: self.shared.model.resolution() };
+        let ep = crate::sim::expert::human_episode(spec, variant, seed, crate::sim::expert::RecordOptions::default())?;
+        let frames: Vec<_> = ep.steps.into_iter().filter_map(|s| s.image).collect();
+        let sha = memory::bytes_hash(frames.iter().map(|f| f.rgb.as_slice()));
+        let fps = CONTROL_HZ as f64;
+        let source = format!("avatar: {task} / {} / {setting} / seed {seed}", task.variants()[variant]);
+        Ok(self.add_demo(source, sha, video::Video { frames, fps, source_fps: fps }))
+    }
+
     fn add_demo(&self, source: String, sha256: String, v: video::Video) -> u64 {
         add_demo(&self.shared, source, sha256, v)
     }
@@ -599,6 +621,7 @@ impl Workstation {
                 return Ok(());
             }
             let (before, after) = (trace[0].total, trace[trace.len() - 1].total);
+            let stats = memory_stats(wam, &videos, &goal, &fast)?;
             let mut meta = MemoryMeta {
                 name: String::new(),
                 task: req.task.name().into(),
@@ -625,7 +648,7 @@ impl Workstation {
             let thumbnail = demos[0].frames().get(demos[0].len() / 2).cloned();
             sh.session().memory = Some(Memory { fast, meta, thumbnail });
             sh.emit(Event::MemoryChanged);
-            sh.emit(Event::AdaptDone { loss_before: before, loss_after: after });
+            sh.emit(Event::AdaptDone { loss_before: before, loss_after: after, stats });
             Ok(())
         })
     }
@@ -653,19 +676,22 @@ impl Workstation {
         })
     }
 
-    /// The variant a rollout request resolves to.
-    pub fn resolve_variant(&self, task: Task, choice: VariantChoice) -> Res<usize> {
+    /// The variant a rollout request resolves to; `None`: "as shown" with a memory that does
+    /// not record its demos' variant, so the rollout is judged by the variant it performs.
+    pub fn resolve_variant(&self, task: Task, choice: VariantChoice) -> Res<Option<usize>> {
         match choice {
-            VariantChoice::Index(v) if v < task.variants().len() => Ok(v),
+            VariantChoice::Index(v) if v < task.variants().len() => Ok(Some(v)),
             VariantChoice::Index(v) => Err(WorkstationError::Invalid(format!("task {task} has no variant {v}; its variants are {}", task.variants().join(", ")))),
             VariantChoice::AsShown => {
                 let s = self.shared.session();
                 let m = s.memory.as_ref().ok_or_else(|| WorkstationError::Invalid("\"as shown\" needs a memory: adapt or apply one, or choose a variant".into()))?;
-                let v = m.meta.variant.as_ref().ok_or_else(|| WorkstationError::Invalid("the current memory does not record which variant its demos show; choose a variant".into()))?;
                 if m.meta.task != task.name() {
                     return Err(WorkstationError::Invalid(format!("the current memory shows {}, not {task}; choose a variant", m.meta.task)));
                 }
-                Ok(task.variant(v)?)
+                match &m.meta.variant {
+                    Some(v) => Ok(Some(task.variant(v)?)),
+                    None => Ok(None),
+                }
             }
         }
     }
@@ -684,12 +710,16 @@ impl Workstation {
             let spec = sh.spec(req.task, req.setting, req.seed);
             let world = World::new(spec)?;
             let scene = Arc::new(describe(&world));
-            let checklist = crate::sim::rubric::Tracker::new(world.layout(), variant).score().milestones;
+            // Unknown variant: the live checklist follows the first variant's rubric; the
+            // final score is the performed variant's.
+            let live = variant.unwrap_or(0);
+            let layout = world.layout().clone();
+            let checklist = crate::sim::rubric::Tracker::new(world.layout(), live).score().milestones;
             drop(world);
-            sh.emit(Event::Scene { task: req.task, variant, setting: req.setting, seed: req.seed, description: scene.clone(), checklist });
+            sh.emit(Event::Scene { task: req.task, variant: live, setting: req.setting, seed: req.seed, description: scene.clone(), checklist });
             let mut all_poses = Vec::new();
             let mut frames = Vec::new();
-            let r = policy::rollout(&pol, spec, variant, req.max_steps, req.execute, req.seed, false, &mut |e| match e {
+            let r = policy::rollout(&pol, spec, live, req.max_steps, req.execute, req.seed, false, &mut |e| match e {
                 RolloutEvent::Step { step, world, frame, progress, action } => {
                     let p = Arc::new(poses(world));
                     let f = Arc::new(frame.clone());
@@ -701,17 +731,29 @@ impl Workstation {
                 RolloutEvent::Milestone { step, name, progress } => sh.emit(Event::Milestone { step, name: name.into(), progress }),
             }, cancel)
             .map_err(|e| WorkstationError::Compute(e.to_string()))?;
-            sh.emit(Event::RolloutScore { score: r.score.clone(), steps: r.steps });
+            let performed = crate::eval::performed_variant(&layout, &r.rubric_frames);
+            let (judged, score) = match variant {
+                Some(v) => (v, r.score),
+                None => {
+                    // Un-gated: the performed variant's rubric, or the best one when none wins.
+                    let all: Vec<crate::sim::rubric::Score> = (0..req.task.variants().len()).map(|v| crate::sim::rubric::score(&layout, v, &r.rubric_frames)).collect();
+                    let best = performed.unwrap_or_else(|| (0..all.len()).max_by(|a, b| all[*a].progress.total_cmp(&all[*b].progress)).unwrap_or(0));
+                    (best, all[best].clone())
+                }
+            };
+            sh.emit(Event::RolloutScore { score: score.clone(), steps: r.steps, shown: variant, performed });
             sh.session().rollout = Some(RolloutRecord {
                 task: req.task,
-                variant,
+                variant: judged,
+                shown: variant,
+                performed,
                 setting: req.setting,
                 seed: req.seed,
                 with_memory: memory.map(|m| if m.meta.name.is_empty() { "(unsaved)".into() } else { m.meta.name }),
                 scene,
                 poses: all_poses,
                 frames,
-                score: r.score,
+                score,
                 cancelled: r.cancelled,
             });
             Ok(())

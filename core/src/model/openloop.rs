@@ -1,0 +1,71 @@
+//! Open-loop accuracy of the policy on recorded robot episodes: the action chunk the WAM
+//! samples from an example's observation (frames, proprioception, goal) against the chunk the
+//! expert executed, as a normalised mean squared error per action dimension —
+//! nMSE = Σ (predicted − recorded)² / Σ (recorded − mean)², so 1 is no better than always
+//! predicting the mean action and 0 is exact. Also how often the gripper command's sign is
+//! wrong. This is the first rung of the ladder: a policy with nMSE near 1 cannot act.
+
+use super::samples::{draw_batch, EncodedEpisode, SampleSpec};
+use super::ttt::FastWeights;
+use super::wam::{sample, Mode, Wam};
+use candle_core::Result;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+/// Names of the action dimensions of one arm.
+pub const DIMS: [&str; 5] = ["dx", "dy", "dz", "dyaw", "grip"];
+
+/// The open-loop errors over a set of examples.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct OpenLoop {
+    /// Examples evaluated.
+    pub examples: usize,
+    /// nMSE per dimension of one arm (both arms pooled), over the whole chunk, in [`DIMS`] order.
+    pub chunk: [f64; 5],
+    /// nMSE per dimension of the first action of the chunk (the one executed first).
+    pub first: [f64; 5],
+    /// Fraction of gripper entries whose sign (open / closed) is wrong.
+    pub grip_sign_error: f64,
+}
+
+/// Samples `examples` (episode, step) examples from `eps` (seeded), runs the policy with
+/// `ode_steps` Euler steps (and the memory `fast`, if any) and scores its chunks.
+pub fn open_loop(wam: &Wam, eps: &[EncodedEpisode], spec: &SampleSpec, examples: usize, ode_steps: usize, fast: Option<&[FastWeights]>, seed: u64) -> Result<OpenLoop> {
+    let cfg = &wam.cfg;
+    let ctx = cfg.context_frames * cfg.tokens_per_frame();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let (mut pred, mut truth) = (Vec::new(), Vec::new());
+    let mut left = examples.max(1);
+    while left > 0 {
+        let b = left.min(32);
+        let batch = draw_batch(eps, None, cfg, spec, b, &mut rng)?;
+        let context = batch.video.narrow(1, 0, ctx)?;
+        // One memory for every example, as at test time.
+        let (_, acts) = sample(wam, &context, None, Some(&batch.state), &batch.goal, Mode::Policy, fast, ode_steps, &mut rng)?;
+        let acts = acts.ok_or_else(|| candle_core::Error::Msg("no actions sampled".into()))?;
+        pred.extend(acts.flatten_all()?.to_vec1::<f32>()?);
+        truth.extend(batch.actions.flatten_all()?.to_vec1::<f32>()?);
+        left -= b;
+    }
+    let (k, ad) = (cfg.chunk, cfg.action_dim);
+    let score = |first_only: bool| -> [f64; 5] {
+        let mut out = [0.0; 5];
+        for (d, o) in out.iter_mut().enumerate() {
+            let idx: Vec<usize> = (0..pred.len())
+                .filter(|&i| {
+                    let (pos, dim) = ((i / ad) % k, i % ad);
+                    dim % 5 == d && (!first_only || pos == 0)
+                })
+                .collect();
+            let mean = idx.iter().map(|&i| truth[i] as f64).sum::<f64>() / idx.len().max(1) as f64;
+            let err: f64 = idx.iter().map(|&i| (pred[i] as f64 - truth[i] as f64).powi(2)).sum();
+            let var: f64 = idx.iter().map(|&i| (truth[i] as f64 - mean).powi(2)).sum();
+            *o = if var > 0.0 { err / var } else { f64::NAN };
+        }
+        out
+    };
+    let grips: Vec<usize> = (0..pred.len()).filter(|i| i % ad % 5 == 4).collect();
+    let wrong = grips.iter().filter(|&&i| (pred[i] > 0.0) != (truth[i] > 0.0)).count();
+    Ok(OpenLoop { examples, chunk: score(false), first: score(true), grip_sign_error: wrong as f64 / grips.len().max(1) as f64 })
+}

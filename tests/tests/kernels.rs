@@ -1,0 +1,45 @@
+//! Our fused GELU against candle's composed ops: value, first derivative (its backward) and
+//! second derivative (the backward of its derivative, which the exact meta-gradient uses),
+//! the last against central finite differences.
+use wam_core::model::candle_core::{DType, Device, Tensor, Var};
+use wam_core::model::kernels::{gelu, gelu_composed, gelu_grad};
+
+fn xs(dtype: DType) -> Tensor {
+    // Past both tails and through zero, in a shape whose size spans several parallel chunks.
+    let v: Vec<f64> = (0..40_000).map(|i| -6.0 + 12.0 * (i as f64 * 0.618_034).fract()).collect();
+    Tensor::from_vec(v, (200, 200), &Device::Cpu).unwrap().to_dtype(dtype).unwrap()
+}
+
+fn flat(t: &Tensor) -> Vec<f64> {
+    t.flatten_all().unwrap().to_dtype(DType::F64).unwrap().to_vec1().unwrap()
+}
+
+fn max_diff(a: &[f64], b: &[f64]) -> f64 {
+    assert_eq!(a.len(), b.len());
+    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max)
+}
+
+#[test]
+fn fused_gelu_matches_the_composed_ops_in_value_and_gradient() {
+    for (dtype, tol) in [(DType::F64, 1e-12), (DType::F32, 2e-6)] {
+        let x = Var::from_tensor(&xs(dtype)).unwrap();
+        let fused = gelu(x.as_tensor()).unwrap();
+        let composed = gelu_composed(x.as_tensor()).unwrap();
+        assert!(max_diff(&flat(&fused), &flat(&composed)) < tol, "{dtype:?} value");
+        let gf = fused.sum_all().unwrap().backward().unwrap().get(x.as_tensor()).cloned().unwrap();
+        let gc = composed.sum_all().unwrap().backward().unwrap().get(x.as_tensor()).cloned().unwrap();
+        assert!(max_diff(&flat(&gf), &flat(&gc)) < 10.0 * tol, "{dtype:?} first derivative");
+        assert!(max_diff(&flat(&gf), &flat(&gelu_grad(x.as_tensor()).unwrap())) < tol);
+    }
+}
+
+#[test]
+fn the_derivative_of_the_fused_derivative_matches_finite_differences() {
+    let x = Var::from_tensor(&xs(DType::F64)).unwrap();
+    let g2 = gelu_grad(x.as_tensor()).unwrap().sum_all().unwrap().backward().unwrap().get(x.as_tensor()).cloned().unwrap();
+    let h = 1e-5;
+    let up = flat(&gelu_grad(&(x.as_tensor() + h).unwrap()).unwrap());
+    let down = flat(&gelu_grad(&(x.as_tensor() - h).unwrap()).unwrap());
+    let fd: Vec<f64> = up.iter().zip(&down).map(|(u, d)| (u - d) / (2.0 * h)).collect();
+    assert!(max_diff(&flat(&g2), &fd) < 1e-7, "second derivative");
+}
