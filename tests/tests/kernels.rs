@@ -43,3 +43,25 @@ fn the_derivative_of_the_fused_derivative_matches_finite_differences() {
     let fd: Vec<f64> = up.iter().zip(&down).map(|(u, d)| (u - d) / (2.0 * h)).collect();
     assert!(max_diff(&flat(&g2), &fd) < 1e-7, "second derivative");
 }
+
+#[test]
+fn fused_layer_norm_modulation_matches_the_composed_ops_in_value_and_gradients() {
+    use wam_core::model::kernels::{ln_modulate, ln_modulate_composed};
+    let dev = Device::Cpu;
+    let mut r = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(5);
+    for (dtype, tol) in [(DType::F64, 1e-10), (DType::F32, 1e-4)] {
+        let t = |shape: &[usize], r: &mut rand_chacha::ChaCha8Rng| Var::from_tensor(&wam_core::model::wam::randn(shape, r, &dev).unwrap().affine(1.5, 0.3).unwrap().to_dtype(dtype).unwrap()).unwrap();
+        // 3 examples × 70 tokens × 24 features: rows span several parallel chunks.
+        let (x, sc, sh) = (t(&[3, 70, 24], &mut r), t(&[3, 1, 24], &mut r), t(&[3, 1, 24], &mut r));
+        let w = wam_core::model::wam::randn(&[3, 70, 24], &mut r, &dev).unwrap().to_dtype(dtype).unwrap();
+        let fused = ln_modulate(x.as_tensor(), sh.as_tensor(), sc.as_tensor()).unwrap();
+        let composed = ln_modulate_composed(x.as_tensor(), sh.as_tensor(), sc.as_tensor()).unwrap();
+        assert!(max_diff(&flat(&fused), &flat(&composed)) < tol, "{dtype:?} value");
+        let gf = (&fused * &w).unwrap().sum_all().unwrap().backward().unwrap();
+        let gc = (&composed * &w).unwrap().sum_all().unwrap().backward().unwrap();
+        for (name, v) in [("x", &x), ("scale", &sc), ("shift", &sh)] {
+            let (a, b) = (gf.get(v.as_tensor()).unwrap(), gc.get(v.as_tensor()).unwrap());
+            assert!(max_diff(&flat(a), &flat(b)) < 10.0 * tol, "{dtype:?} d{name}");
+        }
+    }
+}

@@ -12,7 +12,7 @@
 //!   gelu′(x) = ½ (1 + t) + ½ x (1 − t²) u′
 //!   gelu″(x) = (1 − t²) (u′ + ½ x (u″ − 2 t u′²))
 
-use candle_core::{CpuStorage, CustomOp1, Layout, Result, Shape, Tensor};
+use candle_core::{CpuStorage, CustomOp1, CustomOp3, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
 /// √(2/π), for the tanh form of GELU.
@@ -120,4 +120,167 @@ pub fn gelu_grad(x: &Tensor) -> Result<Tensor> {
 pub fn gelu_composed(x: &Tensor) -> Result<Tensor> {
     let inner = ((x + ((x * x)? * x)?.affine(GELU_A, 0.0)?)? * GELU_C)?;
     x * ((inner.tanh()? + 1.0)? * 0.5)?
+}
+
+// ----- LayerNorm with AdaLN modulation -----
+//
+// y = LN(x) · (1 + scale) + shift over the last dimension, x `[B, L, D]`, scale and shift
+// `[B, 1, D]` (per example). Composed from primitive ops it is nine single-threaded passes
+// forward and some twenty-five backward; fused, one pass each way. The fused backward is not
+// itself differentiable, so when this process computes second-order gradients
+// (`CANDLE_GRAD_DO_NOT_DETACH=1`, the exact meta-gradient) the composed form runs instead.
+//
+// With x̂ = (x − μ) r, r = 1 / √(var + ε), g = dy · (1 + scale):
+//   dx = r (g − mean(g) − x̂ · mean(g x̂)),  dscale = Σ_L dy x̂,  dshift = Σ_L dy.
+
+/// The ε of every LayerNorm in the model.
+pub const LN_EPS: f64 = 1e-6;
+
+macro_rules! ln_rows {
+    ($t:ty, $x:expr, $d:expr, $f:expr) => {{
+        let x: &[$t] = $x;
+        let d: usize = $d;
+        let mut out = vec![0 as $t; x.len()];
+        out.par_chunks_mut(d * 64).zip(x.par_chunks(d * 64)).enumerate().for_each(|(ci, (o, xs))| {
+            for (ri, (o, xr)) in o.chunks_mut(d).zip(xs.chunks(d)).enumerate() {
+                let n = d as $t;
+                let mu = xr.iter().sum::<$t>() / n;
+                let var = xr.iter().map(|v| (v - mu) * (v - mu)).sum::<$t>() / n;
+                let r = 1.0 / (var + LN_EPS as $t).sqrt();
+                $f(ci * 64 + ri, o, xr, mu, r);
+            }
+        });
+        out
+    }};
+}
+
+/// The row's batch index for `[B, L, D]` rows.
+fn batch_of(row: usize, l: usize) -> usize {
+    row / l.max(1)
+}
+
+fn ln_fwd_f32(x: &[f32], sc: &[f32], sh: &[f32], l: usize, d: usize) -> Vec<f32> {
+    ln_rows!(f32, x, d, |row: usize, o: &mut [f32], xr: &[f32], mu: f32, r: f32| {
+        let b = batch_of(row, l) * d;
+        for j in 0..d {
+            o[j] = (xr[j] - mu) * r * (1.0 + sc[b + j]) + sh[b + j];
+        }
+    })
+}
+
+fn ln_fwd_f64(x: &[f64], sc: &[f64], sh: &[f64], l: usize, d: usize) -> Vec<f64> {
+    ln_rows!(f64, x, d, |row: usize, o: &mut [f64], xr: &[f64], mu: f64, r: f64| {
+        let b = batch_of(row, l) * d;
+        for j in 0..d {
+            o[j] = (xr[j] - mu) * r * (1.0 + sc[b + j]) + sh[b + j];
+        }
+    })
+}
+
+macro_rules! ln_dx {
+    ($t:ty, $x:expr, $sc:expr, $dy:expr, $l:expr, $d:expr) => {{
+        let (sc, dy, l, d): (&[$t], &[$t], usize, usize) = ($sc, $dy, $l, $d);
+        ln_rows!($t, $x, d, |row: usize, o: &mut [$t], xr: &[$t], mu: $t, r: $t| {
+            let b = batch_of(row, l) * d;
+            let g = &dy[row * d..(row + 1) * d];
+            let n = d as $t;
+            let (mut mg, mut mgx) = (0 as $t, 0 as $t);
+            for j in 0..d {
+                let gj = g[j] * (1.0 + sc[b + j]);
+                mg += gj;
+                mgx += gj * (xr[j] - mu) * r;
+            }
+            let (mg, mgx) = (mg / n, mgx / n);
+            for j in 0..d {
+                let gj = g[j] * (1.0 + sc[b + j]);
+                o[j] = r * (gj - mg - (xr[j] - mu) * r * mgx);
+            }
+        })
+    }};
+}
+
+fn slices<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> Result<CpuSlice<'a>> {
+    let Some((a, b)) = l.contiguous_offsets() else { candle_core::bail!("{what}: the input must be contiguous") };
+    match s {
+        CpuStorage::F32(v) => Ok(CpuSlice::F32(&v[a..b])),
+        CpuStorage::F64(v) => Ok(CpuSlice::F64(&v[a..b])),
+        _ => candle_core::bail!("{what}: only f32 and f64 are supported"),
+    }
+}
+
+enum CpuSlice<'a> {
+    F32(&'a [f32]),
+    F64(&'a [f64]),
+}
+
+/// The fused forward: (x, scale, shift) → y.
+struct Modulate;
+
+/// The fused input gradient: (x, scale, dy) → dx (not differentiable).
+struct ModulateDx;
+
+fn dims_bld(l: &Layout) -> Result<(usize, usize, usize)> {
+    l.shape().dims3()
+}
+
+impl CustomOp3 for Modulate {
+    fn name(&self) -> &'static str {
+        "wam-ln-modulate"
+    }
+    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout, s3: &CpuStorage, l3: &Layout) -> Result<(CpuStorage, Shape)> {
+        let (_, l, d) = dims_bld(l1)?;
+        let out = match (slices(s1, l1, self.name())?, slices(s2, l2, self.name())?, slices(s3, l3, self.name())?) {
+            (CpuSlice::F32(x), CpuSlice::F32(sc), CpuSlice::F32(sh)) => CpuStorage::F32(ln_fwd_f32(x, sc, sh, l, d)),
+            (CpuSlice::F64(x), CpuSlice::F64(sc), CpuSlice::F64(sh)) => CpuStorage::F64(ln_fwd_f64(x, sc, sh, l, d)),
+            _ => candle_core::bail!("{}: mixed dtypes", self.name()),
+        };
+        Ok((out, l1.shape().clone()))
+    }
+    fn bwd(&self, x: &Tensor, scale: &Tensor, _shift: &Tensor, _res: &Tensor, dy: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let dy = dy.contiguous()?;
+        let dx = x.apply_op3_no_bwd(scale, &dy, &ModulateDx)?;
+        let zeros = scale.zeros_like()?;
+        let xhat = x.apply_op3_no_bwd(&zeros, &zeros, &Modulate)?;
+        let dscale = (&dy * xhat)?.sum_keepdim(1)?;
+        let dshift = dy.sum_keepdim(1)?;
+        Ok((Some(dx), Some(dscale), Some(dshift)))
+    }
+}
+
+impl CustomOp3 for ModulateDx {
+    fn name(&self) -> &'static str {
+        "wam-ln-modulate-dx"
+    }
+    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout, s3: &CpuStorage, l3: &Layout) -> Result<(CpuStorage, Shape)> {
+        let (_, l, d) = dims_bld(l1)?;
+        let out = match (slices(s1, l1, self.name())?, slices(s2, l2, self.name())?, slices(s3, l3, self.name())?) {
+            (CpuSlice::F32(x), CpuSlice::F32(sc), CpuSlice::F32(dy)) => CpuStorage::F32(ln_dx!(f32, x, sc, dy, l, d)),
+            (CpuSlice::F64(x), CpuSlice::F64(sc), CpuSlice::F64(dy)) => CpuStorage::F64(ln_dx!(f64, x, sc, dy, l, d)),
+            _ => candle_core::bail!("{}: mixed dtypes", self.name()),
+        };
+        Ok((out, l1.shape().clone()))
+    }
+}
+
+/// LN(x) · (1 + scale) + shift for x `[B, L, D]`, scale and shift `[B, 1, D]`: fused, or
+/// composed from primitive ops when this process takes second-order gradients.
+pub fn ln_modulate(x: &Tensor, shift: &Tensor, scale: &Tensor) -> Result<Tensor> {
+    let (b, _, d) = x.dims3()?;
+    if super::meta::second_order_enabled() || scale.dims() != [b, 1, d] || shift.dims() != [b, 1, d] {
+        return ln_modulate_composed(x, shift, scale);
+    }
+    x.contiguous()?.apply_op3(&scale.contiguous()?, &shift.contiguous()?, Modulate)
+}
+
+/// LayerNorm without affine parameters over the last dimension, from primitive ops.
+pub fn layer_norm_composed(x: &Tensor) -> Result<Tensor> {
+    let mean = x.mean_keepdim(candle_core::D::Minus1)?;
+    let xc = x.broadcast_sub(&mean)?;
+    let var = xc.sqr()?.mean_keepdim(candle_core::D::Minus1)?;
+    xc.broadcast_div(&(var + LN_EPS)?.sqrt()?)
+}
+
+/// [`ln_modulate`] from primitive ops: the reference, and the second-order path.
+pub fn ln_modulate_composed(x: &Tensor, shift: &Tensor, scale: &Tensor) -> Result<Tensor> {
+    layer_norm_composed(x)?.broadcast_mul(&(scale + 1.0)?)?.broadcast_add(shift)
 }

@@ -201,12 +201,16 @@ impl Lin {
     }
 }
 
-/// LayerNorm without affine parameters, from primitive ops (candle's fused one has no backward).
+/// LayerNorm without affine parameters (candle's fused one has no backward), fused for
+/// `[B, L, D]` inputs ([`super::kernels::ln_modulate`] with no modulation).
 pub fn layer_norm(x: &Tensor) -> Result<Tensor> {
-    let mean = x.mean_keepdim(D::Minus1)?;
-    let xc = x.broadcast_sub(&mean)?;
-    let var = xc.sqr()?.mean_keepdim(D::Minus1)?;
-    xc.broadcast_div(&(var + 1e-6)?.sqrt()?)
+    match x.dims() {
+        &[b, _, d] => {
+            let zero = Tensor::zeros((b, 1, d), x.dtype(), x.device())?;
+            super::kernels::ln_modulate(x, &zero, &zero)
+        }
+        _ => super::kernels::layer_norm_composed(x),
+    }
 }
 
 fn gelu(x: &Tensor) -> Result<Tensor> {
@@ -242,7 +246,7 @@ impl Expert {
 }
 
 fn modulate(x: &Tensor, shift: &Tensor, scale: &Tensor) -> Result<Tensor> {
-    layer_norm(x)?.broadcast_mul(&(scale + 1.0)?)?.broadcast_add(shift)
+    super::kernels::ln_modulate(x, shift, scale)
 }
 
 /// An MM-DiT block: a video expert and an action expert coupled by joint attention.
