@@ -48,9 +48,9 @@ pub struct EvalArgs {
     /// Inner TTT steps N.
     #[arg(long, default_value_t = 1)]
     steps: usize,
-    /// Inner step size η.
-    #[arg(long, default_value_t = 0.01)]
-    eta: f64,
+    /// Inner step size η (default: each model's meta-training η, else the paper's 0.01).
+    #[arg(long)]
+    eta: Option<f64>,
     /// Folder with the checkpoints (wam.safetensors, wam-pretrain.safetensors, ae.safetensors, …).
     #[arg(long)]
     models: Option<PathBuf>,
@@ -214,7 +214,7 @@ fn report(a: &EvalArgs, cfg: &EvalConfig, all: &[TrialResult], missing: &[(Metho
     let pct = |v: f64| if v.is_finite() { format!("{:.1}", 100.0 * v) } else { "-".into() };
     let mut md = String::new();
     md += "# Evaluation report\n\n";
-    md += &format!("Command: `wam eval --methods {} --tasks {} --settings {} --trials {} --seed {} --demos {} --max-steps {} --steps {} --eta {}{}`  \n", a.methods, a.tasks, a.settings, a.trials, a.seed, a.demos, a.max_steps, a.steps, a.eta, if a.quick { " --quick" } else { "" });
+    md += &format!("Command: `wam eval --methods {} --tasks {} --settings {} --trials {} --seed {} --demos {} --max-steps {} --steps {}{}{}{}`  \n", a.methods, a.tasks, a.settings, a.trials, a.seed, a.demos, a.max_steps, a.steps, a.eta.map(|e| format!(" --eta {e}")).unwrap_or_default(), if a.swap { " --swap" } else { "" }, if a.quick { " --quick" } else { "" });
     md += &format!("{} trials ({} with {} human video(s) per trial in the tables below), wall time of this invocation {:.0} s on this machine ({} workers). Test scene seeds {}…{}.\n\n", all.len(), results.len(), demos[0], wall, a.workers, cfg.seed, cfg.seed + a.trials as u64 - 1);
     md += "Checkpoints: ";
     md += &fps.iter().map(|(m, f)| format!("{m} = {f}")).collect::<Vec<_>>().join("; ");

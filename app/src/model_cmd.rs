@@ -310,6 +310,7 @@ pub fn train_baseline(a: TrainBaselineArgs) -> Result<()> {
         }
         _ => {
             let meta = MetaConfig { steps: 1, eta: a.eta, lambda: 0.0, vg: VgGrad::FirstOrder };
+            model.inner = Some(meta);
             run_stage(&a.stage, "meta-train", &mut model, StageData::Paired(&pairs, meta))
         }
     }
@@ -436,6 +437,7 @@ pub fn meta_train(a: MetaTrainArgs) -> Result<()> {
         anyhow::bail!("this model has no TTT blocks to meta-train");
     }
     let meta = MetaConfig { steps: a.inner_steps, eta: a.eta, lambda: a.lambda, vg };
+    model.inner = Some(meta);
     println!("meta-train: {} robot / {} human episodes; inner N={} η={} λ={} ({:?})", pairs.robot.len(), pairs.human.len(), meta.steps, meta.eta, meta.lambda, meta.vg);
     run_stage(&a.stage, "meta-train", &mut model, StageData::Paired(&pairs, meta))
 }
@@ -470,34 +472,90 @@ pub struct OpenLoopArgs {
     /// Euler steps of the sampler.
     #[arg(long, default_value_t = 8)]
     ode_steps: usize,
+    /// Score the mean of this many sampled chunks per example (1: one sample, as the policy
+    /// acts); the difference shows how much of the error is the sampler's randomness.
+    #[arg(long, default_value_t = 1)]
+    average: usize,
     /// Control steps between the video frames of an example (as trained).
     #[arg(long, default_value_t = 4)]
     frame_stride: usize,
     /// Seed of the examples and the sampler's noise.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// The memory each example reads: `none`; `paired`: adapted on its episode's paired human
+    /// video (same task and variant); `other`: adapted on a human video of the same task and
+    /// setting showing another variant. paired < other means the memory decides the variant.
+    #[arg(long, default_value = "none")]
+    memory: String,
+    /// Test-time adaptation: inner steps N.
+    #[arg(long, default_value_t = 1)]
+    steps: usize,
+    /// Test-time adaptation: step size η.
+    #[arg(long, default_value_t = 0.01)]
+    eta: f64,
+    /// Test-time adaptation: KVM weight λ.
+    #[arg(long, default_value_t = 0.04)]
+    lambda: f64,
     /// Print JSON.
     #[arg(long)]
     json: bool,
 }
 
 pub fn open_loop(a: OpenLoopArgs) -> Result<()> {
-    use wam_core::model::openloop::{open_loop, DIMS};
+    use wam_core::model::adapt::{adapt, AdaptConfig};
+    use wam_core::model::candle_core::Tensor;
+    use wam_core::model::openloop::{open_loop_with, DIMS};
+    use wam_core::model::samples::video_clips;
+    use wam_core::model::ttt::FastWeights;
     let dev = Device::Cpu;
     let ae = TrainedAe::load(&a.ae, &dev).with_context(|| format!("loading the autoencoder {}", a.ae.display()))?.frozen(&dev)?;
     let model = TrainedWam::load(&a.model, &dev).with_context(|| format!("loading {}", a.model.display()))?.frozen()?;
     if model.ae_fingerprint != ae.fingerprint.clone().unwrap_or_default() {
         anyhow::bail!("{} was trained on autoencoder {}, not {}; pass the matching --ae", a.model.display(), model.ae_fingerprint, a.ae.display());
     }
-    let ds = Dataset::open(&a.data.join("robot")).or_else(|_| Dataset::open(&a.data)).with_context(|| format!("reading {}", a.data.display()))?;
-    let mut eps = encode_dataset(&ds, &ae, &dev)?;
-    if let Some(s) = &a.setting {
-        eps.retain(|e| &e.setting == s);
-    }
+    let spec = SampleSpec { frame_stride: a.frame_stride };
+    let keep = |e: &wam_core::model::samples::EncodedEpisode| a.setting.as_ref().is_none_or(|s| &e.setting == s);
+    let (eps, memories): (Vec<_>, Vec<Option<Vec<FastWeights>>>) = match a.memory.as_str() {
+        "none" => {
+            let ds = Dataset::open(&a.data.join("robot")).or_else(|_| Dataset::open(&a.data)).with_context(|| format!("reading {}", a.data.display()))?;
+            let eps: Vec<_> = encode_dataset(&ds, &ae, &dev)?.into_iter().filter(keep).collect();
+            let n = eps.len();
+            (eps, vec![None; n])
+        }
+        which @ ("paired" | "other") => {
+            if model.wam.ttt_blocks().is_empty() {
+                anyhow::bail!("{} has no TTT memory to adapt", a.model.display());
+            }
+            let p = PairedDataset::open(&a.data).with_context(|| format!("reading {} (a paired dataset)", a.data.display()))?;
+            let pairs = encode_pairs(&p, &ae, &dev)?;
+            let cfg = AdaptConfig { steps: a.steps, eta: a.eta, lambda: a.lambda, seed: a.seed };
+            let mut cache: BTreeMap<usize, Vec<FastWeights>> = BTreeMap::new();
+            let (mut eps, mut mems) = (Vec::new(), Vec::new());
+            for (ri, r) in pairs.robot.iter().enumerate().filter(|(_, r)| keep(r)) {
+                let hi = if which == "paired" {
+                    pairs.pairs[ri].first().copied()
+                } else {
+                    pairs.human.iter().position(|h| h.task == r.task && h.setting == r.setting && h.variant != r.variant)
+                };
+                let Some(hi) = hi else { continue };
+                if let std::collections::btree_map::Entry::Vacant(slot) = cache.entry(hi) {
+                    let h = &pairs.human[hi];
+                    let clips = video_clips(&h.latents, &model.wam.cfg, a.frame_stride, 16)?;
+                    let goal = Tensor::new(vec![h.goal; clips.dim(0)?].as_slice(), &dev)?;
+                    slot.insert(adapt(&model.wam, &clips, &goal, &cfg, None, &mut |_| {}, &AtomicBool::new(false))?.0);
+                }
+                eps.push(r.clone());
+                mems.push(cache.get(&hi).cloned());
+            }
+            println!("adapted {} memories (N = {}, η = {}, λ = {}) on {which} human videos", cache.len(), a.steps, a.eta, a.lambda);
+            (eps, mems)
+        }
+        m => anyhow::bail!("unknown --memory {m:?}: use none, paired or other"),
+    };
     if eps.is_empty() {
         anyhow::bail!("no robot episodes to score in {}", a.data.display());
     }
-    let r = open_loop(&model.wam, &eps, &SampleSpec { frame_stride: a.frame_stride }, a.examples, a.ode_steps, None, a.seed)?;
+    let r = open_loop_with(&model.wam, &eps, &spec, a.examples, a.ode_steps, a.average, &|e| memories[e].clone(), a.seed)?;
     if a.json {
         println!("{}", serde_json::to_string_pretty(&r)?);
         return Ok(());

@@ -103,12 +103,13 @@ pub struct AdaptArgs {
     /// Inner SGD steps N.
     #[arg(long, default_value_t = 1)]
     steps: usize,
-    /// Step size η (paper: 0.01 at test time).
-    #[arg(long, default_value_t = 0.01)]
-    eta: f64,
-    /// KVM weight λ.
-    #[arg(long, default_value_t = 0.04)]
-    lambda: f64,
+    /// Step size η (default: the one the model was meta-trained with; the paper uses 0.01 at
+    /// test time).
+    #[arg(long)]
+    eta: Option<f64>,
+    /// KVM weight λ (default: the model's meta-training λ, else the paper's 0.04).
+    #[arg(long)]
+    lambda: Option<f64>,
     /// Clips per video at most.
     #[arg(long, default_value_t = 16)]
     max_clips: usize,
@@ -152,8 +153,10 @@ pub fn adapt(a: AdaptArgs) -> Result<()> {
         println!("continuing from memory {c}");
     }
     let rx = ws.subscribe();
-    let req = AdaptRequest { demos: vec![], task: a.task, variant, cfg: AdaptConfig { steps: a.steps, eta: a.eta, lambda: a.lambda, seed: a.seed }, continue_current: a.continue_from.is_some() };
-    println!("adapting (N = {}, η = {}, λ = {})", a.steps, a.eta, a.lambda);
+    let (eta, lambda) = ws.adapt_defaults();
+    let (eta, lambda) = (a.eta.unwrap_or(eta), a.lambda.unwrap_or(lambda));
+    let req = AdaptRequest { demos: vec![], task: a.task, variant, cfg: AdaptConfig { steps: a.steps, eta, lambda, seed: a.seed }, continue_current: a.continue_from.is_some() };
+    println!("adapting (N = {}, η = {eta}, λ = {lambda})", a.steps);
     ws.adapt(req)?;
     follow(&rx, &mut |e| match e {
         Event::AdaptEncoding { demo, demos } => println!("  encoding video {}/{demos}", demo + 1),

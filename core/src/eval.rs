@@ -66,10 +66,10 @@ impl Method {
             Method::NoTtt => ("wam-pretrain.safetensors", Uses::Nothing),
             Method::Cotrain => ("wam-cotrain.safetensors", Uses::Nothing),
             Method::Icl => ("wam-icl.safetensors", Uses::Context),
-            Method::Lora => ("wam-lora.safetensors", Uses::Memory { lambda: 0.0 }),
-            Method::NoMeta => ("wam-pretrain.safetensors", Uses::Memory { lambda: 0.04 }),
-            Method::NoKvm => ("wam-no-kvm.safetensors", Uses::Memory { lambda: 0.0 }),
-            Method::WamTtt => ("wam.safetensors", Uses::Memory { lambda: 0.04 }),
+            Method::Lora => ("wam-lora.safetensors", Uses::Memory { kvm: false }),
+            Method::NoMeta => ("wam-pretrain.safetensors", Uses::Memory { kvm: true }),
+            Method::NoKvm => ("wam-no-kvm.safetensors", Uses::Memory { kvm: false }),
+            Method::WamTtt => ("wam.safetensors", Uses::Memory { kvm: true }),
             Method::Oracle => ("wam-oracle.safetensors", Uses::Nothing),
         }
     }
@@ -82,8 +82,9 @@ pub enum Uses {
     Nothing,
     /// Adapts fast weights (TTT memory or low-rank adapter) with N SGD steps of L_vg + λ L_KVM.
     Memory {
-        /// The KVM weight.
-        lambda: f64,
+        /// Whether the KVM term is used (with the model's meta-training λ, else the paper's
+        /// 0.04); without it λ = 0.
+        kvm: bool,
     },
     /// Reads their clips in context.
     Context,
@@ -147,8 +148,8 @@ pub struct EvalConfig {
     pub frame_stride: usize,
     /// TTT inner steps N and step size η.
     pub steps: usize,
-    /// Step size η.
-    pub eta: f64,
+    /// Step size η (`None`: each model's meta-training η).
+    pub eta: Option<f64>,
 }
 
 /// A finished trial.
@@ -239,9 +240,11 @@ pub fn run_trial(model: &Loaded, cfg: &EvalConfig, key: TrialKey) -> Result<Tria
         }
         let videos = Tensor::cat(&clips, 0).map_err(|e| err(&e))?;
         match uses {
-            Uses::Memory { lambda } => {
+            Uses::Memory { kvm } => {
                 let goal = Tensor::new(vec![goal_of(key.task.name()); videos.dim(0).map_err(|e| err(&e))?].as_slice(), &Device::Cpu).map_err(|e| err(&e))?;
-                let acfg = AdaptConfig { steps: cfg.steps, eta: cfg.eta, lambda, seed };
+                // The inner loop the model was meta-trained with, unless the run says otherwise.
+                let (eta, lambda) = model.wam.adapt_defaults();
+                let acfg = AdaptConfig { steps: cfg.steps, eta: cfg.eta.unwrap_or(eta), lambda: if kvm { lambda } else { 0.0 }, seed };
                 let (fast, _) = adapt(&model.wam.wam, &videos, &goal, &acfg, None, &mut |_| {}, &AtomicBool::new(false)).map_err(|e| err(&e))?;
                 memory_bytes = fast.iter().map(|f| f.bytes()).sum();
                 pol.fast = Some(fast);

@@ -196,6 +196,8 @@ impl App {
     /// The workstation on a session.
     pub fn new(ws: Arc<Workstation>) -> App {
         let events = ws.subscribe();
+        // Adapt as the model was meta-trained (η, λ), unless the user changes them.
+        let (eta, lambda) = ws.adapt_defaults();
         let mut app = App {
             ws,
             events,
@@ -213,7 +215,7 @@ impl App {
             countdown: None,
             task: Task::DeliverDrink,
             shown: None,
-            cfg: AdaptConfig { steps: 1, eta: 0.01, lambda: 0.04, seed: 0 },
+            cfg: AdaptConfig { steps: 1, eta, lambda, seed: 0 },
             continue_current: false,
             trace: Vec::new(),
             encoding: None,

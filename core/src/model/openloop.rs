@@ -30,8 +30,28 @@ pub struct OpenLoop {
 }
 
 /// Samples `examples` (episode, step) examples from `eps` (seeded), runs the policy with
-/// `ode_steps` Euler steps (and the memory `fast`, if any) and scores its chunks.
-pub fn open_loop(wam: &Wam, eps: &[EncodedEpisode], spec: &SampleSpec, examples: usize, ode_steps: usize, fast: Option<&[FastWeights]>, seed: u64) -> Result<OpenLoop> {
+/// `ode_steps` Euler steps (and the memory `fast`, if any) and scores its chunks. With
+/// `average` > 1 each chunk is the mean of that many samples (an estimate of the conditional
+/// mean): the gap to one sample is the error the sampler's randomness adds.
+#[allow(clippy::too_many_arguments)]
+pub fn open_loop(wam: &Wam, eps: &[EncodedEpisode], spec: &SampleSpec, examples: usize, ode_steps: usize, average: usize, fast: Option<&[FastWeights]>, seed: u64) -> Result<OpenLoop> {
+    let one = fast.map(|f| f.to_vec());
+    open_loop_with(wam, eps, spec, examples, ode_steps, average, &|_| one.clone(), seed)
+}
+
+/// [`open_loop`] with a memory per robot episode: `memory(episode)` (e.g. adapted on a human
+/// video of the same variant, or of another one: whether the memory decides the variant).
+#[allow(clippy::too_many_arguments)]
+pub fn open_loop_with(
+    wam: &Wam,
+    eps: &[EncodedEpisode],
+    spec: &SampleSpec,
+    examples: usize,
+    ode_steps: usize,
+    average: usize,
+    memory: &dyn Fn(usize) -> Option<Vec<FastWeights>>,
+    seed: u64,
+) -> Result<OpenLoop> {
     let cfg = &wam.cfg;
     let ctx = cfg.context_frames * cfg.tokens_per_frame();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -41,9 +61,37 @@ pub fn open_loop(wam: &Wam, eps: &[EncodedEpisode], spec: &SampleSpec, examples:
         let b = left.min(32);
         let batch = draw_batch(eps, None, cfg, spec, b, &mut rng)?;
         let context = batch.video.narrow(1, 0, ctx)?;
-        // One memory for every example, as at test time.
-        let (_, acts) = sample(wam, &context, None, Some(&batch.state), &batch.goal, Mode::Policy, fast, ode_steps, &mut rng)?;
-        let acts = acts.ok_or_else(|| candle_core::Error::Msg("no actions sampled".into()))?;
+        // Each example reads its episode's memory: stacked along the memories' batch axis.
+        let mems: Vec<Option<Vec<FastWeights>>> = batch.episodes.iter().map(|e| memory(*e)).collect();
+        let fast: Option<Vec<FastWeights>> = if mems.iter().all(|m| m.is_some()) {
+            let mems: Vec<Vec<FastWeights>> = mems.into_iter().flatten().collect();
+            let layers = mems.first().map(|m| m.len()).unwrap_or(0);
+            Some(
+                (0..layers)
+                    .map(|l| {
+                        let w1 = candle_core::Tensor::cat(&mems.iter().map(|m| m[l].w1.clone()).collect::<Vec<_>>(), 0)?;
+                        let w2 = match mems[0][l].w2 {
+                            Some(_) => Some(candle_core::Tensor::cat(&mems.iter().map(|m| m[l].w2.clone().ok_or_else(|| candle_core::Error::Msg("mixed memories".into()))).collect::<Result<Vec<_>>>()?, 0)?),
+                            None => None,
+                        };
+                        Ok(FastWeights { w1, w2 })
+                    })
+                    .collect::<Result<_>>()?,
+            )
+        } else {
+            None
+        };
+        let fast = fast.as_deref();
+        let mut acts: Option<candle_core::Tensor> = None;
+        for _ in 0..average.max(1) {
+            let (_, a) = sample(wam, &context, None, Some(&batch.state), &batch.goal, Mode::Policy, fast, ode_steps, &mut rng)?;
+            let a = a.ok_or_else(|| candle_core::Error::Msg("no actions sampled".into()))?;
+            acts = Some(match acts {
+                Some(s) => (s + a)?,
+                None => a,
+            });
+        }
+        let acts = (acts.ok_or_else(|| candle_core::Error::Msg("no samples".into()))? / average.max(1) as f64)?;
         pred.extend(acts.flatten_all()?.to_vec1::<f32>()?);
         truth.extend(batch.actions.flatten_all()?.to_vec1::<f32>()?);
         left -= b;

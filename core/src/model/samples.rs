@@ -204,6 +204,8 @@ pub struct Batch {
     pub goal: Tensor,
     /// Human clips `[B, Lv, token_dim]`, or `[B, n·Lv, token_dim]` spread (see [`HumanClips`]).
     pub human: Option<Tensor>,
+    /// The robot episode each example was cut from.
+    pub episodes: Vec<usize>,
 }
 
 impl Batch {
@@ -242,8 +244,10 @@ pub fn draw_batch(
     let mut states: Vec<f32> = Vec::new();
     let mut acts: Vec<f32> = Vec::new();
     let mut goals: Vec<u32> = Vec::new();
+    let mut episodes = Vec::with_capacity(b);
     for _ in 0..b {
         let ei = rng.gen_range(0..robot.len());
+        episodes.push(ei);
         let ep = &robot[ei];
         let t = rng.gen_range(0..ep.len());
         vids.push(video_tokens(ep, t, cfg, spec.frame_stride)?);
@@ -278,6 +282,7 @@ pub fn draw_batch(
         actions: Tensor::from_vec(acts, (b, cfg.chunk, cfg.action_dim), &dev)?,
         goal: Tensor::from_vec(goals, b, &dev)?,
         human: if hum.is_empty() { None } else { Some(Tensor::cat(&hum, 0)?) },
+        episodes,
     })
 }
 

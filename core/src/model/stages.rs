@@ -33,6 +33,17 @@ pub struct TrainedWam {
     pub step: usize,
     /// Fingerprint of the checkpoint, once saved or loaded.
     pub fingerprint: Option<String>,
+    /// The inner loop it was meta-trained with (N, η, λ): what test-time adaptation uses
+    /// unless told otherwise, so a memory is written the way the model learned to read it.
+    pub inner: Option<MetaConfig>,
+}
+
+impl TrainedWam {
+    /// Test-time step size η and KVM weight λ: those of meta-training, else the paper's
+    /// test-time values (η = 0.01, λ = 0.04).
+    pub fn adapt_defaults(&self) -> (f64, f64) {
+        self.inner.map(|m| (m.eta, m.lambda)).unwrap_or((0.01, 0.04))
+    }
 }
 
 impl TrainedWam {
@@ -41,7 +52,7 @@ impl TrainedWam {
         let varmap = VarMap::new();
         let wam = Wam::new(cfg, VarBuilder::from_varmap(&varmap, DType::F32, device))?;
         super::seeded_init(&varmap, seed, Wam::init_std)?;
-        Ok(TrainedWam { wam, varmap, ae_fingerprint: ae_fingerprint.into(), stage: "init".into(), step: 0, fingerprint: None })
+        Ok(TrainedWam { wam, varmap, ae_fingerprint: ae_fingerprint.into(), stage: "init".into(), step: 0, fingerprint: None, inner: None })
     }
 
     /// Saves the checkpoint atomically; returns its fingerprint.
@@ -51,6 +62,9 @@ impl TrainedWam {
         extra.insert("ae_fingerprint".into(), self.ae_fingerprint.clone());
         extra.insert("stage".into(), self.stage.clone());
         extra.insert("step".into(), self.step.to_string());
+        if let Some(m) = &self.inner {
+            extra.insert("inner".into(), serde_json::to_string(m).unwrap_or_default());
+        }
         let cfg = serde_json::to_string(&self.wam.cfg).unwrap_or_default();
         let fp = checkpoint::save(path, KIND, &cfg, &t, &extra)?;
         self.fingerprint = Some(fp.clone());
@@ -116,6 +130,7 @@ impl TrainedWam {
         checkpoint::fill_varmap(path, &me.varmap, &t)?;
         me.stage = h.extra.get("stage").cloned().unwrap_or_default();
         me.step = h.extra.get("step").and_then(|s| s.parse().ok()).unwrap_or(0);
+        me.inner = h.extra.get("inner").and_then(|s| serde_json::from_str(s).ok());
         me.fingerprint = Some(h.fingerprint);
         Ok(me)
     }

@@ -571,6 +571,11 @@ impl Workstation {
 
     // ----- model work -----
 
+    /// Test-time η and λ of the loaded model ([`TrainedWam::adapt_defaults`]).
+    pub fn adapt_defaults(&self) -> (f64, f64) {
+        self.shared.model.wam.adapt_defaults()
+    }
+
     /// Adapts a memory from demos (a job). The result becomes the current memory, unsaved;
     /// a cancelled or failed adaptation leaves the current memory as it was.
     pub fn adapt(&self, req: AdaptRequest) -> Res<u64> {
