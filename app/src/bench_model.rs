@@ -243,6 +243,34 @@ fn measure(o: &ModelBench) -> Result<Value> {
         Ok(())
     })?;
     put(&mut out, "preview_16", t, 0.0);
+    // Cost as demonstrations accumulate (the paper's argument): a TTT memory stays the same
+    // size and only adaptation grows; an in-context model's context, and every policy step,
+    // grows with the videos.
+    let mut curve = Vec::new();
+    for n in [1usize, 2, 4, 8] {
+        if c.icl_clips > 0 {
+            let human = randn(&[1, n * c.icl_clips * lv, c.token_dim()], &mut r, &dev)?;
+            let p = time(o.reps, &mut || {
+                sample(w, &ctx, Some(&human), Some(&st1), &g1, Mode::Policy, None, 8, &mut r)?;
+                Ok(())
+            })?;
+            curve.push(json!({"demos": n, "memory_kib": c.context_bytes(n * c.icl_clips * lv) as f64 / 1024.0, "policy_step_ms": p * 1e3}));
+        } else if has_ttt {
+            let vids = randn(&[16 * n, lv, c.token_dim()], &mut r, &dev)?;
+            let g = Tensor::new(vec![0u32; 16 * n].as_slice(), &dev)?;
+            let mut m = Vec::new();
+            let a = time(o.reps, &mut || {
+                m = adapt(w, &vids, &g, &acfg, None, &mut |_| {}, &AtomicBool::new(false))?.0;
+                Ok(())
+            })?;
+            let p = time(o.reps, &mut || {
+                sample(w, &ctx, None, Some(&st1), &g1, Mode::Policy, Some(&m), 8, &mut r)?;
+                Ok(())
+            })?;
+            curve.push(json!({"demos": n, "adapt_ms": a * 1e3, "memory_kib": m.iter().map(|f| f.bytes()).sum::<usize>() as f64 / 1024.0, "policy_step_ms": p * 1e3}));
+        }
+    }
+    out.insert("demos_curve".into(), json!(curve));
     let params: usize = frozen.varmap.all_vars().iter().map(|v| v.elem_count()).sum();
     out.insert("parameters".into(), json!(params));
     out.insert("batch".into(), json!(b));
@@ -268,6 +296,13 @@ fn print_table(r: &Value) {
     row("policy step (8 Euler steps + decode)", "policy_step");
     row("  of which sampling", "policy_sample_only");
     row("preview, 16 frames (sim, encode, decode)", "preview_16");
+    if let Some(curve) = r.get("demos_curve").and_then(|v| v.as_array()).filter(|c| !c.is_empty()) {
+        println!("  demos | adaptation ms | memory KiB | policy step ms   (10 s videos: 16 clips each adapted on, or an icl model's clips in context)");
+        for p in curve {
+            let g = |k: &str| p.get(k).and_then(|v| v.as_f64()).map(|v| format!("{v:.1}")).unwrap_or_else(|| "-".into());
+            println!("  {:>5} | {:>13} | {:>10} | {:>14}", g("demos").trim_end_matches(".0"), g("adapt_ms"), g("memory_kib"), g("policy_step_ms"));
+        }
+    }
     if let Some(hz) = f("policy_hz_executing_4") {
         println!("  control rate executing 4 actions a chunk: {hz:.0} Hz");
     }

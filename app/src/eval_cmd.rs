@@ -42,9 +42,10 @@ pub struct EvalArgs {
     /// demo-count scaling table (demo d is the same video at every count).
     #[arg(long, default_value = "1")]
     demos: String,
-    /// Control steps per rollout.
-    #[arg(long, default_value_t = 200)]
-    max_steps: usize,
+    /// Control steps per rollout (default: each task's horizon, about twice the expert's:
+    /// 400 for swap-place, 200 for the others).
+    #[arg(long)]
+    max_steps: Option<usize>,
     /// Inner TTT steps N.
     #[arg(long, default_value_t = 1)]
     steps: usize,
@@ -84,7 +85,7 @@ pub fn eval(mut a: EvalArgs) -> Result<()> {
     if a.quick {
         a.settings = "new".into();
         a.trials = 1;
-        a.max_steps = 12;
+        a.max_steps = Some(12);
     }
     let methods: Vec<Method> = list(&a.methods, &Method::ALL)?;
     let tasks: Vec<Task> = list(&a.tasks, &Task::ALL)?;
@@ -214,7 +215,7 @@ fn report(a: &EvalArgs, cfg: &EvalConfig, all: &[TrialResult], missing: &[(Metho
     let pct = |v: f64| if v.is_finite() { format!("{:.1}", 100.0 * v) } else { "-".into() };
     let mut md = String::new();
     md += "# Evaluation report\n\n";
-    md += &format!("Command: `wam eval --methods {} --tasks {} --settings {} --trials {} --seed {} --demos {} --max-steps {} --steps {}{}{}{}`  \n", a.methods, a.tasks, a.settings, a.trials, a.seed, a.demos, a.max_steps, a.steps, a.eta.map(|e| format!(" --eta {e}")).unwrap_or_default(), if a.swap { " --swap" } else { "" }, if a.quick { " --quick" } else { "" });
+    md += &format!("Command: `wam eval --methods {} --tasks {} --settings {} --trials {} --seed {} --demos {} --steps {}{}{}{}{}`  \n", a.methods, a.tasks, a.settings, a.trials, a.seed, a.demos, a.steps, a.max_steps.map(|m| format!(" --max-steps {m}")).unwrap_or_default(), a.eta.map(|e| format!(" --eta {e}")).unwrap_or_default(), if a.swap { " --swap" } else { "" }, if a.quick { " --quick" } else { "" });
     md += &format!("{} trials ({} with {} human video(s) per trial in the tables below), wall time of this invocation {:.0} s on this machine ({} workers). Test scene seeds {}…{}.\n\n", all.len(), results.len(), demos[0], wall, a.workers, cfg.seed, cfg.seed + a.trials as u64 - 1);
     md += "Checkpoints: ";
     md += &fps.iter().map(|(m, f)| format!("{m} = {f}")).collect::<Vec<_>>().join("; ");
@@ -301,7 +302,7 @@ fn report(a: &EvalArgs, cfg: &EvalConfig, all: &[TrialResult], missing: &[(Metho
         md += &swap_table(all, &methods, settings, demos[0]);
     }
     if demos.len() > 1 {
-        md += "\n## Demo-count scaling\n\nThe same trials with more human videos of the shown variant (all settings run). Cost: human video recording + adaptation (or encoding, for icl) time, what the method keeps (fast weights, or the context's keys and values at every block), and the rollout's wall time (200 steps, dominated by the policy calls).\n\n| method | videos | progress % [95 % CI] | steering % | trials | video + adaptation s | memory KiB | rollout s |\n|---|---|---|---|---|---|---|---|\n";
+        md += "\n## Demo-count scaling\n\nThe same trials with more human videos of the shown variant (all settings run). Cost: human video recording + adaptation (or encoding, for icl) time, what the method keeps (fast weights, or the context's keys and values at every block), and the rollout's wall time (the task horizon, dominated by the policy calls).\n\n| method | videos | progress % [95 % CI] | steering % | trials | video + adaptation s | memory KiB | rollout s |\n|---|---|---|---|---|---|---|---|\n";
         let mut ms: Vec<Method> = all.iter().map(|r| r.key.method).collect();
         ms.sort();
         ms.dedup();

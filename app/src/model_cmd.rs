@@ -490,12 +490,12 @@ pub struct OpenLoopArgs {
     /// Test-time adaptation: inner steps N.
     #[arg(long, default_value_t = 1)]
     steps: usize,
-    /// Test-time adaptation: step size η.
-    #[arg(long, default_value_t = 0.01)]
-    eta: f64,
-    /// Test-time adaptation: KVM weight λ.
-    #[arg(long, default_value_t = 0.04)]
-    lambda: f64,
+    /// Test-time adaptation: step size η (default: the model's meta-training η).
+    #[arg(long)]
+    eta: Option<f64>,
+    /// Test-time adaptation: KVM weight λ (default: the model's meta-training λ).
+    #[arg(long)]
+    lambda: Option<f64>,
     /// Print JSON.
     #[arg(long)]
     json: bool,
@@ -528,7 +528,8 @@ pub fn open_loop(a: OpenLoopArgs) -> Result<()> {
             }
             let p = PairedDataset::open(&a.data).with_context(|| format!("reading {} (a paired dataset)", a.data.display()))?;
             let pairs = encode_pairs(&p, &ae, &dev)?;
-            let cfg = AdaptConfig { steps: a.steps, eta: a.eta, lambda: a.lambda, seed: a.seed };
+            let (eta, lambda) = model.adapt_defaults();
+            let cfg = AdaptConfig { steps: a.steps, eta: a.eta.unwrap_or(eta), lambda: a.lambda.unwrap_or(lambda), seed: a.seed };
             let mut cache: BTreeMap<usize, Vec<FastWeights>> = BTreeMap::new();
             let (mut eps, mut mems) = (Vec::new(), Vec::new());
             for (ri, r) in pairs.robot.iter().enumerate().filter(|(_, r)| keep(r)) {
@@ -547,7 +548,7 @@ pub fn open_loop(a: OpenLoopArgs) -> Result<()> {
                 eps.push(r.clone());
                 mems.push(cache.get(&hi).cloned());
             }
-            println!("adapted {} memories (N = {}, η = {}, λ = {}) on {which} human videos", cache.len(), a.steps, a.eta, a.lambda);
+            println!("adapted {} memories (N = {}, η = {}, λ = {}) on {which} human videos", cache.len(), cfg.steps, cfg.eta, cfg.lambda);
             (eps, mems)
         }
         m => anyhow::bail!("unknown --memory {m:?}: use none, paired or other"),

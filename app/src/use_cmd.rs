@@ -277,9 +277,9 @@ pub struct RolloutArgs {
     /// Episodes (scene seeds seed, seed+1, …).
     #[arg(long, default_value_t = 1)]
     episodes: usize,
-    /// Control steps per episode.
-    #[arg(long, default_value_t = 200)]
-    max_steps: usize,
+    /// Control steps per episode (default: the task's horizon, about twice the expert's).
+    #[arg(long)]
+    max_steps: Option<usize>,
     /// Actions executed from each sampled chunk.
     #[arg(long, default_value_t = 4)]
     execute: usize,
@@ -304,7 +304,7 @@ pub fn rollout(a: RolloutArgs) -> Result<()> {
         let seed = p.seed + e as u64;
         let t0 = std::time::Instant::now();
         let choice = variant.map(VariantChoice::Index).unwrap_or(VariantChoice::AsShown);
-        let req = RolloutRequest { variant: choice, max_steps: a.max_steps, execute: a.execute, ..RolloutRequest::new(p.task, p.setting, seed) };
+        let req = RolloutRequest { variant: choice, max_steps: a.max_steps.unwrap_or(p.task.horizon()), execute: a.execute, ..RolloutRequest::new(p.task, p.setting, seed) };
         ws.rollout(req)?;
         follow(&rx, &mut |e| {
             if let Event::Milestone { step, name, .. } = e {

@@ -138,8 +138,8 @@ pub struct EvalConfig {
     /// Seed of the test seed range: trial i uses scene seed `seed + i` (the same scene and
     /// variant for every method, so methods are compared on identical trials).
     pub seed: u64,
-    /// Control steps per rollout.
-    pub max_steps: usize,
+    /// Control steps per rollout (`None`: the task's horizon).
+    pub max_steps: Option<usize>,
     /// Actions executed per chunk.
     pub execute: usize,
     /// Euler steps.
@@ -261,7 +261,7 @@ pub fn run_trial(model: &Loaded, cfg: &EvalConfig, key: TrialKey) -> Result<Tria
     let adapt_s = t0.elapsed().as_secs_f64();
     let spec = SceneSpec { task: key.task, setting: key.setting, embodiment: Embodiment::Robot, seed, resolution: res };
     let t1 = std::time::Instant::now();
-    let r = rollout(&pol, spec, shown, cfg.max_steps, cfg.execute, seed, false, &mut |_| {}, &AtomicBool::new(false)).map_err(|e| err(&e))?;
+    let r = rollout(&pol, spec, shown, cfg.max_steps.unwrap_or(key.task.horizon()), cfg.execute, seed, false, &mut |_| {}, &AtomicBool::new(false)).map_err(|e| err(&e))?;
     let layout = Layout::sample(key.task, key.setting, seed);
     let performed = performed_variant(&layout, &r.rubric_frames);
     let v = key.task.variants();

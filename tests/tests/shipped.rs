@@ -22,7 +22,13 @@ fn shipped_models_load_and_fit_together() {
     let afp = ae.fingerprint.clone().unwrap();
     assert_eq!(pre.ae_fingerprint, afp);
     assert_eq!(wam.ae_fingerprint, afp);
-    assert_eq!((no_kvm.ae_fingerprint.as_str(), no_kvm.stage.as_str(), &no_kvm.wam.cfg), (afp.as_str(), "meta-train", &wam.wam.cfg));
+    // The no-kvm baseline was meta-trained from the previous pretrained model (raw
+    // proprioception) and not retrained with the standardised one: the same model otherwise.
+    let same_but_raw_state = wam_core::model::wam::WamConfig { state_norm: None, ..wam.wam.cfg.clone() };
+    assert_eq!((no_kvm.ae_fingerprint.as_str(), no_kvm.stage.as_str(), &no_kvm.wam.cfg), (afp.as_str(), "meta-train", &same_but_raw_state));
+    assert!(wam.wam.cfg.state_norm.is_some(), "the shipped WAM standardises its proprioception");
+    // The shipped WAM records the inner loop it was meta-trained with; test time uses it.
+    assert_eq!(wam.adapt_defaults(), (1.0, 10.0));
     assert_ne!(no_kvm.fingerprint, wam.fingerprint);
     assert_eq!((pre.stage.as_str(), wam.stage.as_str()), ("pretrain", "meta-train"));
     assert_eq!(pre.wam.cfg, wam.wam.cfg);

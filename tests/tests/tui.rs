@@ -54,7 +54,7 @@ fn every_screen_renders_in_its_main_states() {
     let s = screen(&a);
     has(&s, "1 Demos");
     has(&s, "No demos yet");
-    has(&s, "model 8da14e5f26938e75");
+    has(&s, &format!("model {}", wam_core::model::checkpoint::read_header(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/wam.safetensors")).unwrap().fingerprint));
     has(&s, "memory none");
     for (k, what) in [('2', "Adapt a skill memory"), ('3', "Enter imagines what the robot will do"), ('4', "Enter starts a rollout"), ('5', "No memories yet")] {
         key(&mut a, KeyCode::Char(k));
@@ -167,14 +167,14 @@ fn the_whole_loop_by_keyboard_load_adapt_preview_rollout_save() {
 
     // Roll out as shown.
     key(&mut a, KeyCode::Char('4'));
-    a.max_steps = 20;
+    a.max_steps = Some(20);
     has(&screen(&a), "as shown (right)");
     key(&mut a, KeyCode::Enter);
     a.settle();
     let s = screen(&a);
     has(&s, "rollout done: progress");
     has(&s, "drink grasped");
-    has(&s, "last: deliver-drink / right");
+    has(&s, "last: deliver-drink — shown right, performed");
     key(&mut a, KeyCode::Left);
     has(&screen(&a), "Replay step 15/20");
 
@@ -204,94 +204,97 @@ fn the_whole_loop_by_keyboard_load_adapt_preview_rollout_save() {
     has(&screen(&a), "is not a valid memory name");
 }
 
-#[test]
-fn wam_opens_the_workstation_in_a_real_terminal() {
-    if std::process::Command::new("tmux").arg("-V").output().is_err() {
-        eprintln!("SKIPPED: tmux is not installed (scripts/setup.sh installs it)");
-        return;
+/// `wam` in a detached tmux session of its own.
+struct Tmux {
+    sock: String,
+}
+
+impl Tmux {
+    /// Starts `cmd` in a `w`×`h` terminal; `None` when tmux is not installed.
+    fn start(name: &str, cmd: &str, w: u16, h: u16) -> Option<Tmux> {
+        if std::process::Command::new("tmux").arg("-V").output().is_err() {
+            eprintln!("SKIPPED: tmux is not installed (scripts/setup.sh installs it)");
+            return None;
+        }
+        let t = Tmux { sock: format!("wam-test-{name}-{}", std::process::id()) };
+        assert!(t.run(&["new-session", "-d", "-x", &w.to_string(), "-y", &h.to_string(), cmd]).status.success());
+        Some(t)
     }
-    let dir = tempfile::tempdir().unwrap();
-    let v = human_video(dir.path(), Task::StampPaper, 0, 2);
-    let sock = format!("wam-test-{}", std::process::id());
-    let tmux = |args: &[&str]| std::process::Command::new("tmux").arg("-L").arg(&sock).args(args).output().unwrap();
-    let cmd = format!("WAM_LIBRARY={} {}", dir.path().join("lib").display(), wam_bin().display());
-    assert!(tmux(&["new-session", "-d", "-x", "130", "-y", "40", &cmd]).status.success());
-    let wait_for = |what: &str| {
+    fn run(&self, args: &[&str]) -> std::process::Output {
+        std::process::Command::new("tmux").arg("-L").arg(&self.sock).args(args).output().unwrap()
+    }
+    fn keys(&self, keys: &[&str]) {
+        self.run(&[&["send-keys"], keys].concat());
+    }
+    fn text(&self, s: &str) {
+        self.run(&["send-keys", "-l", s]);
+    }
+    /// The screen once it shows `what` (within `secs`).
+    fn wait_for(&self, what: &str, secs: u64) -> String {
         let t0 = Instant::now();
         loop {
-            let s = String::from_utf8_lossy(&tmux(&["capture-pane", "-p"]).stdout).to_string();
+            let s = String::from_utf8_lossy(&self.run(&["capture-pane", "-p"]).stdout).to_string();
             if s.contains(what) {
                 return s;
             }
-            assert!(t0.elapsed() < Duration::from_secs(90), "{what:?} never appeared:\n{s}");
+            assert!(t0.elapsed() < Duration::from_secs(secs), "{what:?} never appeared:\n{s}");
             std::thread::sleep(Duration::from_millis(100));
         }
-    };
-    wait_for("No demos yet");
-    tmux(&["send-keys", "o"]);
-    tmux(&["send-keys", "-l", v.to_str().unwrap()]);
-    tmux(&["send-keys", "Enter"]);
-    wait_for("loaded");
-    tmux(&["send-keys", "2", "Enter"]);
-    wait_for("adapted: the memory is current");
-    tmux(&["send-keys", "5", "S"]);
-    tmux(&["send-keys", "-l", "from-tmux"]);
-    tmux(&["send-keys", "Enter"]);
-    let s = wait_for("saved from-tmux");
-    assert!(s.contains("memory from-tmux"), "{s}");
-    tmux(&["send-keys", "q"]);
-    // The program exits (the session ends with it) and the memory is on disk.
-    let t0 = Instant::now();
-    while tmux(&["has-session"]).status.success() {
-        assert!(t0.elapsed() < Duration::from_secs(20), "wam did not quit");
-        std::thread::sleep(Duration::from_millis(100));
     }
+    /// Quits with q; the program exits and its session ends with it.
+    fn quit(&self) {
+        self.keys(&["q"]);
+        let t0 = Instant::now();
+        while self.run(&["has-session"]).status.success() {
+            assert!(t0.elapsed() < Duration::from_secs(20), "wam did not quit");
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+}
+
+#[test]
+fn wam_opens_the_workstation_in_a_real_terminal() {
+    let dir = tempfile::tempdir().unwrap();
+    let v = human_video(dir.path(), Task::StampPaper, 0, 2);
+    let cmd = format!("WAM_LIBRARY={} {}", dir.path().join("lib").display(), wam_bin().display());
+    let Some(t) = Tmux::start("main", &cmd, 130, 40) else { return };
+    t.wait_for("No demos yet", 90);
+    t.keys(&["o"]);
+    t.text(v.to_str().unwrap());
+    t.keys(&["Enter"]);
+    t.wait_for("loaded", 90);
+    t.keys(&["2", "Enter"]);
+    t.wait_for("adapted: the memory is current", 90);
+    t.keys(&["5", "S"]);
+    t.text("from-tmux");
+    t.keys(&["Enter"]);
+    let s = t.wait_for("saved from-tmux", 90);
+    assert!(s.contains("memory from-tmux"), "{s}");
+    t.quit();
     assert!(dir.path().join("lib/from-tmux.safetensors").exists());
 }
 
 #[test]
 fn a_newcomer_shows_an_avatar_demo_adapts_and_rolls_out_without_naming_the_variant() {
-    if std::process::Command::new("tmux").arg("-V").output().is_err() {
-        eprintln!("SKIPPED: tmux is not installed (scripts/setup.sh installs it)");
-        return;
-    }
     let dir = tempfile::tempdir().unwrap();
-    let sock = format!("wam-test-avatar-{}", std::process::id());
-    let tmux = |args: &[&str]| std::process::Command::new("tmux").arg("-L").arg(&sock).args(args).output().unwrap();
     let cmd = format!("WAM_LIBRARY={} {} ui --no-viewer", dir.path().join("lib").display(), wam_bin().display());
-    assert!(tmux(&["new-session", "-d", "-x", "140", "-y", "42", &cmd]).status.success());
-    let wait_for = |what: &str| {
-        let t0 = Instant::now();
-        loop {
-            let s = String::from_utf8_lossy(&tmux(&["capture-pane", "-p"]).stdout).to_string();
-            if s.contains(what) {
-                return s;
-            }
-            assert!(t0.elapsed() < Duration::from_secs(120), "{what:?} never appeared:\n{s}");
-            std::thread::sleep(Duration::from_millis(100));
-        }
-    };
-    wait_for("No demos yet");
+    let Some(t) = Tmux::start("avatar", &cmd, 140, 42) else { return };
+    t.wait_for("No demos yet", 120);
     // h: the built-in human avatar performs one variant (the prompt's default: deliver-drink,
     // its first variant, the new setting, seed 0).
-    tmux(&["send-keys", "h"]);
-    wait_for("human avatar demo");
-    tmux(&["send-keys", "Enter"]);
-    wait_for("made a human demo of deliver-drink");
+    t.keys(&["h"]);
+    t.wait_for("human avatar demo", 120);
+    t.keys(&["Enter"]);
+    t.wait_for("made a human demo of deliver-drink", 120);
     // Adapt without saying which variant the demo shows.
-    tmux(&["send-keys", "2", "Enter"]);
-    wait_for("adapted: the memory is current");
+    t.keys(&["2", "Enter"]);
+    t.wait_for("adapted: the memory is current", 120);
     // Roll out "as shown": the memory does not record the variant, so the rollout runs and
     // reports what the robot performed, un-gated.
-    tmux(&["send-keys", "4"]);
-    wait_for("judged by what the robot does");
-    tmux(&["send-keys", "Enter"]);
-    let s = wait_for("shown unknown, performed");
+    t.keys(&["4"]);
+    t.wait_for("judged by what the robot does", 120);
+    t.keys(&["Enter"]);
+    let s = t.wait_for("shown unknown, performed", 120);
     assert!(!s.contains("does not record which variant"), "{s}");
-    tmux(&["send-keys", "q"]);
-    let t0 = Instant::now();
-    while tmux(&["has-session"]).status.success() {
-        assert!(t0.elapsed() < Duration::from_secs(20), "wam did not quit");
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    t.quit();
 }

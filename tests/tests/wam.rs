@@ -242,3 +242,75 @@ fn an_icl_model_reads_human_clips_in_context_and_refuses_bad_ones() {
     let e = plain.forward(&WamInput { context: Some(&human), ..input(&d, &t, Mode::Policy) }, None).err().unwrap();
     assert!(e.to_string().contains("not an icl model"), "{e}");
 }
+
+#[test]
+fn proprioception_is_standardised_relative_to_the_table_and_old_models_keep_theirs() {
+    use wam_core::model::wam::{state_on_table, StateNorm};
+    // Two arms' (x, y, z, yaw, grip) on a table 0.80 m high.
+    let s = [0.1f32, 0.2, 0.95, 0.0, 1.0, -0.1, 0.3, 0.85, 0.0, 0.0];
+    let on = state_on_table(&s, 0.80);
+    assert!((on[2] - 0.15).abs() < 1e-6 && (on[7] - 0.05).abs() < 1e-6 && on[0] == 0.1);
+    let states = vec![on.clone(), state_on_table(&[0.3, 0.0, 0.90, 0.0, 0.0, 0.1, 0.1, 0.80, 0.0, 1.0], 0.75)];
+    let n = StateNorm::of(&states, 10);
+    assert!((n.mean[0] - 0.2).abs() < 1e-6 && (n.std[0] - 0.1).abs() < 1e-6);
+    assert_eq!(n.std[3], StateNorm::MIN_STD, "a constant dimension is not blown up");
+    let cfg = WamConfig { state_norm: Some(n), ..WamConfig::cpu_small() };
+    let x = cfg.normalize_state(&s, 0.80);
+    assert!((x[0] + 1.0).abs() < 1e-5 && x[3] == 0.0, "{x:?}");
+    // The same pose on a table 5 cm higher is the same input: heights are the robot's own.
+    let up: Vec<f32> = s.iter().enumerate().map(|(i, v)| if i % 5 == 2 { v + 0.05 } else { *v }).collect();
+    assert!(cfg.normalize_state(&up, 0.85).iter().zip(&x).all(|(a, b)| (a - b).abs() < 1e-5));
+    // A checkpoint without statistics keeps the old input: heights less 0.75 m.
+    let old = WamConfig::cpu_small().normalize_state(&s, 0.80);
+    assert!((old[2] - 0.20).abs() < 1e-6 && old[0] == 0.1);
+}
+
+#[test]
+fn an_oracle_goal_names_task_and_variant() {
+    use wam_core::model::samples::{goal_index, variant_goal_count};
+    use wam_core::sim::Task;
+    let oracle = WamConfig { variant_goals: true, goals: variant_goal_count(), ..WamConfig::cpu_small() };
+    let plain = WamConfig::cpu_small();
+    let mut seen = std::collections::HashSet::new();
+    for t in Task::ALL {
+        for v in 0..t.variants().len() {
+            assert!(seen.insert(goal_index(&oracle, t.name(), v)), "one goal per task × variant");
+            assert_eq!(goal_index(&plain, t.name(), v), goal_index(&plain, t.name(), 0), "a plain goal ignores the variant");
+        }
+    }
+    assert_eq!(seen.len(), variant_goal_count());
+    assert!(seen.iter().all(|g| (*g as usize) < oracle.goals));
+}
+
+#[test]
+fn open_loop_scores_an_untrained_policy_as_worse_than_the_mean_action() {
+    use wam_core::model::openloop::open_loop;
+    use wam_core::model::samples::{EncodedEpisode, SampleSpec};
+    let cfg = WamConfig { latent_channels: 8, latent_grid: 8, patch: 4, action_dim: 10, state_dim: 10, goals: 5, ..WamConfig::tiny() };
+    let vm = VarMap::new();
+    let w = Wam::new(cfg.clone(), VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu)).unwrap();
+    wam_core::model::seeded_init(&vm, 1, Wam::init_std).unwrap();
+    let mut r = ChaCha8Rng::seed_from_u64(2);
+    let eps: Vec<EncodedEpisode> = (0..3)
+        .map(|e| {
+            let t = 30;
+            let acts: Vec<Vec<f32>> = (0..t).map(|i| (0..10).map(|k| if k % 5 == 4 { (i > 15) as u8 as f32 } else { 0.02 * ((i + k + e) as f32 * 0.7).sin() }).collect()).collect();
+            EncodedEpisode {
+                latents: randn(&[t, 8, 8, 8], &mut r, &Device::Cpu).unwrap(),
+                states: vec![vec![0.0; 10]; t],
+                actions: Some(acts),
+                goal: 0,
+                task: "deliver-drink".into(),
+                variant: "left".into(),
+                setting: "orig".into(),
+                table_h: 0.75,
+            }
+        })
+        .collect();
+    let o = open_loop(&w, &eps, &SampleSpec { frame_stride: 2 }, 40, 4, 1, None, 0).unwrap();
+    assert_eq!(o.examples, 40);
+    // Zero-initialised output heads predict no velocity: the "chunk" is the sampler's noise,
+    // whose error is the noise plus the actions' own spread — worse than the mean everywhere.
+    assert!(o.chunk.iter().chain(&o.first).all(|v| *v > 1.0), "{o:?}");
+    assert!((0.0..=1.0).contains(&o.grip_sign_error));
+}

@@ -194,3 +194,37 @@ fn bad_input_gives_clear_errors_and_loses_nothing() {
     assert_eq!(ws.session().demos.len(), 1);
     assert!(ws.session().last_error.as_deref().unwrap().contains("camera"));
 }
+
+#[test]
+fn an_avatar_demo_adapts_and_rolls_out_judged_by_the_variant_performed() {
+    let dir = tempfile::tempdir().unwrap();
+    let ws = open(dir.path());
+    let rx = ws.subscribe();
+    // The built-in human avatar makes the demo: real frames of the chosen variant and scene.
+    let id = ws.avatar_demo(Task::TableBussing, 1, Setting::New, 5).unwrap();
+    let d = ws.session().demos.iter().find(|d| d.id == id).cloned().unwrap();
+    let named = format!("table-bussing / {} / new / seed 5", Task::TableBussing.variants()[1]);
+    assert!(d.len() > 30 && d.source.contains(&named), "{} frames from {}", d.len(), d.source);
+    assert_eq!(d.sha256.len(), 16);
+    assert!(ws.avatar_demo(Task::TableBussing, 9, Setting::New, 5).is_err(), "no variant 9");
+    // Adapt without saying which variant the demo shows, then roll out "as shown".
+    ws.adapt(AdaptRequest::new(Task::TableBussing)).unwrap();
+    let (events, outcome) = until_finished(&rx);
+    assert_eq!(outcome, Outcome::Done);
+    let Some(Event::AdaptDone { stats, .. }) = events.iter().find(|e| matches!(e, Event::AdaptDone { .. })).cloned() else { panic!("no AdaptDone") };
+    assert_eq!(stats.change.len(), 2, "one figure per TTT block");
+    assert!(stats.change.iter().chain(&stats.residual_share).all(|v| v.is_finite() && *v > 0.0), "{stats:?}");
+    assert_eq!(ws.resolve_variant(Task::TableBussing, VariantChoice::AsShown).unwrap(), None);
+    ws.rollout(RolloutRequest { max_steps: 16, ..RolloutRequest::new(Task::TableBussing, Setting::New, 5) }).unwrap();
+    let (events, outcome) = until_finished(&rx);
+    assert_eq!(outcome, Outcome::Done);
+    let Some(Event::RolloutScore { score, shown, performed, .. }) = events.iter().find(|e| matches!(e, Event::RolloutScore { .. })).cloned() else { panic!("no score") };
+    assert_eq!(shown, None);
+    let r = ws.session().rollout.clone().unwrap();
+    assert_eq!((r.shown, r.performed), (None, performed));
+    // Judged against the performed variant when there is one (else the best-scoring one).
+    assert!(r.variant < 3 && (score.progress - r.score.progress).abs() < 1e-12);
+    if let Some(p) = performed {
+        assert_eq!(r.variant, p);
+    }
+}

@@ -164,7 +164,7 @@ pub struct App {
     /// Scene seed.
     pub seed: u64,
     /// Control steps of a rollout.
-    pub max_steps: usize,
+    pub max_steps: Option<usize>,
     /// Latest robot camera frame.
     pub live: Option<Arc<Image>>,
     /// Latest control step.
@@ -226,7 +226,7 @@ impl App {
             roll_variant: VariantChoice::AsShown,
             setting: Setting::New,
             seed: 0,
-            max_steps: 200,
+            max_steps: None,
             live: None,
             live_step: 0,
             live_progress: 0.0,
@@ -589,7 +589,7 @@ impl App {
     fn rollout_key(&mut self, k: KeyEvent) {
         match k.code {
             KeyCode::Enter | KeyCode::Char('g') => {
-                let req = RolloutRequest { variant: self.roll_variant, max_steps: self.max_steps, ..RolloutRequest::new(self.task, self.setting, self.seed) };
+                let req = RolloutRequest { variant: self.roll_variant, max_steps: self.max_steps.unwrap_or(self.task.horizon()), ..RolloutRequest::new(self.task, self.setting, self.seed) };
                 let r = ok(self.ws.rollout(req)).map(|_| "rolling out (c stops)".to_string());
                 self.report(r);
             }

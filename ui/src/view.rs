@@ -256,7 +256,7 @@ fn rollout(f: &mut Frame, app: &App, area: Rect) {
     let mut lines = vec![
         Line::from(vec![Span::raw("task     "), Span::styled(app.task.name(), Style::new().bold()), Span::raw(" (t)")]),
         Line::from(format!("variant  {variant} (v)")),
-        Line::from(format!("setting  {} (s)   seed {} (+/-)   {} steps", app.setting, app.seed, app.max_steps)),
+        Line::from(format!("setting  {} (s)   seed {} (+/-)   {} steps", app.setting, app.seed, app.max_steps.unwrap_or(app.task.horizon()))),
         Line::from(""),
         Line::from(Span::styled("Rubric", Style::new().bold().underlined())),
     ];

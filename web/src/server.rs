@@ -329,7 +329,12 @@ impl Hub {
                 let req = PreviewRequest { task: task(&t)?, setting: setting(&s)?, seed, chunks: 6, use_memory: true };
                 self.ws.preview(req).map(|_| ()).map_err(|e| e.to_string())
             }
-            ClientMsg::Adapt { task: t } => self.ws.adapt(AdaptRequest::new(task(&t)?)).map(|_| ()).map_err(|e| e.to_string()),
+            ClientMsg::Adapt { task: t } => {
+                // The inner loop the model was meta-trained with.
+                let mut req = AdaptRequest::new(task(&t)?);
+                (req.cfg.eta, req.cfg.lambda) = self.ws.adapt_defaults();
+                self.ws.adapt(req).map(|_| ()).map_err(|e| e.to_string())
+            }
             ClientMsg::Stop => {
                 self.ws.cancel();
                 Ok(())

@@ -172,6 +172,8 @@ pub fn rollout(
     let mut steps = 0;
     let mut cancelled = false;
     let mut rubric_frames = Vec::new();
+    let p0 = world.proprio();
+    let mut grip = [p0[4] as f64, p0[9] as f64];
     while steps < max_steps {
         if cancel.load(Ordering::Relaxed) {
             cancelled = true;
@@ -188,7 +190,20 @@ pub fn rollout(
             let (chunk, _) = policy.act(&history, &world.proprio(), world.layout().table_h, &mut rng)?;
             plan = chunk.into_iter().take(execute.max(1)).rev().collect();
         }
-        let a = plan.pop().unwrap_or([0.0; ACTION_DIM]);
+        let mut a = plan.pop().unwrap_or([0.0; ACTION_DIM]);
+        // Gripper hysteresis: a sampled command only opens below 0.3 or closes above 0.7, so
+        // one noisy sample near 0.5 does not drop what the hand holds.
+        for (h, g) in grip.iter_mut().enumerate() {
+            let c = a[5 * h + 4];
+            *g = if c > 0.7 {
+                1.0
+            } else if c < 0.3 {
+                0.0
+            } else {
+                *g
+            };
+            a[5 * h + 4] = *g;
+        }
         on_event(RolloutEvent::Step { step: steps, world: &world, frame: &img, progress: tracker.score().progress, action: &a });
         if record {
             frames.push(img);

@@ -44,9 +44,7 @@ impl TrainedWam {
     pub fn adapt_defaults(&self) -> (f64, f64) {
         self.inner.map(|m| (m.eta, m.lambda)).unwrap_or((0.01, 0.04))
     }
-}
 
-impl TrainedWam {
     /// Fresh weights from a seed.
     pub fn new(cfg: WamConfig, device: &Device, seed: u64, ae_fingerprint: &str) -> Result<TrainedWam> {
         let varmap = VarMap::new();

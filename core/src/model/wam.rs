@@ -101,9 +101,7 @@ impl WamConfig {
             None => s.iter().enumerate().map(|(i, v)| if i % 5 == 2 { v - 0.75 } else { *v }).collect(),
         }
     }
-}
 
-impl WamConfig {
     /// Tokens per frame.
     pub fn tokens_per_frame(&self) -> usize {
         (self.latent_grid / self.patch).pow(2)

@@ -92,6 +92,15 @@ impl Task {
         }
     }
 
+    /// Control steps a rollout gets: about twice what the scripted expert needs (deliver-drink
+    /// and table-bussing ≈ 70, stamp-paper ≈ 100, transfer-bottle ≈ 107, swap-place ≈ 199).
+    pub fn horizon(self) -> usize {
+        match self {
+            Task::SwapPlace => 400,
+            _ => 200,
+        }
+    }
+
     /// The variants: what a human video shows and the instruction does not say.
     pub fn variants(self) -> &'static [&'static str] {
         match self {

@@ -315,7 +315,7 @@ pub struct RolloutRequest {
 impl RolloutRequest {
     /// 200 steps, 4 actions per chunk, with the memory, as shown.
     pub fn new(task: Task, setting: Setting, seed: u64) -> RolloutRequest {
-        RolloutRequest { task, variant: VariantChoice::AsShown, setting, seed, max_steps: 200, execute: 4, use_memory: true }
+        RolloutRequest { task, variant: VariantChoice::AsShown, setting, seed, max_steps: task.horizon(), execute: 4, use_memory: true }
     }
 }
 
