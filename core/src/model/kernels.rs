@@ -36,7 +36,9 @@ macro_rules! gelu_at {
         let c = GELU_C as $t;
         let a = GELU_A as $t;
         let x2 = x * x;
-        let t = (c * (x + a * x2 * x)).tanh();
+        // tanh from one exp: glibc's tanhf (built on expm1f) was a quarter of the model's
+        // time; this form is exact to ~1e-7 absolute and saturates correctly (e^{2u} → ∞ or 0).
+        let t = 1.0 - 2.0 / ((2.0 * c * (x + a * x2 * x)).exp() + 1.0);
         match $order {
             Order::Value => 0.5 * x * (1.0 + t),
             Order::First => {
