@@ -151,3 +151,40 @@ fn a_recorded_robot_episode_replays_in_its_scene_for_the_viewer() {
     let e = replay_episode(&p.human, 0).err().expect("human episodes have no actions").to_string();
     assert!(e.contains("only robot episodes can be replayed"), "{e}");
 }
+
+#[test]
+fn encoded_latents_are_cached_per_autoencoder_and_dataset() {
+    use wam_core::model::ae::{AeConfig, TrainedAe};
+    use wam_core::model::samples::encode_dataset;
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("paired");
+    small(&out);
+    let p = PairedDataset::open(&out).unwrap();
+    let dev = wam_core::model::candle_core::Device::Cpu;
+    let cfg = AeConfig { resolution: 48, latent: 12, channels: 4, width: 8 };
+    let mut ae = TrainedAe::new(cfg, &dev, 3).unwrap();
+    let flat = |eps: &[wam_core::model::samples::EncodedEpisode]| -> Vec<f32> {
+        eps.iter().flat_map(|e| e.latents.flatten_all().unwrap().to_vec1::<f32>().unwrap()).collect()
+    };
+    // An autoencoder that was never saved has no fingerprint: nothing is cached.
+    let fresh = flat(&encode_dataset(&p.robot, &ae, &dev).unwrap());
+    let cache = p.robot.root.join(".wam-cache");
+    assert!(!cache.exists());
+    ae.save(&dir.path().join("ae.safetensors"), &Default::default()).unwrap();
+    let first = flat(&encode_dataset(&p.robot, &ae, &dev).unwrap());
+    assert_eq!(std::fs::read_dir(&cache).unwrap().count(), 1);
+    let second = flat(&encode_dataset(&p.robot, &ae, &dev).unwrap());
+    assert_eq!(fresh, first);
+    assert_eq!(first, second);
+    // Another autoencoder gets its own entry, with its own latents.
+    let mut other = TrainedAe::new(cfg, &dev, 4).unwrap();
+    other.save(&dir.path().join("ae2.safetensors"), &Default::default()).unwrap();
+    let third = flat(&encode_dataset(&p.robot, &other, &dev).unwrap());
+    assert_ne!(third, first);
+    assert_eq!(std::fs::read_dir(&cache).unwrap().count(), 2);
+    // A cache file that is corrupt is re-encoded, not trusted.
+    for f in std::fs::read_dir(&cache).unwrap() {
+        std::fs::write(f.unwrap().path(), b"junk").unwrap();
+    }
+    assert_eq!(flat(&encode_dataset(&p.robot, &ae, &dev).unwrap()), first);
+}

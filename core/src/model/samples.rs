@@ -76,15 +76,47 @@ pub fn variant_index(task: &str, variant: &str) -> usize {
     task.parse::<Task>().ok().and_then(|t| t.variants().iter().position(|v| *v == variant)).unwrap_or(0)
 }
 
-/// Encodes every episode of a dataset with the autoencoder (normalised by its latent stats).
-pub fn encode_dataset(ds: &Dataset, ae: &TrainedAe, device: &Device) -> Result<Vec<EncodedEpisode>, DataError> {
-    let frames = ds.all_frames(IMAGE_KEY)?;
+/// Where the latents of `ds` under a saved autoencoder are cached: a file in the dataset's
+/// `.wam-cache/` folder named by the autoencoder's fingerprint and a hash of the episode table
+/// and the video files' sizes and modification times, so a retrained autoencoder or a rewritten
+/// dataset never reads stale latents. `None` for an autoencoder that was never saved.
+fn latent_cache_path(ds: &Dataset, ae: &TrainedAe) -> Option<std::path::PathBuf> {
+    use sha2::{Digest, Sha256};
+    let fp = ae.fingerprint.as_ref()?;
+    let mut h = Sha256::new();
+    let mut files = std::collections::BTreeSet::new();
+    for e in &ds.episodes {
+        h.update(format!("{}:{}:{}:{}|", e.index, e.length, e.from_timestamp, e.from_index).as_bytes());
+        files.insert(ds.video_file(e, IMAGE_KEY));
+    }
+    for f in files {
+        let m = std::fs::metadata(&f).ok()?;
+        let mtime = m.modified().ok()?.duration_since(std::time::UNIX_EPOCH).ok()?.as_nanos();
+        h.update(format!("{}:{}:{mtime}|", f.display(), m.len()).as_bytes());
+    }
+    let key: String = h.finalize().iter().take(8).map(|b| format!("{b:02x}")).collect();
+    Some(ds.root.join(".wam-cache").join(format!("latents-{fp}-{key}.safetensors")))
+}
+
+/// The normalised latents of every episode, `[T, g, g, c]` each: from the cache when it holds
+/// them (decoding the videos and running the encoder is most of a training run's start-up),
+/// else encoded and then cached (a cache that cannot be written is only a warning).
+fn dataset_latents(ds: &Dataset, ae: &TrainedAe, device: &Device) -> Result<Vec<Tensor>, DataError> {
     let err = |e: candle_core::Error| DataError::Invalid(ds.root.clone(), format!("encoding frames: {e}"));
+    let cache = latent_cache_path(ds, ae);
+    if let Some(path) = &cache {
+        if let Ok(mut t) = candle_core::safetensors::load(path, device) {
+            let eps: Option<Vec<Tensor>> = (0..ds.episodes.len()).map(|i| t.remove(&format!("ep{i}"))).collect();
+            if let Some(eps) = eps.filter(|eps| eps.iter().zip(&ds.episodes).all(|(z, e)| z.dims().first() == Some(&e.length))) {
+                return Ok(eps);
+            }
+        }
+    }
+    let frames = ds.all_frames(IMAGE_KEY)?;
     let mean = Tensor::new(ae.latent_mean.as_slice(), device).map_err(err)?;
     let std = Tensor::new(ae.latent_std.as_slice(), device).map_err(err)?;
-    let mut out = Vec::new();
-    for (i, fr) in frames.iter().enumerate() {
-        let ep = ds.episode(i)?;
+    let mut out = Vec::with_capacity(frames.len());
+    for fr in &frames {
         let mut parts = Vec::new();
         for chunk in fr.chunks(64) {
             let refs: Vec<_> = chunk.iter().collect();
@@ -92,7 +124,28 @@ pub fn encode_dataset(ds: &Dataset, ae: &TrainedAe, device: &Device) -> Result<V
             let z = ae.ae.encode(&x).map_err(err)?;
             parts.push(z.broadcast_sub(&mean).and_then(|z| z.broadcast_div(&std)).map_err(err)?);
         }
-        let latents = Tensor::cat(&parts, 0).map_err(err)?.detach();
+        out.push(Tensor::cat(&parts, 0).map_err(err)?.detach());
+    }
+    if let Some(path) = &cache {
+        let named: std::collections::HashMap<String, Tensor> = out.iter().enumerate().map(|(i, t)| (format!("ep{i}"), t.clone())).collect();
+        let tmp = path.with_extension("tmp");
+        let written = std::fs::create_dir_all(path.parent().unwrap_or(&ds.root))
+            .map_err(|e| e.to_string())
+            .and_then(|_| candle_core::safetensors::save(&named, &tmp).map_err(|e| e.to_string()))
+            .and_then(|_| std::fs::rename(&tmp, path).map_err(|e| e.to_string()));
+        if let Err(e) = written {
+            eprintln!("warning: could not cache the latents of {} ({e}); they will be encoded again next time", ds.root.display());
+        }
+    }
+    Ok(out)
+}
+
+/// Encodes every episode of a dataset with the autoencoder (normalised by its latent stats).
+pub fn encode_dataset(ds: &Dataset, ae: &TrainedAe, device: &Device) -> Result<Vec<EncodedEpisode>, DataError> {
+    let latents = dataset_latents(ds, ae, device)?;
+    let mut out = Vec::new();
+    for (i, latents) in latents.into_iter().enumerate() {
+        let ep = ds.episode(i)?;
         let info = ep.meta.info.clone();
         out.push(EncodedEpisode {
             latents,
