@@ -214,6 +214,11 @@ pub struct MetaTrainArgs {
     /// CANDLE_GRAD_DO_NOT_DETACH=1 in the environment).
     #[arg(long, default_value = "first-order")]
     vg: String,
+    /// The fast network of the TTT layers, when starting from --init: `mlp`
+    /// (f_W(x) = x + gelu(x W₁) W₂, the pretrained model's) or `mlp-ln`
+    /// (x + LN(gelu(x W₁) W₂), TTT-MLP with its LayerNorm). Default: the --init model's.
+    #[arg(long, value_parser = ["mlp", "mlp-ln"])]
+    fast: Option<String>,
 }
 
 /// Train one of the baselines of DESIGN §5.2 from the pretrained WAM, on the same paired data
@@ -432,7 +437,20 @@ pub fn meta_train(a: MetaTrainArgs) -> Result<()> {
     let ae = TrainedAe::load(&a.stage.ae, &dev).with_context(|| format!("loading the autoencoder {}", a.stage.ae.display()))?;
     let p = PairedDataset::open(&a.stage.data).with_context(|| format!("reading {}", a.stage.data.display()))?;
     let pairs = encode_pairs(&p, &ae, &dev)?;
-    let mut model = start_model(&a.stage, a.init.as_ref(), &ae, &dev)?;
+    let mut model = match (&a.fast, &a.init) {
+        (Some(fast), Some(init)) if a.stage.resume.is_none() => {
+            let base = TrainedWam::load(init, &dev).with_context(|| format!("loading {}", init.display()))?;
+            let mut cfg = base.wam.cfg.clone();
+            let Some((tc, _)) = cfg.ttt.as_mut() else { anyhow::bail!("{} has no TTT blocks to meta-train", init.display()) };
+            tc.kind = if fast == "mlp-ln" { FastKind::MlpLn } else { FastKind::Mlp };
+            // The fast network's weights keep their shapes: every tensor carries over.
+            let (m, _) = TrainedWam::adopt(init, cfg, &dev, a.stage.seed).with_context(|| format!("starting from {}", init.display()))?;
+            same_ae(&m, &a.stage, &ae)?;
+            m
+        }
+        (Some(_), _) => anyhow::bail!("--fast changes the model started from --init; a resumed run keeps its own"),
+        (None, _) => start_model(&a.stage, a.init.as_ref(), &ae, &dev)?,
+    };
     if model.wam.ttt_blocks().is_empty() {
         anyhow::bail!("this model has no TTT blocks to meta-train");
     }

@@ -40,7 +40,7 @@ fn flat(t: &Tensor) -> Vec<f64> {
 
 #[test]
 fn analytic_kvm_gradient_matches_autodiff_and_finite_differences() {
-    for kind in [FastKind::Linear, FastKind::Mlp, FastKind::LowRank] {
+    for kind in [FastKind::Linear, FastKind::Mlp, FastKind::MlpLn, FastKind::LowRank] {
         let vm = VarMap::new();
         let l = layer(&vm, cfg(kind));
         let (b, h, len, d) = (2, 2, 7, 3);
@@ -95,7 +95,7 @@ fn outer_loss(l: &TttLayer, ctx: &Tensor, z: &Tensor, target: &Tensor, steps: us
 
 #[test]
 fn outer_gradient_through_the_inner_step_matches_finite_differences() {
-    for kind in [FastKind::Linear, FastKind::Mlp, FastKind::LowRank] {
+    for kind in [FastKind::Linear, FastKind::Mlp, FastKind::MlpLn, FastKind::LowRank] {
         for steps in [1, 2] {
             let vm = VarMap::new();
             let c = cfg(kind);

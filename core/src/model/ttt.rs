@@ -11,9 +11,10 @@
 //! test time, which is the same as concatenating their tokens along L with B = 1). The norm
 //! sums over heads, so L_KVM of an example is its total squared error over (L_h·d).
 //!
-//! The fast network is either linear, f_W(x) = x W (the witness of appendix A), or a residual
-//! MLP, f_W(x) = x + gelu(x W₁) W₂ (TTT-MLP without its LayerNorm, which keeps the analytic
-//! gradient short). GELU is our fused kernel ([`super::kernels`]), differentiable twice.
+//! The fast network is linear, f_W(x) = x W (the witness of appendix A), a residual MLP,
+//! f_W(x) = x + gelu(x W₁) W₂, or TTT-MLP with its LayerNorm, f_W(x) = x + LN(gelu(x W₁) W₂).
+//! GELU is our fused kernel ([`super::kernels`]), differentiable twice; the LayerNorm is written
+//! with tensor ops so its analytic gradient is differentiable too.
 
 use candle_core::{DType, Result, Tensor, D};
 use candle_nn::{Init, VarBuilder};
@@ -26,6 +27,10 @@ pub enum FastKind {
     Linear,
     /// f_W(x) = x + gelu(x W₁) W₂, W₁: d × f_h, W₂: f_h × d per head.
     Mlp,
+    /// f_W(x) = x + LN(gelu(x W₁) W₂) (TTT-MLP with its LayerNorm, no affine): the memory's
+    /// part of the read-out is O(1) whatever the scale of W₂, so what the memory stores is not
+    /// drowned by the identity path.
+    MlpLn,
     /// f_W(x) = x W₁ W₂, W₁: d × r, W₂: r × d per head, r = `fast_hidden`: a low-rank adapter
     /// on the video stream in place of the memory (the `lora` baseline, adapted with λ = 0).
     LowRank,
@@ -136,7 +141,7 @@ impl TttLayer {
             // the identity map and the stored tensor is the variable itself.
             FastKind::Linear => (vb.get_with_hints((h, d, d), "w1_init", Init::Const(0.0))?, None),
             // Low rank: W₂ starts small but not zero, or with θ_O = 0 no gradient reaches anything.
-            FastKind::Mlp | FastKind::LowRank => (
+            FastKind::Mlp | FastKind::MlpLn | FastKind::LowRank => (
                 vb.get_with_hints((h, d, f), "w1_init", Init::Randn { mean: 0.0, stdev: (1.0 / d as f64).sqrt() })?,
                 Some(vb.get_with_hints((h, f, d), "w2_init", Init::Randn { mean: 0.0, stdev: 0.02 })?),
             ),
@@ -157,7 +162,7 @@ impl TttLayer {
                 let eye = Tensor::eye(d, self.w1_init.dtype(), self.w1_init.device())?;
                 self.w1_init.broadcast_add(&eye)?
             }
-            FastKind::Mlp | FastKind::LowRank => self.w1_init.clone(),
+            FastKind::Mlp | FastKind::MlpLn | FastKind::LowRank => self.w1_init.clone(),
         };
         Ok(FastWeights { w1: rep(&w1)?, w2: self.w2_init.as_ref().map(rep).transpose()? })
     }
@@ -180,8 +185,9 @@ impl TttLayer {
             // Broadcasting matmuls: one memory (batch 1) can be read by many queries' batches.
             (FastKind::Linear, _) => x.broadcast_matmul(&fast.w1),
             (FastKind::Mlp, Some(w2)) => x + gelu(&x.broadcast_matmul(&fast.w1)?)?.broadcast_matmul(w2)?,
+            (FastKind::MlpLn, Some(w2)) => x + head_norm(&gelu(&x.broadcast_matmul(&fast.w1)?)?.broadcast_matmul(w2)?)?.0,
             (FastKind::LowRank, Some(w2)) => x.broadcast_matmul(&fast.w1)?.broadcast_matmul(w2),
-            (FastKind::Mlp | FastKind::LowRank, None) => candle_core::bail!("MLP and low-rank fast weights need W2"),
+            (_, None) => candle_core::bail!("MLP and low-rank fast weights need W2"),
         }
     }
 
@@ -216,6 +222,19 @@ impl TttLayer {
                 let gz = (ga * gelu_grad(&z)?)?;
                 Ok(FastWeights { w1: kt.matmul(&gz)?, w2: Some(gw2) })
             }
+            (FastKind::MlpLn, Some(w2)) => {
+                let z = k.matmul(&fast.w1)?;
+                let a = gelu(&z)?;
+                let (n, inv) = head_norm(&a.matmul(w2)?)?;
+                let g = (((k + &n)? - v)? * scale)?; // ∂L/∂LN(y)
+                // Through the LayerNorm: ∂L/∂y = (g − mean(g) − n · mean(g ⊙ n)) / σ.
+                let gn = (&g * &n)?.mean_keepdim(D::Minus1)?;
+                let gy = g.broadcast_sub(&g.mean_keepdim(D::Minus1)?)?.sub(&n.broadcast_mul(&gn)?)?.broadcast_mul(&inv)?;
+                let gw2 = a.transpose(2, 3)?.contiguous()?.matmul(&gy)?;
+                let ga = gy.matmul(&w2.transpose(2, 3)?.contiguous()?)?;
+                let gz = (ga * gelu_grad(&z)?)?;
+                Ok(FastWeights { w1: kt.matmul(&gz)?, w2: Some(gw2) })
+            }
             (FastKind::LowRank, Some(w2)) => {
                 // L = ‖K W₁ W₂ − V‖² / (L d):  ∂L/∂W₂ = (K W₁)ᵀ g,  ∂L/∂W₁ = Kᵀ g W₂ᵀ
                 let a = k.matmul(&fast.w1)?;
@@ -224,7 +243,7 @@ impl TttLayer {
                 let gw1 = kt.matmul(&g.matmul(&w2.transpose(2, 3)?.contiguous()?)?)?;
                 Ok(FastWeights { w1: gw1, w2: Some(gw2) })
             }
-            (FastKind::Mlp | FastKind::LowRank, None) => candle_core::bail!("MLP and low-rank fast weights need W2"),
+            (_, None) => candle_core::bail!("MLP and low-rank fast weights need W2"),
         }
     }
 
@@ -242,6 +261,14 @@ impl TttLayer {
         v.extend(self.w2_init.iter());
         v
     }
+}
+
+/// LayerNorm without affine over the head dimension (last axis) of `[B, H, L, d]`: the normed
+/// tensor and 1/σ `[B, H, L, 1]`. Composed of tensor ops, so it is differentiable twice.
+fn head_norm(y: &Tensor) -> Result<(Tensor, Tensor)> {
+    let c = y.broadcast_sub(&y.mean_keepdim(D::Minus1)?)?;
+    let inv = (c.sqr()?.mean_keepdim(D::Minus1)? + 1e-5)?.sqrt()?.recip()?;
+    Ok((c.broadcast_mul(&inv)?, inv))
 }
 
 /// `n` inner SGD steps on λ·L_KVM alone (eq. 4 with the L_vg term left to the caller), from `w0`.
