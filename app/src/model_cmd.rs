@@ -118,7 +118,7 @@ use wam_core::data::paired::PairedDataset;
 use wam_core::model::ae::TrainedAe;
 use wam_core::model::meta::{MetaConfig, VgGrad};
 use wam_core::model::samples::{encode_dataset, encode_pairs, SampleSpec};
-use wam_core::model::stages::{train_stage, StageData, TrainedWam, WamStep};
+use wam_core::model::stages::{optimizer, train_stage, StageData, TrainedWam, WamStep};
 use wam_core::model::ttt::FastKind;
 use wam_core::model::wam::{state_on_table, StateNorm, WamConfig};
 
@@ -155,9 +155,15 @@ pub struct StageArgs {
     /// Model size: cpu-small or tiny (tests).
     #[arg(long, default_value = "cpu-small")]
     preset: String,
-    /// Continue from this checkpoint of the same stage (AdamW moments restart).
+    /// Continue from this checkpoint of the same stage, with the AdamW moments saved beside
+    /// it (`NAME.optim.safetensors`, written with every checkpoint).
     #[arg(long)]
     resume: Option<PathBuf>,
+    /// Learning-rate factor of the TTT branch's slow weights (θ_K, θ_V, θ_Q, θ_O, W_init)
+    /// against the rest of the WAM: a branch attached to a converged model can learn fast
+    /// while the model around it moves slowly.
+    #[arg(long, default_value_t = 1.0)]
+    ttt_lr_scale: f64,
     /// Weight of the action flow-matching loss (the video loss has weight 1): the 9 action
     /// tokens would otherwise be outweighed by the 64 video tokens' loss in the shared layers.
     #[arg(long, default_value_t = 1.0)]
@@ -348,6 +354,12 @@ fn same_ae(m: &TrainedWam, a: &StageArgs, ae: &TrainedAe) -> Result<()> {
     Ok(())
 }
 
+/// Where the optimiser state of a checkpoint is kept: `NAME.optim.safetensors` beside `NAME.safetensors`.
+fn optim_path(ckpt: &std::path::Path) -> PathBuf {
+    let stem = ckpt.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    ckpt.with_file_name(format!("{stem}.optim.safetensors"))
+}
+
 fn run_stage(a: &StageArgs, stage: &str, model: &mut TrainedWam, data: StageData) -> Result<()> {
     let opts = TrainOptions { steps: a.steps, batch: a.batch, lr: a.lr, min_lr: a.lr * 0.02, warmup: a.warmup, weight_decay: 1e-8, clip: a.clip, seed: a.seed, action_weight: a.action_weight };
     let spec = SampleSpec { frame_stride: a.frame_stride };
@@ -368,6 +380,21 @@ fn run_stage(a: &StageArgs, stage: &str, model: &mut TrainedWam, data: StageData
     let mut extra = BTreeMap::new();
     extra.insert("command".into(), std::env::args().collect::<Vec<_>>().join(" "));
     let cancel = AtomicBool::new(false);
+    let mut opt = optimizer(model, &opts, a.ttt_lr_scale)?;
+    if let Some(from) = &a.resume {
+        let side = optim_path(from);
+        let restored = wam_core::model::candle_core::safetensors::load(&side, &Device::Cpu)
+            .map_err(anyhow::Error::from)
+            .and_then(|st| opt.load_state(&st).map_err(anyhow::Error::from))
+            .and_then(|_| if opt.t == model.step { Ok(()) } else { anyhow::bail!("it is at step {}, the checkpoint at {}", opt.t, model.step) });
+        match restored {
+            Ok(()) => println!("resuming at step {} with the optimiser state of {}", model.step, side.display()),
+            Err(e) => {
+                eprintln!("warning: AdamW moments restart: the optimiser state {} cannot be used ({e:#})", side.display());
+                opt = optimizer(model, &opts, a.ttt_lr_scale)?;
+            }
+        }
+    }
     while model.step < a.steps {
         // Checkpoints every `save_every` steps, so an interrupted run can --resume.
         let stop_at = (model.step + a.save_every.max(1)).min(a.steps);
@@ -377,8 +404,15 @@ fn run_stage(a: &StageArgs, stage: &str, model: &mut TrainedWam, data: StageData
             log.write(&serde_json::to_value(s).unwrap_or_default());
             last = Some(*s);
         };
-        train_stage(model, stage, data, &opts, &spec, stop_at, &mut cb, &cancel)?;
+        train_stage(model, stage, data, &opts, &spec, &mut opt, stop_at, &mut cb, &cancel)?;
         model.save(&a.out, &extra)?;
+        // The moments beside the checkpoint (not in it: a shipped model does not carry them).
+        let side = optim_path(&a.out);
+        let tmp = side.with_extension("tmp");
+        wam_core::model::candle_core::safetensors::save(&opt.state()?, &tmp)
+            .map_err(anyhow::Error::from)
+            .and_then(|_| std::fs::rename(&tmp, &side).map_err(anyhow::Error::from))
+            .with_context(|| format!("writing the optimiser state {}", side.display()))?;
     }
     bar.finish_and_clear();
     let fp = model.fingerprint.clone().unwrap_or_default();

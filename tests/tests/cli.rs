@@ -82,11 +82,20 @@ fn datagen_then_inspect() {
     let args: Vec<&str> = ["pretrain", "--steps", "5", "--resume", pre.to_str().unwrap(), "--out", pre.to_str().unwrap()].into_iter().chain(common).collect();
     let (ok, out, err) = wam(&args);
     assert!(ok && out.contains("step 5 of 5"), "{out}{err}");
+    assert!(out.contains("resuming at step 3 with the optimiser state"), "{out}{err}");
+    assert!(dir.path().join("pre.optim.safetensors").exists());
     let meta = dir.path().join("meta.safetensors");
     let args: Vec<&str> = ["meta-train", "--steps", "2", "--init", pre.to_str().unwrap(), "--out", meta.to_str().unwrap()].into_iter().chain(common).collect();
     let (ok, out, err) = wam(&args);
     assert!(ok, "{err}");
     assert!(out.contains("meta-train: step 2 of 2"), "{out}");
+    // With TTT-MLP's LayerNorm in the fast network, every pretrained tensor carries over.
+    let ln = dir.path().join("meta-ln.safetensors");
+    let args: Vec<&str> = ["meta-train", "--steps", "1", "--fast", "mlp-ln", "--ttt-lr-scale", "10", "--init", pre.to_str().unwrap(), "--out", ln.to_str().unwrap()].into_iter().chain(common).collect();
+    let (ok, _, err) = wam(&args);
+    assert!(ok, "{err}");
+    let m = wam_core::model::stages::TrainedWam::load(&ln, &wam_core::model::candle_core::Device::Cpu).unwrap();
+    assert_eq!(m.wam.cfg.ttt.as_ref().map(|t| t.0.kind), Some(wam_core::model::ttt::FastKind::MlpLn));
     let m = wam_core::model::stages::TrainedWam::load(&meta, &wam_core::model::candle_core::Device::Cpu).unwrap();
     assert_eq!((m.stage.as_str(), m.step), ("meta-train", 2));
     // The three baselines train from the pretrained model with their own architectures.

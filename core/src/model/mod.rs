@@ -12,6 +12,7 @@ pub mod kernels;
 pub mod checkpoint;
 pub mod meta;
 pub mod openloop;
+pub mod optim;
 pub mod policy;
 pub mod samples;
 pub mod stages;

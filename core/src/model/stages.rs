@@ -8,7 +8,8 @@ use super::samples::{draw_batch, EncodedEpisode, EncodedPairs, HumanClips, Sampl
 use super::train::{clip_grad_norm, cosine_lr, TrainOptions};
 use super::wam::{flow_loss, FlowBatch, Mode, Wam, WamConfig};
 use candle_core::{DType, Device, Result};
-use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarBuilder, VarMap};
+use super::optim::{Adam, AdamParams};
+use candle_nn::{VarBuilder, VarMap};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -170,10 +171,20 @@ pub enum StageData<'a> {
     InContext(&'a EncodedPairs, usize),
 }
 
+/// The optimiser of a model's training stage: AdamW over every variable, the TTT branch's
+/// slow weights (`…ttt.*`) at `ttt_lr_scale` × the learning rate.
+pub fn optimizer(model: &TrainedWam, opts: &TrainOptions, ttt_lr_scale: f64) -> Result<Adam> {
+    let data = model.varmap.data().lock().map_err(|_| candle_core::Error::Msg("variable map lock poisoned".into()))?;
+    let mut vars: Vec<(String, candle_core::Var)> = data.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+    vars.sort_by(|a, b| a.0.cmp(&b.0));
+    let params = AdamParams { lr: opts.lr, weight_decay: opts.weight_decay, ..Default::default() };
+    Adam::new(vars, params, |name| if name.contains(".ttt.") { ttt_lr_scale } else { 1.0 })
+}
+
 /// Runs a stage from `model.step` up to `stop_at` (at most `opts.steps`, which the learning-rate
-/// schedule spans), so a resumed checkpoint continues where it stopped; AdamW's moments start
-/// afresh on each call. A model from another stage starts this one at step 0. `on_step` sees
-/// every step; `cancel` stops early.
+/// schedule spans) with the optimiser `opt` (from [`optimizer`], kept by the caller across
+/// calls and checkpoints), so a resumed run continues where it stopped. A model from another
+/// stage starts this one at step 0. `on_step` sees every step; `cancel` stops early.
 #[allow(clippy::too_many_arguments)]
 pub fn train_stage(
     model: &mut TrainedWam,
@@ -181,6 +192,7 @@ pub fn train_stage(
     data: StageData,
     opts: &TrainOptions,
     spec: &SampleSpec,
+    opt: &mut Adam,
     stop_at: usize,
     on_step: &mut dyn FnMut(&WamStep),
     cancel: &AtomicBool,
@@ -190,7 +202,6 @@ pub fn train_stage(
         model.step = 0;
     }
     let vars = model.varmap.all_vars();
-    let mut opt = AdamW::new(vars.clone(), ParamsAdamW { lr: opts.lr, weight_decay: opts.weight_decay, ..Default::default() })?;
     let cfg = model.wam.cfg.clone();
     while model.step < opts.steps.min(stop_at) {
         if cancel.load(Ordering::Relaxed) {
@@ -200,7 +211,7 @@ pub fn train_stage(
         // Batches and noise depend on (seed, step) only: a resumed run draws what it would have.
         let mut rng = ChaCha8Rng::seed_from_u64(opts.seed ^ (step as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
         let lr = cosine_lr(step, opts.steps, opts.warmup, opts.lr, opts.min_lr);
-        opt.set_learning_rate(lr);
+        opt.params.lr = lr;
         let scalar = |t: &candle_core::Tensor| -> Result<f64> { Ok(t.to_scalar::<f32>()? as f64) };
         let (loss, log) = match &data {
             StageData::Robot(eps) => {
