@@ -362,7 +362,7 @@ fn optim_path(ckpt: &std::path::Path) -> PathBuf {
 
 fn run_stage(a: &StageArgs, stage: &str, model: &mut TrainedWam, data: StageData) -> Result<()> {
     let opts = TrainOptions { steps: a.steps, batch: a.batch, lr: a.lr, min_lr: a.lr * 0.02, warmup: a.warmup, weight_decay: 1e-8, clip: a.clip, seed: a.seed, action_weight: a.action_weight };
-    let spec = SampleSpec { frame_stride: a.frame_stride };
+    let spec = SampleSpec { frame_stride: a.frame_stride, before: None };
     if model.stage != stage {
         model.stage = stage.into();
         model.step = 0;
@@ -551,6 +551,15 @@ pub struct OpenLoopArgs {
     /// Print JSON.
     #[arg(long)]
     json: bool,
+    /// Only examples at steps before this one: the start of an episode, where the robot's own
+    /// frames do not yet show the variant.
+    #[arg(long)]
+    before: Option<usize>,
+    /// For a model whose goal names the variant (`oracle`): give each example the goal of its
+    /// own variant (`shown`) or of another variant of its task (`other`). shown < other means
+    /// the model reads the variant from its goal.
+    #[arg(long, default_value = "shown", value_parser = ["shown", "other"])]
+    goal_variant: String,
 }
 
 pub fn open_loop(a: OpenLoopArgs) -> Result<()> {
@@ -565,7 +574,7 @@ pub fn open_loop(a: OpenLoopArgs) -> Result<()> {
     if model.ae_fingerprint != ae.fingerprint.clone().unwrap_or_default() {
         anyhow::bail!("{} was trained on autoencoder {}, not {}; pass the matching --ae", a.model.display(), model.ae_fingerprint, a.ae.display());
     }
-    let spec = SampleSpec { frame_stride: a.frame_stride };
+    let spec = SampleSpec { frame_stride: a.frame_stride, before: a.before };
     let keep = |e: &wam_core::model::samples::EncodedEpisode| a.setting.as_ref().is_none_or(|s| &e.setting == s);
     let (eps, memories): (Vec<_>, Vec<Option<Vec<FastWeights>>>) = match a.memory.as_str() {
         "none" => {
@@ -607,6 +616,18 @@ pub fn open_loop(a: OpenLoopArgs) -> Result<()> {
     };
     if eps.is_empty() {
         anyhow::bail!("no robot episodes to score in {}", a.data.display());
+    }
+    let mut eps = eps;
+    if a.goal_variant == "other" {
+        if !model.wam.cfg.variant_goals {
+            anyhow::bail!("--goal-variant other needs a model whose goal names the variant (oracle); {} has one goal per task", a.model.display());
+        }
+        for e in &mut eps {
+            let vs = e.task.parse::<wam_core::sim::Task>().map(|t| t.variants()).unwrap_or_default();
+            if let Some(i) = vs.iter().position(|v| *v == e.variant) {
+                e.variant = vs[(i + 1) % vs.len()].to_string();
+            }
+        }
     }
     let r = open_loop_with(&model.wam, &eps, &spec, a.examples, a.ode_steps, a.average, &|e| memories[e].clone(), a.seed)?;
     if a.json {

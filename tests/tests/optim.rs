@@ -68,7 +68,7 @@ fn a_run_resumed_from_its_saved_optimizer_state_is_the_uninterrupted_run() {
     let cfg = WamConfig::tiny();
     let eps = episodes(&cfg);
     let opts = TrainOptions { steps: 6, batch: 2, lr: 1e-2, min_lr: 1e-3, warmup: 1, weight_decay: 1e-4, clip: 1.0, seed: 5, action_weight: 1.0 };
-    let spec = SampleSpec { frame_stride: 2 };
+    let spec = SampleSpec { frame_stride: 2, before: None };
     let cancel = AtomicBool::new(false);
     let run = |m: &mut TrainedWam, opt: &mut Adam, stop_at: usize| {
         train_stage(m, "pretrain", StageData::Robot(&eps), &opts, &spec, opt, stop_at, &mut |_| {}, &cancel).unwrap();

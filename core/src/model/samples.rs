@@ -17,6 +17,10 @@ use rand::Rng;
 pub struct SampleSpec {
     /// Control steps between consecutive video frames of an example.
     pub frame_stride: usize,
+    /// Only examples at steps before this one (`None`: the whole episode). The start of an
+    /// episode is where the variant is not yet visible in the robot's own frames.
+    #[serde(default)]
+    pub before: Option<usize>,
 }
 
 /// An episode encoded for training.
@@ -302,7 +306,7 @@ pub fn draw_batch(
         let ei = rng.gen_range(0..robot.len());
         episodes.push(ei);
         let ep = &robot[ei];
-        let t = rng.gen_range(0..ep.len());
+        let t = rng.gen_range(0..spec.before.map_or(ep.len(), |b| b.clamp(1, ep.len())));
         vids.push(video_tokens(ep, t, cfg, spec.frame_stride)?);
         states.extend(cfg.normalize_state(&ep.states[t], ep.table_h).into_iter().take(cfg.state_dim));
         acts.extend(action_chunk(ep, t, cfg));
