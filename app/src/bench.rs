@@ -107,7 +107,7 @@ fn sim(steps: usize, frames: usize, episodes: usize, json: bool) -> Result<()> {
     let workers = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
     let tasks: Vec<Task> = Task::ALL.iter().copied().cycle().take(episodes.max(1)).collect::<std::collections::BTreeSet<_>>().into_iter().collect();
     let per = episodes.max(1).div_ceil(tasks.iter().map(|t| t.variants().len()).sum::<usize>());
-    let cfg = DatagenConfig { tasks, variants: vec![], settings: vec![Setting::Orig], episodes: per, seed: 1000, resolution: DEFAULT_RESOLUTION, workers };
+    let cfg = DatagenConfig { tasks, variants: vec![], settings: vec![Setting::Orig], episodes: per, seed: 1000, resolution: DEFAULT_RESOLUTION, action_noise: 0.0, workers };
     let m = paired::generate(&cfg, &dir, &mut |_| {}, &AtomicBool::new(false)).context("datagen benchmark")?;
     let _ = std::fs::remove_dir_all(&dir);
 
@@ -139,7 +139,7 @@ fn sim(steps: usize, frames: usize, episodes: usize, json: bool) -> Result<()> {
 
 fn experts(first: u64, seeds: u64) -> Result<()> {
     use wam_core::sim::expert::{human_episode, robot_episode, RecordOptions};
-    let o = RecordOptions { render: false, max_steps: 400 };
+    let o = RecordOptions { render: false, max_steps: 400, action_noise: 0.0 };
     let t0 = Instant::now();
     println!("{:<16} {:<7} {:>14} {:>14}", "task", "setting", "robot", "human");
     let (mut all, mut n) = (0usize, 0usize);

@@ -36,6 +36,12 @@ pub struct DatagenArgs {
     /// Camera resolution (square).
     #[arg(long, default_value_t = wam_core::sim::DEFAULT_RESOLUTION)]
     resolution: u32,
+    /// Noise on the robot expert's executed motion, σ as a fraction of the step limits
+    /// (3 cm, 0.25 rad), while the recorded actions stay the expert's: the episodes then show
+    /// how the expert recovers from small errors (DART). Only episodes the expert still
+    /// completes are kept. 0: clean demonstrations.
+    #[arg(long, default_value_t = 0.0)]
+    action_noise: f64,
     /// Worker threads (default: all cores).
     #[arg(long)]
     workers: Option<usize>,
@@ -57,6 +63,9 @@ where
 }
 
 pub fn datagen(a: DatagenArgs) -> Result<()> {
+    if !(a.action_noise.is_finite() && (0.0..=2.0).contains(&a.action_noise)) {
+        anyhow::bail!("--action-noise wants a σ between 0 and 2 (a fraction of the step limits), got {}", a.action_noise);
+    }
     let cfg = DatagenConfig {
         tasks: parse_list(&a.tasks, &Task::ALL)?,
         variants: if a.variants == "all" { Vec::new() } else { a.variants.split(',').map(|s| s.trim().to_string()).collect() },
@@ -64,6 +73,7 @@ pub fn datagen(a: DatagenArgs) -> Result<()> {
         episodes: a.episodes,
         seed: a.seed,
         resolution: a.resolution,
+        action_noise: a.action_noise,
         workers: a.workers.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)),
     };
     let bar = ProgressBar::new(0);

@@ -46,6 +46,12 @@ pub struct EvalArgs {
     /// 400 for swap-place, 200 for the others).
     #[arg(long)]
     max_steps: Option<usize>,
+    /// Actions of each sampled chunk (of 8) executed before the policy samples again.
+    #[arg(long, default_value_t = 4)]
+    execute: usize,
+    /// Action chunks sampled and averaged per policy call (one batched pass).
+    #[arg(long, default_value_t = 1)]
+    samples: usize,
     /// Inner TTT steps N.
     #[arg(long, default_value_t = 1)]
     steps: usize,
@@ -92,7 +98,10 @@ pub fn eval(mut a: EvalArgs) -> Result<()> {
     let settings: Vec<Setting> = a.settings.split(',').map(|s| s.trim().parse::<Setting>()).collect::<Result<_, _>>()?;
     let dir = a.models.clone().unwrap_or_else(|| asset_path("wam.safetensors").parent().map(PathBuf::from).unwrap_or_default());
     let demos: Vec<usize> = a.demos.split(',').map(|d| d.trim().parse::<usize>().ok().filter(|n| *n > 0).ok_or_else(|| anyhow::anyhow!("--demos wants counts ≥ 1 separated by commas, got {:?}", a.demos))).collect::<Result<_>>()?;
-    let cfg = EvalConfig { seed: a.seed, max_steps: a.max_steps, execute: 4, ode_steps: 8, frame_stride: 4, steps: a.steps, eta: a.eta };
+    if a.execute == 0 || a.execute > 8 || a.samples == 0 {
+        anyhow::bail!("--execute wants 1 to 8 actions of each chunk and --samples at least 1 (got {} and {})", a.execute, a.samples);
+    }
+    let cfg = EvalConfig { seed: a.seed, max_steps: a.max_steps, execute: a.execute, ode_steps: 8, samples: a.samples, frame_stride: 4, steps: a.steps, eta: a.eta };
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
 
     // Which methods can run here; the others are reported as missing, with why.

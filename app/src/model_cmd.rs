@@ -195,6 +195,11 @@ pub struct PretrainArgs {
     /// steering by a human video aims to match). Not a baseline of the paper.
     #[arg(long)]
     oracle: bool,
+    /// Continue training this pretrained model on `--data` as a new run (step 0, a fresh
+    /// learning-rate schedule, its own proprioception statistics kept): e.g. fine-tuning on
+    /// more or noisier demonstrations.
+    #[arg(long, conflicts_with_all = ["resume", "raw_state", "oracle"])]
+    init: Option<PathBuf>,
 }
 
 /// Meta-train the TTT memory on paired human/robot episodes (paper algorithm 1).
@@ -437,7 +442,14 @@ pub fn pretrain(a: PretrainArgs) -> Result<()> {
     let ae = TrainedAe::load(&a.stage.ae, &dev).with_context(|| format!("loading the autoencoder {}", a.stage.ae.display()))?;
     let ds = Dataset::open(&a.stage.data.join("robot")).or_else(|_| Dataset::open(&a.stage.data)).with_context(|| format!("reading {}", a.stage.data.display()))?;
     let eps = encode_dataset(&ds, &ae, &dev)?;
-    let mut model = if a.stage.resume.is_none() && (!a.raw_state || a.oracle) {
+    let mut model = if let Some(init) = &a.init {
+        let mut m = start_model(&a.stage, Some(init), &ae, &dev)?;
+        if m.stage != "pretrain" {
+            anyhow::bail!("--init wants a pretrained model; {} is from stage {:?}", init.display(), m.stage);
+        }
+        m.step = 0;
+        m
+    } else if a.stage.resume.is_none() && (!a.raw_state || a.oracle) {
         let mut cfg = preset(&a.stage.preset)?;
         if !a.raw_state {
             // Standardised proprioception: the statistics of the training episodes, heights

@@ -61,7 +61,7 @@ pub fn render(a: RenderArgs) -> Result<()> {
     let img = if a.step == 0 {
         World::new(a.scene.spec())?.render()?
     } else {
-        let ep = run_expert(&a.scene, RecordOptions { render: true, max_steps: a.step + 1 })?;
+        let ep = run_expert(&a.scene, RecordOptions { render: true, max_steps: a.step + 1, action_noise: 0.0 })?;
         ep.steps.last().and_then(|s| s.image.clone()).context("the episode recorded no frame")?
     };
     video::write_png(&a.out, &img)?;

@@ -144,6 +144,9 @@ pub struct EvalConfig {
     pub execute: usize,
     /// Euler steps.
     pub ode_steps: usize,
+    /// Action chunks sampled and averaged per policy call.
+    #[serde(default = "one")]
+    pub samples: usize,
     /// Control steps between context frames.
     pub frame_stride: usize,
     /// TTT inner steps N and step size η.
@@ -218,7 +221,7 @@ pub fn run_trial(model: &Loaded, cfg: &EvalConfig, key: TrialKey) -> Result<Tria
     let res = model.ae.ae.cfg.resolution as u32;
     let (_, uses) = key.method.recipe();
     let wcfg = &model.wam.wam.cfg;
-    let mut pol = Policy { wam: &model.wam.wam, ae: &model.ae, fast: None, context: None, stride: cfg.frame_stride, ode_steps: cfg.ode_steps, goal: goal_index(wcfg, key.task.name(), shown) };
+    let mut pol = Policy { wam: &model.wam.wam, ae: &model.ae, fast: None, context: None, stride: cfg.frame_stride, ode_steps: cfg.ode_steps, goal: goal_index(wcfg, key.task.name(), shown), samples: cfg.samples };
     let t0 = std::time::Instant::now();
     let mut memory_bytes = 0;
     if uses != Uses::Nothing {

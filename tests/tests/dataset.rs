@@ -14,6 +14,7 @@ fn small(out: &std::path::Path) -> paired::Manifest {
         episodes: 1,
         seed: 40,
         resolution: 48,
+        action_noise: 0.0,
         workers: 2,
     };
     paired::generate(&cfg, out, &mut |_| {}, &AtomicBool::new(false)).unwrap()
@@ -33,7 +34,7 @@ fn datagen_round_trips_through_the_reader() {
     // Episode 3 in job order is deliver-drink / right / new, seed 40: regenerate it and compare.
     let pair = &p.pairs[3];
     assert_eq!((pair.task.as_str(), pair.variant.as_str(), pair.setting.as_str()), ("deliver-drink", "right", "new"));
-    let o = RecordOptions { render: true, max_steps: 400 };
+    let o = RecordOptions { render: true, max_steps: 400, action_noise: 0.0 };
     let spec = SceneSpec { task: Task::DeliverDrink, setting: Setting::New, embodiment: Embodiment::Robot, seed: 40, resolution: 48 };
     let want = robot_episode(spec, 2, o).unwrap();
     let got = p.robot.episode(pair.robot).unwrap();
@@ -111,7 +112,7 @@ fn reader_refuses_broken_datasets_with_clear_errors() {
 
     // Writing over an existing dataset is refused.
     let e = paired::generate(
-        &DatagenConfig { tasks: vec![Task::SwapPlace], variants: vec![], settings: vec![Setting::Orig], episodes: 1, seed: 0, resolution: 32, workers: 1 },
+        &DatagenConfig { tasks: vec![Task::SwapPlace], variants: vec![], settings: vec![Setting::Orig], episodes: 1, seed: 0, resolution: 32, action_noise: 0.0, workers: 1 },
         &out,
         &mut |_| {},
         &AtomicBool::new(false),
@@ -120,7 +121,7 @@ fn reader_refuses_broken_datasets_with_clear_errors() {
     assert!(matches!(e, DataError::Exists(_)), "{e}");
     // An unknown variant name is refused before anything runs.
     let e = paired::generate(
-        &DatagenConfig { tasks: vec![Task::SwapPlace], variants: vec!["far-box".into()], settings: vec![Setting::Orig], episodes: 1, seed: 0, resolution: 32, workers: 1 },
+        &DatagenConfig { tasks: vec![Task::SwapPlace], variants: vec!["far-box".into()], settings: vec![Setting::Orig], episodes: 1, seed: 0, resolution: 32, action_noise: 0.0, workers: 1 },
         &dir.path().join("other"),
         &mut |_| {},
         &AtomicBool::new(false),

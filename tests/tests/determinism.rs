@@ -15,7 +15,7 @@ fn same(a: &Episode, b: &Episode) {
 
 #[test]
 fn robot_and_human_episodes_are_reproducible_from_their_seed() {
-    let o = RecordOptions { render: true, max_steps: 60 };
+    let o = RecordOptions { render: true, max_steps: 60, action_noise: 0.0 };
     let spec = SceneSpec::new(Task::DeliverDrink, Setting::New, Embodiment::Robot, 7);
     same(&robot_episode(spec, 1, o).unwrap(), &robot_episode(spec, 1, o).unwrap());
     let hspec = SceneSpec { embodiment: Embodiment::Human, ..spec };

@@ -9,7 +9,7 @@ use wam_tests::wam_bin;
 
 #[test]
 fn the_steering_classifier_names_the_variant_every_expert_performed() {
-    let o = RecordOptions { render: false, max_steps: 400 };
+    let o = RecordOptions { render: false, max_steps: 400, action_noise: 0.0 };
     for task in Task::ALL {
         for (v, name) in task.variants().iter().enumerate() {
             for (setting, seed) in [(Setting::Orig, 5), (Setting::New, 6)] {
@@ -22,14 +22,14 @@ fn the_steering_classifier_names_the_variant_every_expert_performed() {
     }
     // Doing nothing performs no variant.
     let spec = SceneSpec { task: Task::DeliverDrink, setting: Setting::New, embodiment: Embodiment::Robot, seed: 1, resolution: 64 };
-    let ep = robot_episode(spec, 0, RecordOptions { render: false, max_steps: 400 }).unwrap();
+    let ep = robot_episode(spec, 0, RecordOptions { render: false, max_steps: 400, action_noise: 0.0 }).unwrap();
     assert_eq!(performed_variant(&ep.layout, &[ep.steps[0].frame.clone()]), None);
 }
 
 #[test]
 fn a_trial_is_reproducible_from_its_seed() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets");
-    let cfg = EvalConfig { seed: 500, max_steps: Some(8), execute: 4, ode_steps: 4, frame_stride: 4, steps: 1, eta: Some(0.01) };
+    let cfg = EvalConfig { seed: 500, max_steps: Some(8), execute: 4, ode_steps: 4, samples: 1, frame_stride: 4, steps: 1, eta: Some(0.01) };
     let m = load_method(&dir, Method::WamTtt).unwrap();
     let key = TrialKey { method: Method::WamTtt, task: Task::SwapPlace, setting: Setting::New, index: 3, demos: 1, swap: false };
     let a = run_trial(&m, &cfg, key).unwrap();

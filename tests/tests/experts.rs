@@ -3,7 +3,7 @@ use wam_core::sim::expert::{human_episode, robot_episode, RecordOptions};
 use wam_core::sim::{rubric, Embodiment, SceneSpec, Setting, Task};
 
 fn opts() -> RecordOptions {
-    RecordOptions { render: false, max_steps: 400 }
+    RecordOptions { render: false, max_steps: 400, action_noise: 0.0 }
 }
 
 #[test]
@@ -62,4 +62,23 @@ fn performing_one_variant_does_not_score_full_progress_on_another() {
             }
         }
     }
+}
+
+#[test]
+fn a_perturbed_robot_expert_recovers_and_records_its_own_corrective_actions() {
+    let spec = SceneSpec::new(Task::DeliverDrink, Setting::Orig, Embodiment::Robot, 3);
+    let clean = robot_episode(spec, 1, opts()).unwrap();
+    let noisy = robot_episode(spec, 1, RecordOptions { action_noise: 0.3, ..opts() }).unwrap();
+    assert_eq!(noisy.score.progress, 1.0, "the expert corrects small perturbations and still completes the task");
+    // The executed motion was perturbed: the states leave the clean trajectory.
+    let drift = clean.steps.iter().zip(&noisy.steps).map(|(a, b)| (a.state[0] - b.state[0]).abs()).fold(0.0f32, f32::max);
+    assert!(drift > 1e-3, "states never left the clean trajectory (max drift {drift})");
+    // The recorded actions are the expert's own, within its speed limit (noise added to a
+    // recorded action would exceed 0.8 × 3 cm now and then).
+    let max = noisy.steps.iter().flat_map(|s| s.action.unwrap()[..3].to_vec()).fold(0.0f32, |m, v| m.max(v.abs()));
+    assert!(max <= 0.8 * 0.03 + 1e-6, "recorded |Δx| {max} exceeds the expert's speed");
+    // Reproducible from the scene seed.
+    let again = robot_episode(spec, 1, RecordOptions { action_noise: 0.3, ..opts() }).unwrap();
+    assert_eq!(again.steps.len(), noisy.steps.len());
+    assert_eq!(again.steps.last().unwrap().state, noisy.steps.last().unwrap().state);
 }

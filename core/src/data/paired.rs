@@ -47,6 +47,9 @@ pub struct DatagenConfig {
     pub seed: u64,
     /// Camera resolution.
     pub resolution: u32,
+    /// Noise on the robot expert's executed motion (see [`RecordOptions::action_noise`]).
+    #[serde(default)]
+    pub action_noise: f64,
     /// Worker threads.
     pub workers: usize,
 }
@@ -228,6 +231,7 @@ pub fn generate(
     let workers = cfg.workers.clamp(1, 64);
     let cfg_seed = cfg.seed;
     let res = cfg.resolution;
+    let noise = cfg.action_noise;
     let stop = Arc::new(AtomicBool::new(false));
     let mut handles = Vec::new();
     for _ in 0..workers {
@@ -238,7 +242,7 @@ pub fn generate(
             }
             let i = next.fetch_add(1, Ordering::Relaxed);
             let Some(job) = jobs.get(i).copied() else { break };
-            let r = run_job(job, cfg_seed, res, jobs.len());
+            let r = run_job(job, cfg_seed, res, jobs.len(), noise);
             if tx.send((i, r)).is_err() {
                 break;
             }
@@ -310,12 +314,13 @@ pub fn generate(
 
 /// Records the robot and human episode of one job: scene seeds are tried from the job's own
 /// range until both experts succeed (at most 20 tries).
-fn run_job(job: Job, base: u64, res: u32, stride: usize) -> Result<(Episode, Episode, usize), DataError> {
-    let opts = RecordOptions { render: true, max_steps: 400 };
+fn run_job(job: Job, base: u64, res: u32, stride: usize, action_noise: f64) -> Result<(Episode, Episode, usize), DataError> {
+    let opts = RecordOptions { render: true, max_steps: 400, action_noise: 0.0 };
+    let robot_opts = RecordOptions { action_noise, ..opts };
     for attempt in 0..20u64 {
         // Slot k tries seeds base + k, base + k + stride, … so that slots never share a seed.
         let seed = base + job.slot as u64 + attempt * stride as u64;
-        let r = expert::robot_episode(SceneSpec { task: job.task, setting: job.setting, embodiment: Embodiment::Robot, seed, resolution: res }, job.variant, opts)?;
+        let r = expert::robot_episode(SceneSpec { task: job.task, setting: job.setting, embodiment: Embodiment::Robot, seed, resolution: res }, job.variant, robot_opts)?;
         if r.score.progress < 1.0 {
             continue;
         }

@@ -31,6 +31,9 @@ pub struct Policy<'a> {
     pub ode_steps: usize,
     /// Goal index of the task.
     pub goal: u32,
+    /// Action chunks sampled per call (one batched pass) and averaged: an estimate of the
+    /// conditional mean chunk, with less of the sampler's noise than one draw (1: one draw).
+    pub samples: usize,
 }
 
 impl Policy<'_> {
@@ -86,13 +89,18 @@ impl Policy<'_> {
         }
         let cfg = &self.wam.cfg;
         let dev = Device::Cpu;
-        let ctx = self.context(history)?;
-        let st = Tensor::from_vec(cfg.normalize_state(state, table_h), (1, cfg.state_dim), &dev)?;
-        let goal = Tensor::new(&[self.goal], &dev)?;
-        let (fut, acts) = sample(self.wam, &ctx, self.context.as_ref(), Some(&st), &goal, Mode::Policy, self.fast.as_deref(), self.ode_steps, rng)?;
-        let lat = unpatchify(&fut, cfg.future_frames, cfg.latent_grid, cfg.patch)?.squeeze(0)?;
+        let k = self.samples.max(1);
+        // K copies along the batch axis; a memory of batch 1 is read by all of them.
+        let rep = |t: &Tensor| -> Result<Tensor> { if k == 1 { Ok(t.clone()) } else { Tensor::cat(&vec![t; k], 0) } };
+        let ctx = rep(&self.context(history)?)?;
+        let st = rep(&Tensor::from_vec(cfg.normalize_state(state, table_h), (1, cfg.state_dim), &dev)?)?;
+        let goal = Tensor::new(vec![self.goal; k].as_slice(), &dev)?;
+        let human = self.context.as_ref().map(rep).transpose()?;
+        let (fut, acts) = sample(self.wam, &ctx, human.as_ref(), Some(&st), &goal, Mode::Policy, self.fast.as_deref(), self.ode_steps, rng)?;
+        // The imagined frames are the first sample's (an average of videos is a blur).
+        let lat = unpatchify(&fut.narrow(0, 0, 1)?, cfg.future_frames, cfg.latent_grid, cfg.patch)?.squeeze(0)?;
         let imagined = self.decode(&lat)?;
-        let a = acts.ok_or_else(|| candle_core::Error::Msg("no actions sampled".into()))?.squeeze(0)?.to_vec2::<f32>()?;
+        let a = acts.ok_or_else(|| candle_core::Error::Msg("no actions sampled".into()))?.mean(0)?.to_vec2::<f32>()?;
         let chunk = a
             .iter()
             .map(|row| {

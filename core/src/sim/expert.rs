@@ -47,11 +47,17 @@ pub struct RecordOptions {
     pub render: bool,
     /// Give up after this many control steps.
     pub max_steps: usize,
+    /// Robot expert only: Gaussian noise added to the *executed* motion, σ as a fraction of
+    /// the step limits (3 cm, 0.25 rad; the gripper is left alone), while the recorded action
+    /// stays the expert's own. The expert corrects from wherever the noise leaves the arm, so
+    /// the data shows how to recover from the small errors a learned policy makes (DART,
+    /// Laskey et al. 2017). 0: the expert's clean trajectory.
+    pub action_noise: f64,
 }
 
 impl Default for RecordOptions {
     fn default() -> Self {
-        RecordOptions { render: true, max_steps: 400 }
+        RecordOptions { render: true, max_steps: 400, action_noise: 0.0 }
     }
 }
 
@@ -96,6 +102,9 @@ pub fn robot_episode(spec: SceneSpec, variant: usize, opts: RecordOptions) -> Re
     let plan = tasks::plan(world.layout(), variant);
     let mut steps = Vec::new();
     let speed = 0.8 * MAX_DPOS;
+    // The noise is drawn from the scene seed: an episode is reproducible.
+    let mut rng = ChaCha8Rng::seed_from_u64(spec.seed ^ 0xDA27);
+    let noise = rand_distr::StandardNormal;
     let mut kf_i = 0;
     let mut target: Option<V3> = None;
     let mut waited = 0u32;
@@ -139,6 +148,15 @@ pub fn robot_episode(spec: SceneSpec, variant: usize, opts: RecordOptions) -> Re
         }
         let af = a.map(|v| v as f32);
         steps.push(record(&mut world, opts.render, Some(af))?);
+        if opts.action_noise > 0.0 {
+            for o in [0, 5] {
+                for k in 0..4 {
+                    let limit = if k < 3 { MAX_DPOS } else { MAX_DYAW };
+                    let n: f64 = rand_distr::Distribution::sample(&noise, &mut rng);
+                    a[o + k] += opts.action_noise * limit * n;
+                }
+            }
+        }
         world.step_robot(&a);
     }
     Ok(finish(&mut world, variant, steps))

@@ -357,6 +357,7 @@ impl Shared {
             stride: self.options.frame_stride,
             ode_steps: self.options.ode_steps,
             goal: goal_of(task.name()),
+            samples: 1,
         }
     }
 
