@@ -159,6 +159,14 @@ pub struct StageArgs {
     /// it (`NAME.optim.safetensors`, written with every checkpoint).
     #[arg(long)]
     resume: Option<PathBuf>,
+    /// Fraction of training examples drawn from the first `--early-steps` steps of their
+    /// episode (0: uniform over the episode). The variant decides the first actions of three
+    /// of the five tasks, and a uniform draw rarely lands there.
+    #[arg(long, default_value_t = 0.0)]
+    early_frac: f64,
+    /// The window of `--early-frac`, in control steps.
+    #[arg(long, default_value_t = 16)]
+    early_steps: usize,
     /// Learning-rate factor of the TTT branch's slow weights (θ_K, θ_V, θ_Q, θ_O, W_init)
     /// against the rest of the WAM: a branch attached to a converged model can learn fast
     /// while the model around it moves slowly.
@@ -367,7 +375,10 @@ fn optim_path(ckpt: &std::path::Path) -> PathBuf {
 
 fn run_stage(a: &StageArgs, stage: &str, model: &mut TrainedWam, data: StageData) -> Result<()> {
     let opts = TrainOptions { steps: a.steps, batch: a.batch, lr: a.lr, min_lr: a.lr * 0.02, warmup: a.warmup, weight_decay: 1e-8, clip: a.clip, seed: a.seed, action_weight: a.action_weight };
-    let spec = SampleSpec { frame_stride: a.frame_stride, before: None };
+    if !(0.0..=1.0).contains(&a.early_frac) {
+        anyhow::bail!("--early-frac wants a fraction between 0 and 1, got {}", a.early_frac);
+    }
+    let spec = SampleSpec { early_frac: a.early_frac, early_steps: a.early_steps, ..SampleSpec::uniform(a.frame_stride) };
     if model.stage != stage {
         model.stage = stage.into();
         model.step = 0;
@@ -530,6 +541,9 @@ pub struct OpenLoopArgs {
     /// Only episodes of this setting (orig or new).
     #[arg(long)]
     setting: Option<String>,
+    /// Only episodes of this task.
+    #[arg(long)]
+    task: Option<String>,
     /// Examples (episode, step) drawn.
     #[arg(long, default_value_t = 512)]
     examples: usize,
@@ -586,8 +600,8 @@ pub fn open_loop(a: OpenLoopArgs) -> Result<()> {
     if model.ae_fingerprint != ae.fingerprint.clone().unwrap_or_default() {
         anyhow::bail!("{} was trained on autoencoder {}, not {}; pass the matching --ae", a.model.display(), model.ae_fingerprint, a.ae.display());
     }
-    let spec = SampleSpec { frame_stride: a.frame_stride, before: a.before };
-    let keep = |e: &wam_core::model::samples::EncodedEpisode| a.setting.as_ref().is_none_or(|s| &e.setting == s);
+    let spec = SampleSpec { before: a.before, ..SampleSpec::uniform(a.frame_stride) };
+    let keep = |e: &wam_core::model::samples::EncodedEpisode| a.setting.as_ref().is_none_or(|s| &e.setting == s) && a.task.as_ref().is_none_or(|t| &e.task == t);
     let (eps, memories): (Vec<_>, Vec<Option<Vec<FastWeights>>>) = match a.memory.as_str() {
         "none" => {
             let ds = Dataset::open(&a.data.join("robot")).or_else(|_| Dataset::open(&a.data)).with_context(|| format!("reading {}", a.data.display()))?;

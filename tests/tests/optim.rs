@@ -11,7 +11,10 @@ use wam_core::model::wam::WamConfig;
 
 fn quadratic(x: &Var) -> Tensor {
     let target = Tensor::new(&[1.0f32, -2.0, 0.5], &Device::Cpu).unwrap();
-    (x.as_tensor() - target).unwrap().sqr().unwrap().sum_all().unwrap()
+    // ‖x‖² − 2 x·t (minimum at t), written so that x's gradient is built from x itself, as
+    // a real model's weight gradients are built from its activations (they carry ops).
+    let x = x.as_tensor();
+    (x.sqr().unwrap() - (x.broadcast_mul(&target).unwrap() * 2.0).unwrap()).unwrap().sum_all().unwrap()
 }
 
 #[test]
@@ -25,6 +28,9 @@ fn adam_takes_candles_adamw_steps() {
         ours.step(&quadratic(&a).backward().unwrap()).unwrap();
         theirs.step(&quadratic(&b).backward().unwrap()).unwrap();
     }
+    // The moments hold values, not graphs: a moment that kept its ops would chain every
+    // step's gradients (and forward pass) into memory.
+    assert!(ours.state().unwrap().values().all(|t| !t.track_op()));
     let (x, y) = (a.as_tensor().to_vec1::<f32>().unwrap(), b.as_tensor().to_vec1::<f32>().unwrap());
     for (x, y) in x.iter().zip(&y) {
         assert!((x - y).abs() < 1e-6, "{x} vs {y}");
@@ -68,7 +74,7 @@ fn a_run_resumed_from_its_saved_optimizer_state_is_the_uninterrupted_run() {
     let cfg = WamConfig::tiny();
     let eps = episodes(&cfg);
     let opts = TrainOptions { steps: 6, batch: 2, lr: 1e-2, min_lr: 1e-3, warmup: 1, weight_decay: 1e-4, clip: 1.0, seed: 5, action_weight: 1.0 };
-    let spec = SampleSpec { frame_stride: 2, before: None };
+    let spec = SampleSpec::uniform(2);
     let cancel = AtomicBool::new(false);
     let run = |m: &mut TrainedWam, opt: &mut Adam, stop_at: usize| {
         train_stage(m, "pretrain", StageData::Robot(&eps), &opts, &spec, opt, stop_at, &mut |_| {}, &cancel).unwrap();

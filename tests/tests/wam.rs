@@ -307,7 +307,7 @@ fn open_loop_scores_an_untrained_policy_as_worse_than_the_mean_action() {
             }
         })
         .collect();
-    let o = open_loop(&w, &eps, &SampleSpec { frame_stride: 2, before: None }, 40, 4, 1, None, 0).unwrap();
+    let o = open_loop(&w, &eps, &SampleSpec::uniform(2), 40, 4, 1, None, 0).unwrap();
     assert_eq!(o.examples, 40);
     // Zero-initialised output heads predict no velocity: the "chunk" is the sampler's noise,
     // whose error is the noise plus the actions' own spread — worse than the mean everywhere.

@@ -72,8 +72,10 @@ impl Adam {
         for s in &mut self.slots {
             let Some(g) = grads.get(s.var.as_tensor()) else { continue };
             let lr = p.lr * s.lr_scale;
-            s.m = ((&s.m * p.beta1)? + (g * (1.0 - p.beta1))?)?;
-            s.v = ((&s.v * p.beta2)? + (g.sqr()? * (1.0 - p.beta2))?)?;
+            // Detached: a moment that kept its op graph would chain every step's gradients
+            // (and through them each step's forward pass) into memory.
+            s.m = ((&s.m * p.beta1)? + (g * (1.0 - p.beta1))?)?.detach();
+            s.v = ((&s.v * p.beta2)? + (g.sqr()? * (1.0 - p.beta2))?)?.detach();
             let m_hat = (&s.m / c1)?;
             let v_hat = (&s.v / c2)?;
             let update = (m_hat / (v_hat.sqrt()? + p.eps)?)?;

@@ -21,6 +21,22 @@ pub struct SampleSpec {
     /// episode is where the variant is not yet visible in the robot's own frames.
     #[serde(default)]
     pub before: Option<usize>,
+    /// Fraction of examples drawn from an episode's first `early_steps` steps instead of
+    /// uniformly (0: uniform). Where the variant decides the motion from the first action
+    /// (which object, which hand), those steps are where variant information — a memory, a
+    /// goal — pays, and they are a small share of uniform draws.
+    #[serde(default)]
+    pub early_frac: f64,
+    /// The window of `early_frac`.
+    #[serde(default)]
+    pub early_steps: usize,
+}
+
+impl SampleSpec {
+    /// Examples `frame_stride` apart, drawn uniformly over whole episodes.
+    pub fn uniform(frame_stride: usize) -> SampleSpec {
+        SampleSpec { frame_stride, before: None, early_frac: 0.0, early_steps: 0 }
+    }
 }
 
 /// An episode encoded for training.
@@ -306,7 +322,9 @@ pub fn draw_batch(
         let ei = rng.gen_range(0..robot.len());
         episodes.push(ei);
         let ep = &robot[ei];
-        let t = rng.gen_range(0..spec.before.map_or(ep.len(), |b| b.clamp(1, ep.len())));
+        let end = spec.before.map_or(ep.len(), |b| b.clamp(1, ep.len()));
+        let end = if spec.early_frac > 0.0 && rng.gen_bool(spec.early_frac.min(1.0)) { end.min(spec.early_steps.max(1)) } else { end };
+        let t = rng.gen_range(0..end);
         vids.push(video_tokens(ep, t, cfg, spec.frame_stride)?);
         states.extend(cfg.normalize_state(&ep.states[t], ep.table_h).into_iter().take(cfg.state_dim));
         acts.extend(action_chunk(ep, t, cfg));
