@@ -19,9 +19,10 @@ $W train-ae --data data/ae --steps 2500 --warmup 100 --seed 0 --out assets/ae.sa
 # 6000 steps of batch 16, 30 min.
 $W pretrain --data data/train --steps "$PRE" --seed 0 --out assets/wam-pretrain.safetensors --log out/pretrain.jsonl
 # Meta-training (algorithm 1, first order): the inner loop the memory is written with at test
-# time too (the checkpoint records it). 600 steps, 9 min.
+# time too (the checkpoint records it). η = 1, λ = 10 (the paper's 0.1 and 0.04 leave the KVM
+# loss rising at this scale: docs/results.md §3). 600 steps, 11 min.
 $W meta-train --data data/train --init assets/wam-pretrain.safetensors --steps "$META" --seed 0 \
-  --eta 0.1 --lambda 0.04 --out assets/wam.safetensors --log out/meta-train.jsonl
+  --eta 1 --lambda 10 --out assets/wam.safetensors --log out/meta-train.jsonl
 # The no-kvm baseline (paper Table 2): the same meta-training with λ = 0. 9 min.
 $W meta-train --data data/train --init assets/wam-pretrain.safetensors --steps "$META" --seed 0 \
   --eta 0.1 --lambda 0 --out assets/wam-no-kvm.safetensors --log out/meta-train-no-kvm.jsonl
