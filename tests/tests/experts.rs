@@ -82,3 +82,30 @@ fn a_perturbed_robot_expert_recovers_and_records_its_own_corrective_actions() {
     assert_eq!(again.steps.len(), noisy.steps.len());
     assert_eq!(again.steps.last().unwrap().state, noisy.steps.last().unwrap().state);
 }
+
+/// The first step at which the expert's actions for two variants of one scene differ by more
+/// than 2 mm (or 2 mrad), if they do.
+fn divergence(a: &wam_core::sim::expert::Episode, b: &wam_core::sim::expert::Episode) -> Option<usize> {
+    let n = a.steps.len().min(b.steps.len());
+    (0..n).find(|&t| a.steps[t].action.unwrap().iter().zip(b.steps[t].action.unwrap().iter()).any(|(x, y)| (x - y).abs() > 0.002))
+}
+
+#[test]
+fn the_variant_decides_the_first_actions_of_three_tasks_and_later_ones_of_two() {
+    // What steering has to change, and when: in table-bussing (which object), deliver-drink
+    // (which hand / where) and swap-place (which object first) the variants part at the first
+    // action; in transfer-bottle and stamp-paper they share the first half of the episode.
+    for task in Task::ALL {
+        for seed in [100, 101] {
+            let spec = SceneSpec::new(task, Setting::Orig, Embodiment::Robot, seed);
+            let eps: Vec<_> = (0..task.variants().len()).map(|v| robot_episode(spec, v, opts()).unwrap()).collect();
+            let first: Vec<Option<usize>> = eps[1..].iter().map(|e| divergence(&eps[0], e)).collect();
+            println!("{task} seed {seed}: {} steps, variants part from variant 0 at {first:?}", eps[0].steps.len());
+            let early = matches!(task, Task::TableBussing | Task::DeliverDrink | Task::SwapPlace);
+            for f in first {
+                let f = f.expect("every pair of variants differs somewhere");
+                assert!(if early { f == 0 } else { f >= 40 }, "{task} seed {seed}: variants part at step {f}");
+            }
+        }
+    }
+}
