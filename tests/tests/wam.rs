@@ -314,3 +314,34 @@ fn open_loop_scores_an_untrained_policy_as_worse_than_the_mean_action() {
     assert!(o.chunk.iter().chain(&o.first).all(|v| *v > 1.0), "{o:?}");
     assert!((0.0..=1.0).contains(&o.grip_sign_error));
 }
+
+#[test]
+fn examples_can_be_drawn_from_the_start_of_episodes() {
+    use wam_core::model::samples::{draw_batch, EncodedEpisode, SampleSpec};
+    let cfg = WamConfig::tiny();
+    let mut r = ChaCha8Rng::seed_from_u64(3);
+    // The state's first entry is the step, so a batch's states say where its examples were cut.
+    let eps: Vec<EncodedEpisode> = (0..2)
+        .map(|_| EncodedEpisode {
+            latents: randn(&[50, cfg.latent_grid, cfg.latent_grid, cfg.latent_channels], &mut r, &Device::Cpu).unwrap(),
+            states: (0..50).map(|t| vec![t as f32, 0.0, 0.75]).collect(),
+            actions: Some(vec![vec![0.0; cfg.action_dim]; 50]),
+            goal: 0,
+            task: "deliver-drink".into(),
+            variant: "left".into(),
+            setting: "orig".into(),
+            table_h: 0.75,
+        })
+        .collect();
+    let steps = |spec: SampleSpec| -> Vec<f32> {
+        let b = draw_batch(&eps, None, &cfg, &spec, 400, &mut ChaCha8Rng::seed_from_u64(4)).unwrap();
+        b.state.to_vec2::<f32>().unwrap().iter().map(|s| s[0]).collect()
+    };
+    let uniform = steps(SampleSpec::uniform(2));
+    assert!(uniform.iter().filter(|t| **t < 8.0).count() < 120, "a uniform draw lands in the first 8 of 50 steps about 16 % of the time");
+    assert!(steps(SampleSpec { before: Some(8), ..SampleSpec::uniform(2) }).iter().all(|t| *t < 8.0));
+    let early = steps(SampleSpec { early_frac: 0.5, early_steps: 8, ..SampleSpec::uniform(2) });
+    let share = early.iter().filter(|t| **t < 8.0).count() as f64 / early.len() as f64;
+    assert!((0.5..0.7).contains(&share), "half early, plus the uniform half's own 16 %: {share}");
+    assert!(early.iter().any(|t| *t >= 8.0));
+}
