@@ -89,7 +89,7 @@ async fn bad_messages_are_refused_and_other_clients_carry_on() {
     for s in [&mut a, &mut b, &mut big] {
         read_until(s, |m| pose_step(m).is_some()).await;
     }
-    for bad in ["not json", r#"{"type":"launch_missiles"}"#, r#"{"type":"rollout","task":"fly","variant":"left","setting":"new","seed":0}"#, r#"{"type":"apply_memory","name":"x","extra":1}"#] {
+    for bad in ["not json", r#"{"type":"launch_missiles"}"#, r#"{"type":"rollout","task":"fly","variant":"left","setting":"new","seed":0}"#, r#"{"type":"apply_memory","name":"x","extra":1}"#, r#"{"type":"stop","extra":1}"#] {
         a.send(Message::Text(bad.into())).await.unwrap();
         let m = read_until(&mut a, |m| is_type(m, "error")).await;
         let e = json(m.last().unwrap()).unwrap();
@@ -204,4 +204,12 @@ async fn a_recorded_episode_replays_in_the_viewer() {
     let score = msgs.iter().find_map(|m| json(m).filter(|j| j["type"] == "score")).unwrap();
     assert!((score["progress"].as_f64().unwrap() - 1.0).abs() < 1e-9, "the expert's episode scores 1");
     assert!(msgs.iter().filter(|m| is_type(m, "milestone")).count() >= 3);
+}
+
+#[test]
+fn stop_is_accepted_bare_and_refused_with_unknown_fields() {
+    use wam_web::protocol::ClientMsg;
+    assert!(matches!(serde_json::from_str::<ClientMsg>(r#"{"type":"stop"}"#), Ok(ClientMsg::Stop {})));
+    let e = serde_json::from_str::<ClientMsg>(r#"{"type":"stop","extra":1}"#).unwrap_err().to_string();
+    assert!(e.contains("extra"), "{e}");
 }

@@ -206,8 +206,10 @@ pub enum ClientMsg {
         /// Task name.
         task: String,
     },
-    /// Cancel the running job.
-    Stop,
+    /// Cancel the running job. (A struct variant, not a unit one: serde checks
+    /// `deny_unknown_fields` only on struct variants of an internally tagged enum, and the
+    /// protocol refuses unknown fields on every message.)
+    Stop {},
     /// Make a library memory current.
     ApplyMemory {
         /// Its name.

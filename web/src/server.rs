@@ -335,7 +335,7 @@ impl Hub {
                 (req.cfg.eta, req.cfg.lambda) = self.ws.adapt_defaults();
                 self.ws.adapt(req).map(|_| ()).map_err(|e| e.to_string())
             }
-            ClientMsg::Stop => {
+            ClientMsg::Stop {} => {
                 self.ws.cancel();
                 Ok(())
             }
