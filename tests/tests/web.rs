@@ -98,12 +98,13 @@ async fn bad_messages_are_refused_and_other_clients_carry_on() {
     a.send(Message::Binary(vec![1, 2, 3].into())).await.unwrap();
     let m = read_until(&mut a, |m| is_type(m, "error")).await;
     assert!(json(m.last().unwrap()).unwrap()["message"].as_str().unwrap().contains("binary"));
-    // Oversized: that connection is closed, nobody else's.
-    let _ = big.send(Message::Text("x".repeat(100_000).into())).await;
+    // Oversized: that connection is closed with 1009 and a reason, nobody else's.
+    let _ = big.send(Message::Text("x".repeat(20_000).into())).await;
     let closed = tokio::time::timeout(Duration::from_secs(10), async {
         loop {
             match big.next().await {
-                None | Some(Err(_)) | Some(Ok(Message::Close(_))) => return true,
+                Some(Ok(Message::Close(Some(f)))) => return u16::from(f.code) == 1009 && f.reason.contains("limited"),
+                None | Some(Err(_)) | Some(Ok(Message::Close(None))) => return false,
                 Some(Ok(_)) => {}
             }
         }

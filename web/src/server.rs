@@ -477,7 +477,16 @@ async fn socket(State(hub): State<Arc<Hub>>, Query(q): Query<HashMap<String, Str
         tracing::warn!("refused a websocket from origin {:?}", headers.get(header::ORIGIN));
         return (StatusCode::FORBIDDEN, "cross-origin websocket refused").into_response();
     }
-    up.max_message_size(MAX_CLIENT_MESSAGE).max_frame_size(MAX_CLIENT_MESSAGE).on_upgrade(move |s| client(s, hub))
+    // The transport reads up to 4× the protocol's limit, so that a message over the limit can be
+    // answered with a close frame (1009, message too big) rather than a dropped connection.
+    up.max_message_size(4 * MAX_CLIENT_MESSAGE).max_frame_size(4 * MAX_CLIENT_MESSAGE).on_upgrade(move |s| client(s, hub))
+}
+
+/// Closes a page's socket with 1009 (message too big) and a reason, as RFC 6455 §7.4.1 asks.
+async fn close_too_big(socket: &mut WebSocket) {
+    let reason = format!("messages from pages are limited to {MAX_CLIENT_MESSAGE} bytes");
+    let frame = axum::extract::ws::CloseFrame { code: axum::extract::ws::close_code::SIZE, reason: reason.into() };
+    let _ = socket.send(Message::Close(Some(frame))).await;
 }
 
 async fn client(mut socket: WebSocket, hub: Arc<Hub>) {
@@ -497,6 +506,11 @@ async fn client(mut socket: WebSocket, hub: Arc<Hub>) {
                 Err(broadcast::error::RecvError::Closed) => break,
             },
             msg = socket.recv() => match msg {
+                Some(Ok(Message::Text(t))) if t.len() > MAX_CLIENT_MESSAGE => {
+                    tracing::warn!("closing a page's websocket: a {} byte message", t.len());
+                    close_too_big(&mut socket).await;
+                    break;
+                }
                 Some(Ok(Message::Text(t))) => {
                     if let Err(e) = hub.command(t.as_str()) {
                         tracing::warn!("page command refused: {e}");
@@ -512,6 +526,8 @@ async fn client(mut socket: WebSocket, hub: Arc<Hub>) {
                 Some(Ok(_)) => {}
                 Some(Err(e)) => {
                     tracing::warn!("closing a page's websocket: {e}");
+                    // Over even the transport's limit: still say why, if the socket can.
+                    close_too_big(&mut socket).await;
                     break;
                 }
             },
