@@ -219,3 +219,89 @@ fn crash_safety_under_kill_at_random_moments() {
     assert!(interrupted > 0, "no kill landed in the middle of a write: the test proved nothing");
     eprintln!("{} memories, {interrupted} writes interrupted by a kill", seen.len());
 }
+
+#[test]
+fn crafted_memory_files_are_refused_with_the_field_named_and_hide_nothing() {
+    use std::collections::{BTreeMap, HashMap};
+    let dir = tempfile::tempdir().unwrap();
+    let lib = Library::open(dir.path()).unwrap();
+    lib.save("good", &mem("fpA", "t", 1, 64), false).unwrap();
+    let good = lib.read("good").unwrap();
+    // Files with valid fingerprints whose contents lie: written through the checkpoint writer.
+    let craft = |name: &str, layers: &str, tensors: HashMap<String, Tensor>| {
+        let meta = serde_json::to_string(&good.meta).unwrap();
+        let mut extra = BTreeMap::new();
+        extra.insert("memory".to_string(), meta);
+        extra.insert("model_fingerprint".to_string(), "fpA".to_string());
+        extra.insert("layers".to_string(), layers.to_string());
+        let p = dir.path().join(format!("{name}.safetensors"));
+        wam_core::model::checkpoint::save(&p, wam_core::memory::KIND, "{}", &tensors, &extra).unwrap();
+    };
+    let t = |dims: &[usize], v: f32| Tensor::full(v, dims, &Device::Cpu).unwrap();
+    let one = |w1: Tensor| HashMap::from([("ttt0.w1".to_string(), w1)]);
+    craft("huge-count", "100000000000", one(t(&[1, 1, 4, 4], 0.1)));
+    craft("zero-layers", "0", HashMap::new());
+    craft("rank1", "1", one(t(&[16], 0.1)));
+    craft("scalar", "1", one(Tensor::new(0.5f32, &Device::Cpu).unwrap()));
+    craft("empty", "1", one(t(&[1, 1, 0, 4], 0.1)));
+    craft("batch2", "1", one(t(&[2, 1, 4, 4], 0.1)));
+    craft("nan", "1", one(t(&[1, 1, 4, 4], f32::NAN)));
+    craft("inf", "1", one(t(&[1, 1, 4, 4], f32::INFINITY)));
+    craft("huge-weight", "1", one(t(&[1, 1, 4, 4], 3e38)));
+    craft("w2-mismatch", "1", HashMap::from([("ttt0.w1".to_string(), t(&[1, 1, 4, 6], 0.1)), ("ttt0.w2".to_string(), t(&[1, 1, 4, 6], 0.1))]));
+    craft("w2-missing", "2", HashMap::from([
+        ("ttt0.w1".to_string(), t(&[1, 1, 4, 6], 0.1)),
+        ("ttt0.w2".to_string(), t(&[1, 1, 6, 4], 0.1)),
+        ("ttt1.w1".to_string(), t(&[1, 1, 4, 6], 0.1)),
+    ]));
+    let mut zero_thumb = one(t(&[1, 1, 4, 4], 0.1));
+    zero_thumb.insert("thumbnail".to_string(), t(&[0, 0, 3], 0.0));
+    craft("zero-thumbnail", "1", zero_thumb);
+    let expect = [
+        ("huge-count", "TTT layers"),
+        ("zero-layers", "TTT layers"),
+        ("rank1", "ttt0.w1"),
+        ("scalar", "ttt0.w1"),
+        ("empty", "ttt0.w1"),
+        ("batch2", "ttt0.w1"),
+        ("nan", "ttt0.w1"),
+        ("inf", "ttt0.w1"),
+        ("huge-weight", "ttt0.w1"),
+        ("w2-mismatch", "ttt0.w2"),
+        ("w2-missing", "ttt1"),
+        ("zero-thumbnail", "thumbnail"),
+    ];
+    for (name, field) in expect {
+        let e = lib.read(name).unwrap_err();
+        assert!(matches!(e, MemoryError::Corrupt(..)), "{name}: {e}");
+        assert!(e.to_string().contains(field) && e.to_string().contains(name), "{name}: {e}");
+    }
+    // Listing shows the good memory and every crafted one as corrupt.
+    let entries = lib.list(&Filter::default(), SortBy::Name).unwrap();
+    assert_eq!(entries.iter().filter(|e| matches!(e, Entry::Ok { .. })).map(|e| e.name()).collect::<Vec<_>>(), ["good"]);
+    assert_eq!(entries.iter().filter(|e| matches!(e, Entry::Corrupt { .. })).count(), expect.len());
+}
+
+#[test]
+fn the_fingerprint_covers_the_metadata() {
+    let dir = tempfile::tempdir().unwrap();
+    let lib = Library::open(dir.path()).unwrap();
+    lib.save("m", &mem("fpA", "t", 1, 64), false).unwrap();
+    let path = lib.path_of("m").unwrap();
+    let bytes = std::fs::read(&path).unwrap();
+    let header_len = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    let header = std::str::from_utf8(&bytes[8..8 + header_len]).unwrap();
+    // Flip one bit in every copy of λ (0.04), of the instruction and of the loss after.
+    let mut flips = 0;
+    for needle in ["0.04", "do t", "1.5"] {
+        for (at, _) in header.match_indices(needle) {
+            let mut b = bytes.clone();
+            b[8 + at] ^= 0x01;
+            std::fs::write(&path, &b).unwrap();
+            let e = lib.read("m").unwrap_err();
+            assert!(matches!(e, MemoryError::Corrupt(..)), "{needle} at {at}: {e}");
+            flips += 1;
+        }
+    }
+    assert!(flips >= 6, "each value is in the header twice: {flips}");
+}

@@ -195,13 +195,17 @@ impl Memory {
         Ok(t)
     }
 
-    /// The file's bytes.
+    /// The file's bytes. The metadata is the checkpoint's configuration, which its fingerprint
+    /// covers with the tensors: a changed bit anywhere but in the fingerprint itself is refused
+    /// on reading. (It is also written as plain header entries, for tools that read those.)
     pub fn encode(&self, path: &Path) -> Result<Vec<u8>, MemoryError> {
+        let meta = serde_json::to_string(&self.meta).map_err(|e| MemoryError::Incompatible(e.to_string()))?;
         let mut extra = BTreeMap::new();
-        extra.insert("memory".into(), serde_json::to_string(&self.meta).map_err(|e| MemoryError::Incompatible(e.to_string()))?);
+        extra.insert("memory".into(), meta.clone());
         extra.insert("model_fingerprint".into(), self.meta.model_fingerprint.clone());
         extra.insert("layers".into(), self.fast.len().to_string());
-        let (bytes, _) = checkpoint::encode(path, KIND, "{}", &self.tensors()?, &extra).map_err(|e| MemoryError::from_checkpoint(path, e))?;
+        let config = serde_json::json!({ "memory": meta, "layers": self.fast.len() }).to_string();
+        let (bytes, _) = checkpoint::encode(path, KIND, &config, &self.tensors()?, &extra).map_err(|e| MemoryError::from_checkpoint(path, e))?;
         Ok(bytes)
     }
 
@@ -221,19 +225,48 @@ impl Memory {
     pub fn read(path: &Path) -> Result<Memory, MemoryError> {
         let (h, mut t) = checkpoint::load(path, KIND, &Device::Cpu, DType::F32).map_err(|e| MemoryError::from_checkpoint(path, e))?;
         let corrupt = |m: String| MemoryError::Corrupt(path.into(), m);
-        let mut meta: MemoryMeta = serde_json::from_str(h.extra.get("memory").ok_or_else(|| corrupt("no metadata".into()))?).map_err(|e| corrupt(format!("metadata: {e}")))?;
+        // Files written since the metadata moved into the fingerprinted configuration read it
+        // from there; older ones (configuration "{}") from the plain header entries.
+        let (meta_json, layers) = if h.config.trim() == "{}" {
+            (h.extra.get("memory").cloned(), h.extra.get("layers").cloned())
+        } else {
+            let c: serde_json::Value = serde_json::from_str(&h.config).map_err(|e| corrupt(format!("configuration: {e}")))?;
+            let covered = (c.get("memory").and_then(|m| m.as_str()).map(String::from), c.get("layers").map(|l| l.to_string()));
+            // The plain copies must say the same: no bit of the header changes unnoticed.
+            if (h.extra.get("memory"), h.extra.get("layers")) != (covered.0.as_ref(), covered.1.as_ref()) {
+                return Err(corrupt("the header's metadata entries differ from its fingerprinted configuration".into()));
+            }
+            covered
+        };
+        let mut meta: MemoryMeta = serde_json::from_str(&meta_json.ok_or_else(|| corrupt("no metadata".into()))?).map_err(|e| corrupt(format!("metadata: {e}")))?;
         meta.name = path.file_stem().and_then(|s| s.to_str()).unwrap_or_default().to_string();
-        let n: usize = h.extra.get("layers").and_then(|s| s.parse().ok()).ok_or_else(|| corrupt("layer count missing".into()))?;
+        let n: usize = layers.and_then(|s| s.parse().ok()).ok_or_else(|| corrupt("layer count missing".into()))?;
+        // Bounded by what the file holds before anything is allocated for it.
+        let stored = t.keys().filter(|k| k.starts_with("ttt") && k.ends_with(".w1")).count();
+        if n == 0 || n != stored {
+            return Err(corrupt(format!("the header says {n} TTT layers but the file holds {stored}")));
+        }
         let mut fast = Vec::with_capacity(n);
         for i in 0..n {
             let w1 = t.remove(&format!("ttt{i}.w1")).ok_or_else(|| corrupt(format!("ttt{i}.w1 missing")))?;
-            fast.push(FastWeights { w1, w2: t.remove(&format!("ttt{i}.w2")) });
+            let w2 = t.remove(&format!("ttt{i}.w2"));
+            check_fast(i, &w1, w2.as_ref()).map_err(corrupt)?;
+            if let Some(first) = fast.first() {
+                let f: &FastWeights = first;
+                if f.w2.is_some() != w2.is_some() || f.w1.dims() != w1.dims() {
+                    return Err(corrupt(format!("ttt{i} is not shaped like ttt0 (every TTT layer of a model has the same fast network)")));
+                }
+            }
+            fast.push(FastWeights { w1, w2 });
         }
         let thumbnail = match t.remove("thumbnail") {
             Some(th) => {
-                let (hh, ww, c) = th.dims3().map_err(|e| corrupt(e.to_string()))?;
+                let (hh, ww, c) = th.dims3().map_err(|e| corrupt(format!("thumbnail: {e}")))?;
                 if c != 3 {
                     return Err(corrupt("thumbnail is not RGB".into()));
+                }
+                if !(1..=4096).contains(&hh) || !(1..=4096).contains(&ww) {
+                    return Err(corrupt(format!("thumbnail is {ww}×{hh} pixels")));
                 }
                 let px = th.flatten_all()?.to_vec1::<f32>()?;
                 Some(Image { width: ww as u32, height: hh as u32, rgb: px.iter().map(|v| v.clamp(0.0, 255.0) as u8).collect() })
@@ -257,6 +290,35 @@ impl Memory {
         m.check_model(path, model_fingerprint)?;
         Ok(m)
     }
+}
+
+/// Checks one layer's fast weights as a file holds them: W₁ `[1, H, d, f]` (one memory), W₂
+/// (if any) `[1, H, f, d]` matching it, every size positive and every weight finite and of a
+/// sane magnitude. The message names the tensor.
+fn check_fast(i: usize, w1: &Tensor, w2: Option<&Tensor>) -> Result<(), String> {
+    let dims4 = |name: &str, t: &Tensor| -> Result<[usize; 4], String> {
+        match t.dims() {
+            [b, h, r, c] if *b == 1 && *h > 0 && *r > 0 && *c > 0 => Ok([*b, *h, *r, *c]),
+            d => Err(format!("ttt{i}.{name} has shape {d:?}; a memory's fast weights are [1, heads, rows, columns]")),
+        }
+    };
+    let finite = |name: &str, t: &Tensor| -> Result<(), String> {
+        let v = t.flatten_all().and_then(|f| f.to_vec1::<f32>()).map_err(|e| format!("ttt{i}.{name}: {e}"))?;
+        match v.iter().find(|x| !x.is_finite() || x.abs() > 1e6) {
+            Some(x) => Err(format!("ttt{i}.{name} holds the value {x}: weights must be finite and below 1e6")),
+            None => Ok(()),
+        }
+    };
+    let a = dims4("w1", w1)?;
+    finite("w1", w1)?;
+    if let Some(w2) = w2 {
+        let b = dims4("w2", w2)?;
+        if b[1] != a[1] || b[2] != a[3] || b[3] != a[2] {
+            return Err(format!("ttt{i}.w2 has shape {:?}, which does not follow ttt{i}.w1's {:?}", w2.dims(), w1.dims()));
+        }
+        finite("w2", w2)?;
+    }
+    Ok(())
 }
 
 /// `w·a + (1−w)·b`, weight by weight: the two memories must come from the same model.
