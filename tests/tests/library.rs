@@ -305,3 +305,20 @@ fn the_fingerprint_covers_the_metadata() {
     }
     assert!(flips >= 6, "each value is in the header twice: {flips}");
 }
+
+#[test]
+fn concurrent_tag_edits_all_land() {
+    let dir = tempfile::tempdir().unwrap();
+    Library::open(dir.path()).unwrap().save("m", &mem("fpA", "t", 1, 64), false).unwrap();
+    let threads: Vec<_> = (0..16)
+        .map(|i| {
+            let d = dir.path().to_path_buf();
+            std::thread::spawn(move || Library::open(&d).unwrap().tag("m", &[format!("t{i}")], &[]).unwrap())
+        })
+        .collect();
+    for t in threads {
+        t.join().unwrap();
+    }
+    let tags = Library::open(dir.path()).unwrap().read("m").unwrap().meta.tags;
+    assert_eq!(tags.len(), 16, "{tags:?}");
+}

@@ -258,6 +258,11 @@ impl Library {
 
     /// Rewrites a memory's metadata (atomically): `edit` changes it.
     pub fn update(&self, name: &str, edit: impl FnOnce(&mut MemoryMeta)) -> Result<MemoryMeta, MemoryError> {
+        // Read-modify-write under the library's lock: two concurrent edits (two `wam memory
+        // tag` runs, the TUI and a CLI) both land, one after the other.
+        let lock_path = self.dir().join(".lock");
+        let lock = std::fs::OpenOptions::new().create(true).truncate(false).write(true).open(&lock_path).map_err(|e| MemoryError::Io(lock_path.clone(), e))?;
+        lock.lock().map_err(|e| MemoryError::Io(lock_path.clone(), e))?;
         let p = self.existing(name)?;
         let mut m = Memory::read(&p)?;
         edit(&mut m.meta);
