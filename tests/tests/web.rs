@@ -214,3 +214,29 @@ fn stop_is_accepted_bare_and_refused_with_unknown_fields() {
     let e = serde_json::from_str::<ClientMsg>(r#"{"type":"stop","extra":1}"#).unwrap_err().to_string();
     assert!(e.contains("extra"), "{e}");
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_dns_rebinding_page_cannot_reach_the_loopback_viewer() {
+    use std::io::{Read, Write};
+    let dir = tempfile::tempdir().unwrap();
+    let (_ws, v) = start(dir.path());
+    let port = v.addr.port();
+    let get = |host: &str| -> String {
+        let mut s = std::net::TcpStream::connect(v.addr).unwrap();
+        write!(s, "GET / HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\n\r\n").unwrap();
+        let mut out = Vec::new();
+        s.read_to_end(&mut out).unwrap();
+        String::from_utf8_lossy(&out[..out.len().min(400)]).to_string()
+    };
+    assert!(get(&format!("attacker.example:{port}")).starts_with("HTTP/1.1 403"));
+    assert!(get(&format!("localhost:{port}")).starts_with("HTTP/1.1 200"));
+    assert!(get(&format!("[::1]:{port}")).starts_with("HTTP/1.1 200"));
+    // The websocket: Host and Origin both the attacker's, as a rebound page sends them.
+    let mut req = format!("ws://{}/ws", v.addr).into_client_request().unwrap();
+    req.headers_mut().insert("Host", format!("attacker.example:{port}").parse().unwrap());
+    req.headers_mut().insert("Origin", format!("http://attacker.example:{port}").parse().unwrap());
+    assert!(tokio_tungstenite::connect_async(req).await.is_err(), "rebound websocket refused");
+    let mut req = format!("ws://{}/ws", v.addr).into_client_request().unwrap();
+    req.headers_mut().insert("Origin", format!("http://{}", v.addr).parse().unwrap());
+    tokio_tungstenite::connect_async(req).await.expect("the workstation's own page is accepted");
+}

@@ -442,7 +442,10 @@ fn authorised(hub: &Hub, q: &HashMap<String, String>) -> bool {
     }
 }
 
-async fn index(State(hub): State<Arc<Hub>>, Query(q): Query<HashMap<String, String>>) -> Response {
+async fn index(State(hub): State<Arc<Hub>>, Query(q): Query<HashMap<String, String>>, headers: HeaderMap) -> Response {
+    if !host_allowed(&hub, &headers) {
+        return wrong_host(&headers);
+    }
     if !authorised(&hub, &q) {
         return (StatusCode::UNAUTHORIZED, "this viewer needs the token printed by wam: open the URL it printed").into_response();
     }
@@ -460,6 +463,28 @@ async fn asset(axum::extract::Path(path): axum::extract::Path<String>) -> Respon
     ([(header::CONTENT_TYPE, kind)], body).into_response()
 }
 
+/// DNS-rebinding check: a server without a token (loopback only) answers only requests that
+/// name a loopback host. A page on attacker.example whose name was rebound to 127.0.0.1 sends
+/// `Host: attacker.example:PORT` (and a matching Origin, so the same-origin check alone passes
+/// it). With a token the token is the check: a rebinding page cannot know it.
+fn host_allowed(hub: &Hub, headers: &HeaderMap) -> bool {
+    if hub.token.is_some() {
+        return true;
+    }
+    let host = headers.get(header::HOST).and_then(|h| h.to_str().ok()).unwrap_or("");
+    // Strip the port: "[::1]:8080" → "[::1]", "localhost:8080" → "localhost".
+    let name = match host.rsplit_once(':') {
+        Some((n, port)) if port.chars().all(|c| c.is_ascii_digit()) && !n.is_empty() => n,
+        _ => host,
+    };
+    matches!(name.to_ascii_lowercase().as_str(), "127.0.0.1" | "localhost" | "[::1]")
+}
+
+fn wrong_host(headers: &HeaderMap) -> Response {
+    tracing::warn!("refused a request for host {:?}", headers.get(header::HOST));
+    (StatusCode::FORBIDDEN, "this viewer answers only to 127.0.0.1, localhost or [::1] (serve with --host and a token to reach it by another name)").into_response()
+}
+
 /// Same-origin check: a page from another site may not drive this workstation.
 fn same_origin(headers: &HeaderMap) -> bool {
     let Some(origin) = headers.get(header::ORIGIN).and_then(|o| o.to_str().ok()) else {
@@ -470,6 +495,9 @@ fn same_origin(headers: &HeaderMap) -> bool {
 }
 
 async fn socket(State(hub): State<Arc<Hub>>, Query(q): Query<HashMap<String, String>>, headers: HeaderMap, up: WebSocketUpgrade) -> Response {
+    if !host_allowed(&hub, &headers) {
+        return wrong_host(&headers);
+    }
     if !authorised(&hub, &q) {
         return (StatusCode::UNAUTHORIZED, "missing or wrong token").into_response();
     }
