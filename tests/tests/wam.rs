@@ -282,6 +282,20 @@ fn an_oracle_goal_names_task_and_variant() {
     assert!(seen.iter().all(|g| (*g as usize) < oracle.goals));
 }
 
+/// A recorded deliver-drink/left/orig episode of synthetic latents, states and actions.
+fn recorded(latents: Tensor, states: Vec<Vec<f32>>, actions: Vec<Vec<f32>>) -> wam_core::model::samples::EncodedEpisode {
+    wam_core::model::samples::EncodedEpisode {
+        latents,
+        states,
+        actions: Some(actions),
+        goal: 0,
+        task: "deliver-drink".into(),
+        variant: "left".into(),
+        setting: "orig".into(),
+        table_h: 0.75,
+    }
+}
+
 #[test]
 fn open_loop_scores_an_untrained_policy_as_worse_than_the_mean_action() {
     use wam_core::model::openloop::open_loop;
@@ -295,16 +309,7 @@ fn open_loop_scores_an_untrained_policy_as_worse_than_the_mean_action() {
         .map(|e| {
             let t = 30;
             let acts: Vec<Vec<f32>> = (0..t).map(|i| (0..10).map(|k| if k % 5 == 4 { (i > 15) as u8 as f32 } else { 0.02 * ((i + k + e) as f32 * 0.7).sin() }).collect()).collect();
-            EncodedEpisode {
-                latents: randn(&[t, 8, 8, 8], &mut r, &Device::Cpu).unwrap(),
-                states: vec![vec![0.0; 10]; t],
-                actions: Some(acts),
-                goal: 0,
-                task: "deliver-drink".into(),
-                variant: "left".into(),
-                setting: "orig".into(),
-                table_h: 0.75,
-            }
+            recorded(randn(&[t, 8, 8, 8], &mut r, &Device::Cpu).unwrap(), vec![vec![0.0; 10]; t], acts)
         })
         .collect();
     let o = open_loop(&w, &eps, &SampleSpec::uniform(2), 40, 4, 1, None, 0).unwrap();
@@ -322,15 +327,9 @@ fn examples_can_be_drawn_from_the_start_of_episodes() {
     let mut r = ChaCha8Rng::seed_from_u64(3);
     // The state's first entry is the step, so a batch's states say where its examples were cut.
     let eps: Vec<EncodedEpisode> = (0..2)
-        .map(|_| EncodedEpisode {
-            latents: randn(&[50, cfg.latent_grid, cfg.latent_grid, cfg.latent_channels], &mut r, &Device::Cpu).unwrap(),
-            states: (0..50).map(|t| vec![t as f32, 0.0, 0.75]).collect(),
-            actions: Some(vec![vec![0.0; cfg.action_dim]; 50]),
-            goal: 0,
-            task: "deliver-drink".into(),
-            variant: "left".into(),
-            setting: "orig".into(),
-            table_h: 0.75,
+        .map(|_| {
+            let latents = randn(&[50, cfg.latent_grid, cfg.latent_grid, cfg.latent_channels], &mut r, &Device::Cpu).unwrap();
+            recorded(latents, (0..50).map(|t| vec![t as f32, 0.0, 0.75]).collect(), vec![vec![0.0; cfg.action_dim]; 50])
         })
         .collect();
     let steps = |spec: SampleSpec| -> Vec<f32> {
