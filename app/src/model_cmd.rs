@@ -238,6 +238,12 @@ pub struct MetaTrainArgs {
     /// (x + LN(gelu(x W₁) W₂), TTT-MLP with its LayerNorm). Default: the --init model's.
     #[arg(long, value_parser = ["mlp", "mlp-ln"])]
     fast: Option<String>,
+    /// The human context each robot example's memory is adapted on: 0, its phase-synchronised
+    /// clip (the paper's §3.2); N ≥ 1, N clips spread over the whole paired human video, as a
+    /// demo is cut at test time (the early steps, where the robot's own frames do not yet show
+    /// the variant, then see the whole demonstration). Costs N× the inner loop's human pass.
+    #[arg(long, default_value_t = 0)]
+    human_clips: usize,
 }
 
 /// Train one of the baselines of DESIGN §5.2 from the pretrained WAM, on the same paired data
@@ -333,7 +339,7 @@ pub fn train_baseline(a: TrainBaselineArgs) -> Result<()> {
             run_stage(&a.stage, "icl-train", &mut model, StageData::InContext(&pairs, clips))
         }
         _ => {
-            let meta = MetaConfig { steps: 1, eta: a.eta, lambda: 0.0, vg: VgGrad::FirstOrder };
+            let meta = MetaConfig { steps: 1, eta: a.eta, lambda: 0.0, vg: VgGrad::FirstOrder, human_clips: 0 };
             model.inner = Some(meta);
             run_stage(&a.stage, "meta-train", &mut model, StageData::Paired(&pairs, meta))
         }
@@ -511,9 +517,10 @@ pub fn meta_train(a: MetaTrainArgs) -> Result<()> {
     if model.wam.ttt_blocks().is_empty() {
         anyhow::bail!("this model has no TTT blocks to meta-train");
     }
-    let meta = MetaConfig { steps: a.inner_steps, eta: a.eta, lambda: a.lambda, vg };
+    let meta = MetaConfig { steps: a.inner_steps, eta: a.eta, lambda: a.lambda, vg, human_clips: a.human_clips };
     model.inner = Some(meta);
-    println!("meta-train: {} robot / {} human episodes; inner N={} η={} λ={} ({:?})", pairs.robot.len(), pairs.human.len(), meta.steps, meta.eta, meta.lambda, meta.vg);
+    let context = if meta.human_clips == 0 { "the phase-synchronised human clip".to_string() } else { format!("{} human clips spread over the paired video", meta.human_clips) };
+    println!("meta-train: {} robot / {} human episodes; inner N={} η={} λ={} ({:?}) on {context}", pairs.robot.len(), pairs.human.len(), meta.steps, meta.eta, meta.lambda, meta.vg);
     run_stage(&a.stage, "meta-train", &mut model, StageData::Paired(&pairs, meta))
 }
 

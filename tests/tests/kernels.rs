@@ -1,6 +1,7 @@
-//! Our fused GELU against candle's composed ops: value, first derivative (its backward) and
-//! second derivative (the backward of its derivative, which the exact meta-gradient uses),
-//! the last against central finite differences.
+//! Our fused kernels against candle's composed ops. GELU: value, first derivative (its
+//! backward) and second derivative (the backward of its derivative, which the exact
+//! meta-gradient uses), the last against central finite differences. LayerNorm + modulation and
+//! the scaled softmax: value and gradients.
 use wam_core::model::candle_core::{DType, Device, Tensor, Var};
 use wam_core::model::kernels::{gelu, gelu_composed, gelu_grad};
 
@@ -63,5 +64,27 @@ fn fused_layer_norm_modulation_matches_the_composed_ops_in_value_and_gradients()
             let (a, b) = (gf.get(v.as_tensor()).unwrap(), gc.get(v.as_tensor()).unwrap());
             assert!(max_diff(&flat(a), &flat(b)) < 10.0 * tol, "{dtype:?} d{name}");
         }
+    }
+}
+
+#[test]
+fn fused_scaled_softmax_matches_the_composed_ops_in_value_and_gradient() {
+    use wam_core::model::kernels::{softmax_scaled, softmax_scaled_composed};
+    let dev = Device::Cpu;
+    let mut r = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(6);
+    for (dtype, tol) in [(DType::F64, 1e-12), (DType::F32, 1e-6)] {
+        // Attention-shaped: 3 × 4 heads × 73 queries × 73 keys, rows over several parallel
+        // chunks; large logits check the max subtraction (exp would overflow without it).
+        let x = Var::from_tensor(&wam_core::model::wam::randn(&[3, 4, 73, 73], &mut r, &dev).unwrap().affine(30.0, 0.0).unwrap().to_dtype(dtype).unwrap()).unwrap();
+        let w = wam_core::model::wam::randn(&[3, 4, 73, 73], &mut r, &dev).unwrap().to_dtype(dtype).unwrap();
+        let s = 0.25;
+        let fused = softmax_scaled(x.as_tensor(), s).unwrap();
+        let composed = softmax_scaled_composed(x.as_tensor(), s).unwrap();
+        assert!(max_diff(&flat(&fused), &flat(&composed)) < tol, "{dtype:?} value");
+        let rows = flat(&fused.sum_keepdim(3).unwrap());
+        assert!(rows.iter().all(|v| (v - 1.0).abs() < 10.0 * tol), "{dtype:?} rows sum to 1");
+        let gf = (&fused * &w).unwrap().sum_all().unwrap().backward().unwrap().get(x.as_tensor()).cloned().unwrap();
+        let gc = (&composed * &w).unwrap().sum_all().unwrap().backward().unwrap().get(x.as_tensor()).cloned().unwrap();
+        assert!(max_diff(&flat(&gf), &flat(&gc)) < 10.0 * tol, "{dtype:?} gradient");
     }
 }

@@ -54,7 +54,7 @@ fn grads(s: &Setup, cfg: &MetaConfig) -> Vec<Vec<f64>> {
 }
 
 fn cfg(vg: VgGrad) -> MetaConfig {
-    MetaConfig { steps: 1, eta: 0.3, lambda: 0.5, vg }
+    MetaConfig { steps: 1, eta: 0.3, lambda: 0.5, vg, human_clips: 0 }
 }
 
 #[test]
@@ -124,4 +124,36 @@ fn outer_gradient_through_the_inner_update_matches_finite_differences() {
             assert_eq!(num, 0.0, "{name}");
         }
     }
+}
+
+#[test]
+fn spread_human_clips_make_one_memory_per_example() {
+    use wam_core::model::meta::inner_adapt;
+    let s = setup();
+    let w = Wam::new(WamConfig::tiny(), VarBuilder::from_varmap(&s.vm, DType::F64, &Device::Cpu)).unwrap();
+    // Example `e`'s memory, flattened.
+    let adapted = |human: &Tensor, clips: usize, e: usize| -> Vec<f64> {
+        let (m, _, _) = inner_adapt(&w, human, &s.goal, &MetaConfig { human_clips: clips, ..cfg(VgGrad::Off) }, &mut ChaCha8Rng::seed_from_u64(3)).unwrap();
+        m.iter().flat_map(|f| f.tensors().into_iter().flat_map(|t| t.narrow(0, e, 1).unwrap().flatten_all().unwrap().to_vec1::<f64>().unwrap())).collect()
+    };
+    let same = |a: &[f64], b: &[f64]| a.len() == b.len() && a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-12);
+    // An example's context of one clip shown twice holds the same key–value pairs as the clip
+    // alone, so the KVM step (a mean over the context's tokens) writes the same memory.
+    let twice = Tensor::cat(&[&s.human, &s.human], 1).unwrap();
+    for e in 0..2 {
+        assert!(same(&adapted(&s.human, 0, e), &adapted(&twice, 2, e)), "a repeated clip changed memory {e}");
+    }
+    // Two different clips: the memory is of both, unlike either one's alone.
+    let swapped = s.human.index_select(&Tensor::new(&[1u32, 0], &Device::Cpu).unwrap(), 0).unwrap();
+    let mixed = Tensor::cat(&[&s.human, &swapped], 1).unwrap();
+    assert!(!same(&adapted(&mixed, 2, 0), &adapted(&s.human, 0, 0)) && !same(&adapted(&mixed, 2, 0), &adapted(&swapped, 0, 0)));
+    // Each example's memory reads only its own clips: changing example 1's leaves example 0's.
+    // mixed: example 0 = [h0, h1], example 1 = [h1, h0]; changed: example 1 = [h1, h1].
+    let h1 = s.human.narrow(0, 1, 1).unwrap();
+    let changed = Tensor::cat(&[&s.human, &Tensor::cat(&[&h1, &h1], 0).unwrap()], 1).unwrap();
+    assert!(same(&adapted(&mixed, 2, 0), &adapted(&changed, 2, 0)));
+    assert!(!same(&adapted(&mixed, 2, 1), &adapted(&changed, 2, 1)));
+    // Not a whole number of clips: refused.
+    let ragged = s.human.narrow(1, 0, WamConfig::tiny().video_tokens() - 1).unwrap();
+    assert!(inner_adapt(&w, &ragged, &s.goal, &cfg(VgGrad::Off), &mut ChaCha8Rng::seed_from_u64(3)).is_err());
 }

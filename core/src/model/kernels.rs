@@ -286,3 +286,103 @@ pub fn layer_norm_composed(x: &Tensor) -> Result<Tensor> {
 pub fn ln_modulate_composed(x: &Tensor, shift: &Tensor, scale: &Tensor) -> Result<Tensor> {
     layer_norm_composed(x)?.broadcast_mul(&(scale + 1.0)?)?.broadcast_add(shift)
 }
+
+// ----- Softmax over the last dimension, with a scale -----
+//
+// y = softmax(s · x) row by row (the attention weights, s = 1/√d folded in). Composed, candle
+// runs five single-threaded passes forward (max, sub, exp, sum, div) and about ten backward;
+// fused, one parallel pass each way. As for the LayerNorm, the fused backward is not itself
+// differentiable: second-order processes run the composed form.
+//
+//   dx = s · y ⊙ (dy − Σ_j dy_j y_j)
+
+macro_rules! softmax_rows {
+    ($t:ty, $x:expr, $n:expr, $s:expr) => {{
+        let (x, n, s): (&[$t], usize, $t) = ($x, $n, $s);
+        let mut out = vec![0 as $t; x.len()];
+        out.par_chunks_mut(n * 64).zip(x.par_chunks(n * 64)).for_each(|(o, xs)| {
+            for (o, xr) in o.chunks_mut(n).zip(xs.chunks(n)) {
+                let m = xr.iter().fold(<$t>::NEG_INFINITY, |a, &b| a.max(b));
+                let mut z = 0 as $t;
+                for (o, &v) in o.iter_mut().zip(xr) {
+                    *o = (s * (v - m)).exp();
+                    z += *o;
+                }
+                let inv = 1.0 / z;
+                o.iter_mut().for_each(|o| *o *= inv);
+            }
+        });
+        out
+    }};
+}
+
+macro_rules! softmax_dx_rows {
+    ($t:ty, $y:expr, $dy:expr, $n:expr, $s:expr) => {{
+        let (y, dy, n, s): (&[$t], &[$t], usize, $t) = ($y, $dy, $n, $s);
+        let mut out = vec![0 as $t; y.len()];
+        out.par_chunks_mut(n * 64).zip(y.par_chunks(n * 64).zip(dy.par_chunks(n * 64))).for_each(|(o, (ys, gs))| {
+            for (o, (yr, gr)) in o.chunks_mut(n).zip(ys.chunks(n).zip(gs.chunks(n))) {
+                let dot: $t = yr.iter().zip(gr).map(|(a, b)| a * b).sum();
+                for ((o, &y), &g) in o.iter_mut().zip(yr).zip(gr) {
+                    *o = s * y * (g - dot);
+                }
+            }
+        });
+        out
+    }};
+}
+
+/// The fused forward: x → softmax(s · x).
+struct Softmax(f64);
+
+/// The fused input gradient: (y, dy) → dx (not differentiable).
+struct SoftmaxDx(f64);
+
+impl CustomOp1 for Softmax {
+    fn name(&self) -> &'static str {
+        "wam-softmax"
+    }
+    fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
+        let n = layout.shape().dims().last().copied().unwrap_or(1).max(1);
+        let out = match slices(storage, layout, self.name())? {
+            CpuSlice::F32(x) => CpuStorage::F32(softmax_rows!(f32, x, n, self.0 as f32)),
+            CpuSlice::F64(x) => CpuStorage::F64(softmax_rows!(f64, x, n, self.0)),
+        };
+        Ok((out, layout.shape().clone()))
+    }
+    fn bwd(&self, _x: &Tensor, y: &Tensor, dy: &Tensor) -> Result<Option<Tensor>> {
+        Ok(Some(y.apply_op2_no_bwd(&dy.contiguous()?, &SoftmaxDx(self.0))?))
+    }
+}
+
+impl candle_core::CustomOp2 for SoftmaxDx {
+    fn name(&self) -> &'static str {
+        "wam-softmax-dx"
+    }
+    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<(CpuStorage, Shape)> {
+        let n = l1.shape().dims().last().copied().unwrap_or(1).max(1);
+        if l1.shape() != l2.shape() {
+            candle_core::bail!("{}: y and dy differ in shape", self.name());
+        }
+        let out = match (slices(s1, l1, self.name())?, slices(s2, l2, self.name())?) {
+            (CpuSlice::F32(y), CpuSlice::F32(g)) => CpuStorage::F32(softmax_dx_rows!(f32, y, g, n, self.0 as f32)),
+            (CpuSlice::F64(y), CpuSlice::F64(g)) => CpuStorage::F64(softmax_dx_rows!(f64, y, g, n, self.0)),
+            _ => candle_core::bail!("{}: mixed dtypes", self.name()),
+        };
+        Ok((out, l1.shape().clone()))
+    }
+}
+
+/// softmax(s · x) over the last dimension: fused, or composed from primitive ops when this
+/// process takes second-order gradients.
+pub fn softmax_scaled(x: &Tensor, s: f64) -> Result<Tensor> {
+    if super::meta::second_order_enabled() {
+        return softmax_scaled_composed(x, s);
+    }
+    x.contiguous()?.apply_op1(Softmax(s))
+}
+
+/// [`softmax_scaled`] from primitive ops: the reference, and the second-order path.
+pub fn softmax_scaled_composed(x: &Tensor, s: f64) -> Result<Tensor> {
+    candle_nn::ops::softmax(&(x * s)?, candle_core::D::Minus1)
+}

@@ -39,6 +39,11 @@ pub struct MetaConfig {
     pub lambda: f64,
     /// The L_vg gradient.
     pub vg: VgGrad,
+    /// The human context each example's memory is adapted on: 0, the phase-synchronised clip
+    /// (paper §3.2); n ≥ 1, n clips spread over the whole paired human video, one memory over
+    /// all of them, as a demo is cut and adapted on at test time.
+    #[serde(default)]
+    pub human_clips: usize,
 }
 
 /// Whether this process computes exact second-order gradients (read by candle per thread).
@@ -66,15 +71,46 @@ fn scalar(t: &Tensor) -> Result<f64> {
     t.to_dtype(candle_core::DType::F64)?.to_scalar::<f64>()
 }
 
-/// The adapted fast weights of a batch of human clips `[B, Lv, token_dim]`, one memory per
-/// example, differentiable w.r.t. the slow parameters (see [`VgGrad`]). Also returns the inner
-/// losses at W_0.
+/// `[B, …]` → `[B·n, …]`, each example repeated n times in a row (differentiable: the backward
+/// sums the copies).
+fn repeat_each(t: &Tensor, n: usize) -> Result<Tensor> {
+    if n == 1 {
+        return Ok(t.clone());
+    }
+    let mut dims = t.dims().to_vec();
+    let mut wide = dims.clone();
+    wide.insert(1, n);
+    dims[0] *= n;
+    t.unsqueeze(1)?.broadcast_as(wide)?.contiguous()?.reshape(dims)
+}
+
+/// The adapted fast weights of a batch of human context `[B, n·Lv, token_dim]` (n clips per
+/// example, n = 1 for the phase-synchronised clip), one memory per example over all its clips,
+/// differentiable w.r.t. the slow parameters (see [`VgGrad`]). Also returns the inner losses
+/// at W_0.
 pub fn inner_adapt(wam: &Wam, human: &Tensor, goal: &Tensor, cfg: &MetaConfig, rng: &mut impl rand::Rng) -> Result<(Vec<FastWeights>, f64, f64)> {
     if cfg.vg == VgGrad::Exact && !second_order_enabled() {
         candle_core::bail!("exact second-order meta-gradients need CANDLE_GRAD_DO_NOT_DETACH=1 in the environment when the process starts");
     }
-    let b = human.dim(0)?;
-    let kv = context_keys_values(wam, human, goal)?;
+    let (b, l, td) = human.dims3()?;
+    let lv = wam.cfg.video_tokens();
+    if l % lv != 0 || l == 0 {
+        candle_core::bail!("human context of {l} tokens is not a whole number of {lv}-token clips");
+    }
+    // The clips as a batch of their own `[B·n, Lv, ·]`, each with its example's goal.
+    let n = l / lv;
+    let clips = human.reshape((b * n, lv, td))?;
+    let clip_goal = repeat_each(goal, n)?;
+    let kv = context_keys_values(wam, &clips, &clip_goal)?;
+    // Keys and values of an example's clips as one context `[B, H, n·Lv, d]`.
+    let kv: Vec<_> = kv
+        .into_iter()
+        .map(|(layer, k, v)| {
+            let (_, h, _, d) = k.dims4()?;
+            let group = |t: Tensor| -> Result<Tensor> { t.reshape((b, n, h, lv, d))?.transpose(1, 2)?.contiguous()?.reshape((b, h, n * lv, d)) };
+            Ok((layer, group(k)?, group(v)?))
+        })
+        .collect::<Result<_>>()?;
     let mut w = wam.init_fast(b)?;
     let (mut vg0, mut kvm0) = (0.0, 0.0);
     for step in 0..cfg.steps {
@@ -100,15 +136,17 @@ pub fn inner_adapt(wam: &Wam, human: &Tensor, goal: &Tensor, cfg: &MetaConfig, r
                     None => (None, None),
                 };
                 probes.push((p1, p2));
-                wp.push(FastWeights { w1: t1, w2: t2 });
+                // Every clip of an example reads that example's memory.
+                wp.push(FastWeights { w1: repeat_each(&t1, n)?, w2: t2.as_ref().map(|t| repeat_each(t, n)).transpose()? });
             }
-            let batch = FlowBatch { video: human, state: None, actions: None, goal, context: None };
+            let batch = FlowBatch { video: &clips, state: None, actions: None, goal: &clip_goal, context: None };
             let (lvg, _) = flow_loss(wam, &batch, Mode::VideoGen, Some(&wp), rng)?;
             if step == 0 {
                 vg0 = scalar(&lvg)?;
             }
             let grads = lvg.backward()?;
-            // L_vg is a batch mean; each memory only affects its own example: scale by B.
+            // L_vg is a mean over the B·n clips; each memory affects its own example's n clips:
+            // scale by B, so that its gradient is the mean over its clips.
             let pick = |p: &Var| -> Result<Tensor> {
                 let g = grads.get(p.as_tensor()).cloned().unwrap_or(p.as_tensor().zeros_like()?);
                 let g = if cfg.vg == VgGrad::FirstOrder { g.detach() } else { g };
@@ -134,8 +172,9 @@ pub fn inner_adapt(wam: &Wam, human: &Tensor, goal: &Tensor, cfg: &MetaConfig, r
     Ok((w, vg0, kvm0))
 }
 
-/// The meta-training loss of a batch: adapt on `human` (each clip phase-synchronised to its
-/// robot example), then the robot flow-matching loss with the adapted weights.
+/// The meta-training loss of a batch: adapt on `human` (per example, its phase-synchronised
+/// clip or n spread clips, see [`MetaConfig::human_clips`]), then the robot flow-matching loss
+/// with the adapted weights.
 pub fn meta_loss(wam: &Wam, human: &Tensor, robot: &FlowBatch, cfg: &MetaConfig, rng: &mut impl rand::Rng) -> Result<MetaLoss> {
     let (w, inner_vg, inner_kvm) = inner_adapt(wam, human, robot.goal, cfg, rng)?;
     let (lv, la) = flow_loss(wam, robot, Mode::Policy, Some(&w), rng)?;

@@ -222,7 +222,8 @@ pub fn train_stage(
                 ((lv + (la * opts.action_weight)?)?, (v, a, 0.0, 0.0))
             }
             StageData::Paired(p, meta) => {
-                let b = draw_batch(&p.robot, Some((&p.human, &p.pairs, HumanClips::Synced)), &cfg, spec, opts.batch, &mut rng)?;
+                let which = if meta.human_clips == 0 { HumanClips::Synced } else { HumanClips::Spread(meta.human_clips) };
+                let b = draw_batch(&p.robot, Some((&p.human, &p.pairs, which)), &cfg, spec, opts.batch, &mut rng)?;
                 let fb = b.robot(None);
                 let human = b.human.as_ref().ok_or_else(|| candle_core::Error::Msg("no human clips".into()))?;
                 let m = meta_loss(&model.wam, human, &fb, meta, &mut rng)?;

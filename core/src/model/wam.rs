@@ -288,8 +288,7 @@ impl Block {
         let k = Tensor::cat(&ks, 2)?;
         let v = Tensor::cat(&vs, 2)?;
         let hd = q.dim(D::Minus1)?;
-        let att = (q.matmul(&k.transpose(2, 3)?.contiguous()?)? / (hd as f64).sqrt())?;
-        let att = candle_nn::ops::softmax(&att, D::Minus1)?;
+        let att = super::kernels::softmax_scaled(&q.matmul(&k.transpose(2, 3)?.contiguous()?)?, 1.0 / (hd as f64).sqrt())?;
         let o = att.matmul(&v)?.transpose(1, 2)?.contiguous()?;
         let (b, l, h, dh) = o.dims4()?;
         let o = o.reshape((b, l, h * dh))?;
