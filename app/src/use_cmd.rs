@@ -177,7 +177,10 @@ pub fn adapt(a: AdaptArgs) -> Result<()> {
     }
     if let Some(out) = &a.out {
         let m = ws.session().memory.clone().context("no memory after adaptation")?;
-        m.write(out, a.force)?;
+        m.write(out, a.force).map_err(|e| match e {
+            wam_core::memory::MemoryError::Exists(_) => wam_core::memory::MemoryError::FileExists(out.clone()),
+            e => e,
+        })?;
         println!("wrote {} for model {fp}", out.display());
     }
     finish_log(log, &a.rerun)

@@ -86,7 +86,7 @@ fn every_library_operation_works_and_round_trips() {
     // Export, import under another name, and from another model.
     let file = dir.path().join("out/shared.safetensors");
     lib.export("drink-left", &file, false).unwrap();
-    assert!(matches!(lib.export("drink-left", &file, false), Err(MemoryError::Exists(_))));
+    assert!(matches!(lib.export("drink-left", &file, false), Err(MemoryError::FileExists(_))));
     let imported = lib.import(&file, Some("copy"), Some("fpA"), false).unwrap();
     assert_eq!(imported.name, "copy");
     assert_eq!(w1(&lib.read("copy").unwrap()), w1(&a));

@@ -148,9 +148,14 @@ async fn twenty_clients_all_receive_a_rollouts_poses() {
 }
 
 fn http_get(addr: &std::net::SocketAddr, path: &str) -> String {
+    http_get_with(addr, path, "X-None: 0")
+}
+
+/// A GET with one more header line.
+fn http_get_with(addr: &std::net::SocketAddr, path: &str, header: &str) -> String {
     use std::io::{Read, Write};
     let mut s = std::net::TcpStream::connect(addr).unwrap();
-    write!(s, "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n").unwrap();
+    write!(s, "GET {path} HTTP/1.1\r\nHost: {addr}\r\n{header}\r\nConnection: close\r\n\r\n").unwrap();
     let mut out = Vec::new();
     s.read_to_end(&mut out).unwrap();
     String::from_utf8_lossy(&out[..out.len().min(4000)]).to_string()
@@ -172,7 +177,16 @@ async fn exposing_the_viewer_needs_a_token_and_cross_origin_pages_are_refused() 
     let local: std::net::SocketAddr = format!("127.0.0.1:{}", v.addr.port()).parse().unwrap();
     assert!(http_get(&local, "/").starts_with("HTTP/1.1 401"));
     assert!(http_get(&local, "/?token=wrong").starts_with("HTTP/1.1 401"));
-    assert!(http_get(&local, "/?token=s3cret").starts_with("HTTP/1.1 200"));
+    let page = http_get(&local, "/?token=s3cret");
+    assert!(page.starts_with("HTTP/1.1 200"));
+    // The page's assets need the token too: in the query, or in the cookie the page came with.
+    assert!(page.to_ascii_lowercase().contains("set-cookie: wam_token=s3cret;"), "{page}");
+    for asset in ["/static/app.js", "/static/three.module.js", "/static/style.css"] {
+        assert!(http_get(&local, asset).starts_with("HTTP/1.1 401"), "{asset} without the token");
+        assert!(http_get(&local, &format!("{asset}?token=s3cret")).starts_with("HTTP/1.1 200"), "{asset} with the token");
+        assert!(http_get_with(&local, asset, "Cookie: theme=dark; wam_token=s3cret").starts_with("HTTP/1.1 200"), "{asset} with the cookie");
+        assert!(http_get_with(&local, asset, "Cookie: wam_token=wrong").starts_with("HTTP/1.1 401"), "{asset} with a wrong cookie");
+    }
     assert!(tokio_tungstenite::connect_async(format!("ws://{local}/ws")).await.is_err(), "no token, no websocket");
     tokio_tungstenite::connect_async(format!("ws://{local}/ws?token=s3cret")).await.expect("with the token");
     // A page from another origin may not open the websocket.

@@ -442,6 +442,17 @@ fn authorised(hub: &Hub, q: &HashMap<String, String>) -> bool {
     }
 }
 
+/// The cookie the page gets with its HTML: the browser sends it with the page's own asset
+/// requests (stylesheet, modules), which cannot carry `?token=`.
+const TOKEN_COOKIE: &str = "wam_token";
+
+/// Whether a request carries the token, in its query or in the page's cookie.
+fn authorised_with_cookie(hub: &Hub, q: &HashMap<String, String>, headers: &HeaderMap) -> bool {
+    let Some(t) = &hub.token else { return true };
+    authorised(hub, q)
+        || headers.get_all(header::COOKIE).iter().filter_map(|c| c.to_str().ok()).flat_map(|c| c.split(';')).any(|kv| kv.trim().split_once('=') == Some((TOKEN_COOKIE, t.as_str())))
+}
+
 async fn index(State(hub): State<Arc<Hub>>, Query(q): Query<HashMap<String, String>>, headers: HeaderMap) -> Response {
     if !host_allowed(&hub, &headers) {
         return wrong_host(&headers);
@@ -449,10 +460,22 @@ async fn index(State(hub): State<Arc<Hub>>, Query(q): Query<HashMap<String, Stri
     if !authorised(&hub, &q) {
         return (StatusCode::UNAUTHORIZED, "this viewer needs the token printed by wam: open the URL it printed").into_response();
     }
-    ([(header::CONTENT_TYPE, "text/html; charset=utf-8")], INDEX).into_response()
+    let mut r = ([(header::CONTENT_TYPE, "text/html; charset=utf-8")], INDEX).into_response();
+    if let Some(cookie) = hub.token.as_ref().and_then(|t| header::HeaderValue::from_str(&format!("{TOKEN_COOKIE}={t}; Path=/static; HttpOnly; SameSite=Strict")).ok()) {
+        r.headers_mut().insert(header::SET_COOKIE, cookie);
+    }
+    r
 }
 
-async fn asset(axum::extract::Path(path): axum::extract::Path<String>) -> Response {
+async fn asset(State(hub): State<Arc<Hub>>, axum::extract::Path(path): axum::extract::Path<String>, Query(q): Query<HashMap<String, String>>, headers: HeaderMap) -> Response {
+    if !host_allowed(&hub, &headers) {
+        return wrong_host(&headers);
+    }
+    // Every request carries the token when there is one, the page's assets too (in the cookie
+    // the page was served with).
+    if !authorised_with_cookie(&hub, &q, &headers) {
+        return (StatusCode::UNAUTHORIZED, "this viewer needs the token printed by wam: open the URL it printed").into_response();
+    }
     let (body, kind): (&[u8], &str) = match path.as_str() {
         "app.js" => (APP_JS.as_bytes(), "text/javascript"),
         "style.css" => (STYLE.as_bytes(), "text/css"),

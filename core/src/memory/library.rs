@@ -332,7 +332,7 @@ impl Library {
     pub fn export(&self, name: &str, to: &Path, force: bool) -> Result<(), MemoryError> {
         let m = self.read(name)?;
         m.write(to, force).map_err(|e| match e {
-            MemoryError::Exists(_) => MemoryError::Exists(to.display().to_string()),
+            MemoryError::Exists(_) => MemoryError::FileExists(to.into()),
             e => e,
         })
     }

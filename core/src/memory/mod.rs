@@ -46,6 +46,9 @@ pub enum MemoryError {
     /// Saving would replace another memory.
     #[error("a memory named {0:?} already exists; choose another name or pass --force to replace it")]
     Exists(String),
+    /// Writing a memory file would replace a file that is already there.
+    #[error("{0}: a file is already there; choose another path or pass --force to replace it")]
+    FileExists(PathBuf),
     /// No memory of that name.
     #[error("no memory named {0:?} in {1} (see `wam memory list`)")]
     NotFound(String, PathBuf),
