@@ -322,3 +322,29 @@ fn concurrent_tag_edits_all_land() {
     let tags = Library::open(dir.path()).unwrap().read("m").unwrap().meta.tags;
     assert_eq!(tags.len(), 16, "{tags:?}");
 }
+
+#[test]
+fn a_killed_export_leaves_nothing_behind_and_names_are_never_file_names() {
+    let dir = tempfile::tempdir().unwrap();
+    let lib = Library::open(&dir.path().join("lib")).unwrap();
+    lib.save("drink", &mem("fpA", "deliver-drink", 1, 16), false).unwrap();
+    // What `memory export` killed mid-write leaves beside its target (a writer pid that cannot
+    // exist), one of a live writer (this process), and a dead writer's of another file.
+    let out = dir.path().join("out");
+    std::fs::create_dir_all(&out).unwrap();
+    let dead = out.join(".shared.safetensors.tmp-999999999-0");
+    let live = out.join(format!(".shared.safetensors.tmp-{}-77", std::process::id()));
+    let other = out.join(".other.safetensors.tmp-999999999-0");
+    for p in [&dead, &live, &other] {
+        std::fs::write(p, b"partial").unwrap();
+    }
+    lib.export("drink", &out.join("shared.safetensors"), false).unwrap();
+    assert!(!dead.exists(), "the killed export's temporary file was not swept");
+    assert!(live.exists() && other.exists(), "only a dead writer's temporaries of this file are removed");
+    // A name ending in the file extension would be stored as x.safetensors.safetensors.
+    for n in ["x.safetensors", "X.SafeTensors"] {
+        assert!(matches!(validate_name(n), Err(MemoryError::BadName(..))), "{n}");
+        assert!(matches!(lib.save(n, &mem("fpA", "deliver-drink", 2, 16), false), Err(MemoryError::BadName(..))), "{n}");
+    }
+    assert!(validate_name("x.safetensors-v2").is_ok());
+}

@@ -4,7 +4,6 @@
 //! Listing reads (and checks) every file: a corrupt one is reported, never loaded.
 
 use super::{now, Memory, MemoryError, MemoryMeta, EXT};
-use crate::model::checkpoint::TEMP_MARK;
 use std::path::{Path, PathBuf};
 
 /// A library folder.
@@ -115,6 +114,11 @@ pub fn validate_name(name: &str) -> Result<(), MemoryError> {
     if let Some(c) = name.chars().find(|c| !(c.is_ascii_alphanumeric() || "-_.".contains(*c))) {
         return bad(&format!("{c:?} is not allowed (letters, digits, '-', '_', '.' only)"));
     }
+    // A name like a file name would be stored as `x.safetensors.safetensors`, and read back as
+    // a path wherever a name or a file is accepted.
+    if name.to_ascii_lowercase().ends_with(&format!(".{EXT}")) {
+        return bad(&format!("leave out the .{EXT} extension"));
+    }
     Ok(())
 }
 
@@ -139,22 +143,9 @@ impl Library {
         let lib = Library { dir: dir.into() };
         for d in [lib.dir.clone(), lib.trash_dir()] {
             std::fs::create_dir_all(&d).map_err(|e| MemoryError::Io(d.clone(), e))?;
-            lib.sweep_temporaries(&d);
+            crate::model::checkpoint::sweep_temporaries(&d, None);
         }
         Ok(lib)
-    }
-
-    fn sweep_temporaries(&self, dir: &Path) {
-        let Ok(rd) = std::fs::read_dir(dir) else { return };
-        for e in rd.flatten() {
-            let name = e.file_name().to_string_lossy().to_string();
-            let Some((_, rest)) = name.split_once(TEMP_MARK) else { continue };
-            let pid = rest.split('-').next().unwrap_or("");
-            let alive = pid.parse::<u32>().map(|p| p == std::process::id() || Path::new(&format!("/proc/{p}")).exists()).unwrap_or(true);
-            if name.starts_with('.') && !alive {
-                let _ = std::fs::remove_file(e.path());
-            }
-        }
     }
 
     /// The folder.

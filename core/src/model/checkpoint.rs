@@ -115,6 +115,8 @@ pub fn atomic_write(path: &Path, bytes: &[u8], overwrite: Overwrite) -> Result<(
     // Unique per process and call: concurrent writers (threads or processes) never share one.
     let n = COUNTER.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
     let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("ckpt");
+    // What an earlier writer of this file left when it was killed mid-write.
+    sweep_temporaries(dir, Some(name));
     let tmp = dir.join(format!(".{name}{TEMP_MARK}{}-{n}", std::process::id()));
     let written = (|| {
         let mut f = std::fs::File::create(&tmp)?;
@@ -133,6 +135,24 @@ pub fn atomic_write(path: &Path, bytes: &[u8], overwrite: Overwrite) -> Result<(
         let _ = d.sync_all();
     }
     Ok(())
+}
+
+/// Removes the temporary files of [`atomic_write`] in `dir` whose writer process is gone (all
+/// of them, or only those for the file named `target`); a live writer's are kept.
+pub fn sweep_temporaries(dir: &Path, target: Option<&str>) {
+    let Ok(rd) = std::fs::read_dir(dir) else { return };
+    for e in rd.flatten() {
+        let name = e.file_name().to_string_lossy().to_string();
+        let Some((stem, rest)) = name.split_once(TEMP_MARK) else { continue };
+        if !stem.starts_with('.') || target.is_some_and(|t| stem[1..] != *t) {
+            continue;
+        }
+        let pid = rest.split('-').next().unwrap_or("");
+        let alive = pid.parse::<u32>().map(|p| p == std::process::id() || Path::new(&format!("/proc/{p}")).exists()).unwrap_or(true);
+        if !alive {
+            let _ = std::fs::remove_file(e.path());
+        }
+    }
 }
 
 /// The header of a checkpoint, read without its tensors (nor checking them).
