@@ -244,6 +244,11 @@ pub struct MetaTrainArgs {
     /// the variant, then see the whole demonstration). Costs N× the inner loop's human pass.
     #[arg(long, default_value_t = 0)]
     human_clips: usize,
+    /// RMS-normalise the TTT layers' keys and queries per head (when starting from --init):
+    /// the inner step then tolerates the same η λ whatever the scale meta-training gives θ_K
+    /// and the blocks' inputs (without it the step can overshoot: the KVM loss rises).
+    #[arg(long)]
+    qk_norm: bool,
 }
 
 /// Train one of the baselines of DESIGN §5.2 from the pretrained WAM, on the same paired data
@@ -451,6 +456,10 @@ fn run_stage(a: &StageArgs, stage: &str, model: &mut TrainedWam, data: StageData
         ),
         None => println!("{stage}: nothing to do: the checkpoint is already at step {} of {}", model.step, a.steps),
     }
+    if let Some(s) = last.filter(|s| s.inner_kvm > 0.0) {
+        // Whether the inner step writes the memory (falls) or overshoots (rises).
+        println!("{stage}: inner Σ L_KVM at the last step: {:.4} at W_0 → {:.4} after the inner step", s.inner_kvm, s.inner_kvm_after);
+    }
     Ok(())
 }
 
@@ -500,19 +509,23 @@ pub fn meta_train(a: MetaTrainArgs) -> Result<()> {
     let ae = TrainedAe::load(&a.stage.ae, &dev).with_context(|| format!("loading the autoencoder {}", a.stage.ae.display()))?;
     let p = PairedDataset::open(&a.stage.data).with_context(|| format!("reading {}", a.stage.data.display()))?;
     let pairs = encode_pairs(&p, &ae, &dev)?;
-    let mut model = match (&a.fast, &a.init) {
-        (Some(fast), Some(init)) if a.stage.resume.is_none() => {
+    let changes_layers = a.fast.is_some() || a.qk_norm;
+    let mut model = match (changes_layers, &a.init) {
+        (true, Some(init)) if a.stage.resume.is_none() => {
             let base = TrainedWam::load(init, &dev).with_context(|| format!("loading {}", init.display()))?;
             let mut cfg = base.wam.cfg.clone();
             let Some((tc, _)) = cfg.ttt.as_mut() else { anyhow::bail!("{} has no TTT blocks to meta-train", init.display()) };
-            tc.kind = if fast == "mlp-ln" { FastKind::MlpLn } else { FastKind::Mlp };
+            if let Some(fast) = &a.fast {
+                tc.kind = if fast == "mlp-ln" { FastKind::MlpLn } else { FastKind::Mlp };
+            }
+            tc.qk_norm |= a.qk_norm;
             // The fast network's weights keep their shapes: every tensor carries over.
             let (m, _) = TrainedWam::adopt(init, cfg, &dev, a.stage.seed).with_context(|| format!("starting from {}", init.display()))?;
             same_ae(&m, &a.stage, &ae)?;
             m
         }
-        (Some(_), _) => anyhow::bail!("--fast changes the model started from --init; a resumed run keeps its own"),
-        (None, _) => start_model(&a.stage, a.init.as_ref(), &ae, &dev)?,
+        (true, _) => anyhow::bail!("--fast and --qk-norm change the model started from --init; a resumed run keeps its own"),
+        (false, _) => start_model(&a.stage, a.init.as_ref(), &ae, &dev)?,
     };
     if model.wam.ttt_blocks().is_empty() {
         anyhow::bail!("this model has no TTT blocks to meta-train");

@@ -133,7 +133,7 @@ fn spread_human_clips_make_one_memory_per_example() {
     let w = Wam::new(WamConfig::tiny(), VarBuilder::from_varmap(&s.vm, DType::F64, &Device::Cpu)).unwrap();
     // Example `e`'s memory, flattened.
     let adapted = |human: &Tensor, clips: usize, e: usize| -> Vec<f64> {
-        let (m, _, _) = inner_adapt(&w, human, &s.goal, &MetaConfig { human_clips: clips, ..cfg(VgGrad::Off) }, &mut ChaCha8Rng::seed_from_u64(3)).unwrap();
+        let (m, ..) = inner_adapt(&w, human, &s.goal, &MetaConfig { human_clips: clips, ..cfg(VgGrad::Off) }, &mut ChaCha8Rng::seed_from_u64(3)).unwrap();
         m.iter().flat_map(|f| f.tensors().into_iter().flat_map(|t| t.narrow(0, e, 1).unwrap().flatten_all().unwrap().to_vec1::<f64>().unwrap())).collect()
     };
     let same = |a: &[f64], b: &[f64]| a.len() == b.len() && a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-12);

@@ -6,7 +6,7 @@ use wam_core::model::candle_nn::{VarBuilder, VarMap};
 use wam_core::model::ttt::{adapt_kvm, FastKind, FastWeights, TttConfig, TttLayer};
 
 fn cfg(kind: FastKind) -> TttConfig {
-    TttConfig { dim: 6, heads: 2, head_dim: 3, fast_hidden: if kind == FastKind::LowRank { 2 } else { 5 }, kind }
+    TttConfig { dim: 6, heads: 2, head_dim: 3, fast_hidden: if kind == FastKind::LowRank { 2 } else { 5 }, kind, qk_norm: false }
 }
 
 fn randn(shape: &[usize], seed: u64) -> Tensor {
@@ -146,7 +146,7 @@ fn least_squares(k: &[f64], v: &[f64], l: usize, d: usize) -> Vec<f64> {
 
 #[test]
 fn linear_witness_converges_to_least_squares_and_reads_out_linear_attention() {
-    let c = TttConfig { dim: 4, heads: 1, head_dim: 4, fast_hidden: 4, kind: FastKind::Linear };
+    let c = TttConfig { dim: 4, heads: 1, head_dim: 4, fast_hidden: 4, kind: FastKind::Linear, qk_norm: false };
     let vm = VarMap::new();
     let l = layer(&vm, c);
     let (len, d) = (12, 4);
@@ -200,4 +200,36 @@ fn a_fresh_branch_adds_nothing_and_adaptation_changes_only_fast_weights() {
     assert_ne!(flat(&w1.w1), flat(&w0.w1));
     let after: Vec<Vec<f64>> = l.slow_params().iter().map(|t| flat(t)).collect();
     assert_eq!(before, after, "slow parameters untouched");
+}
+
+#[test]
+fn normalised_keys_make_the_inner_step_independent_of_the_key_scale() {
+    // With qk_norm the keys and queries have unit RMS per head and token, so scaling θ_K and
+    // θ_Q (as meta-training may) changes neither the keys, nor the KVM step, nor the read-out;
+    // without it the same scaling changes the step (and can make it overshoot).
+    for kind in [FastKind::Linear, FastKind::Mlp] {
+        let run = |norm: bool, scale: f64| -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+            let vm = VarMap::new();
+            let _ = layer(&vm, TttConfig { qk_norm: norm, ..cfg(kind) });
+            wam_core::model::seeded_init(&vm, 4, |_, _| 0.5).unwrap();
+            let l = layer(&vm, TttConfig { qk_norm: norm, ..cfg(kind) });
+            let l = TttLayer { theta_k: (&l.theta_k * scale).unwrap(), theta_q: (&l.theta_q * scale).unwrap(), theta_o: randn(&[6, 6], 9), ..l };
+            let (h, z) = (randn(&[2, 5, 6], 1), randn(&[2, 4, 6], 2));
+            let (k, v) = l.keys_values(&h).unwrap();
+            let w = adapt_kvm(&l, &l.init_fast(2).unwrap(), &k, &v, 1, 0.5, 1.0).unwrap();
+            (flat(&k), flat(&w.w1), flat(&l.readout(&w, &z).unwrap()))
+        };
+        let (k, w, r) = run(true, 1.0);
+        let d = 3.0;
+        for row in k.chunks(3) {
+            close(row.iter().map(|x| x * x).sum::<f64>() / d, 1.0, 1e-5, "unit RMS key");
+        }
+        let (k10, w10, r10) = run(true, 10.0);
+        for (a, b, what) in [(&k, &k10, "keys"), (&w, &w10, "memory"), (&r, &r10, "read-out")] {
+            a.iter().zip(b.iter()).for_each(|(x, y)| close(*x, *y, 1e-4, what));
+        }
+        let (_, w_raw, _) = run(false, 1.0);
+        let (_, w_raw10, _) = run(false, 10.0);
+        assert!(w_raw.iter().zip(&w_raw10).any(|(x, y)| (x - y).abs() > 1e-3), "{kind:?}: without qk_norm the step follows the key scale");
+    }
 }

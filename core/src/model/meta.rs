@@ -65,6 +65,9 @@ pub struct MetaLoss {
     pub inner_vg: f64,
     /// Inner Σ L_KVM at W_0 (mean over examples).
     pub inner_kvm: f64,
+    /// Inner Σ L_KVM at W_N: below `inner_kvm` when the inner step writes the human keys and
+    /// values into the memory, above it when the step overshoots (η λ too large for the keys).
+    pub inner_kvm_after: f64,
 }
 
 fn scalar(t: &Tensor) -> Result<f64> {
@@ -88,7 +91,7 @@ fn repeat_each(t: &Tensor, n: usize) -> Result<Tensor> {
 /// example, n = 1 for the phase-synchronised clip), one memory per example over all its clips,
 /// differentiable w.r.t. the slow parameters (see [`VgGrad`]). Also returns the inner losses
 /// at W_0.
-pub fn inner_adapt(wam: &Wam, human: &Tensor, goal: &Tensor, cfg: &MetaConfig, rng: &mut impl rand::Rng) -> Result<(Vec<FastWeights>, f64, f64)> {
+pub fn inner_adapt(wam: &Wam, human: &Tensor, goal: &Tensor, cfg: &MetaConfig, rng: &mut impl rand::Rng) -> Result<(Vec<FastWeights>, f64, f64, f64)> {
     if cfg.vg == VgGrad::Exact && !second_order_enabled() {
         candle_core::bail!("exact second-order meta-gradients need CANDLE_GRAD_DO_NOT_DETACH=1 in the environment when the process starts");
     }
@@ -169,15 +172,20 @@ pub fn inner_adapt(wam: &Wam, human: &Tensor, goal: &Tensor, cfg: &MetaConfig, r
         }
         w = next;
     }
-    Ok((w, vg0, kvm0))
+    // Σ L_KVM at W_N, for the log only (cut from the graph).
+    let mut kvm_n = 0.0;
+    for (i, (layer, k, v)) in kv.iter().enumerate() {
+        kvm_n += scalar(&layer.kvm_loss(&w[i].detach(), &k.detach(), &v.detach())?.mean_all()?)?;
+    }
+    Ok((w, vg0, kvm0, kvm_n))
 }
 
 /// The meta-training loss of a batch: adapt on `human` (per example, its phase-synchronised
 /// clip or n spread clips, see [`MetaConfig::human_clips`]), then the robot flow-matching loss
 /// with the adapted weights.
 pub fn meta_loss(wam: &Wam, human: &Tensor, robot: &FlowBatch, cfg: &MetaConfig, rng: &mut impl rand::Rng) -> Result<MetaLoss> {
-    let (w, inner_vg, inner_kvm) = inner_adapt(wam, human, robot.goal, cfg, rng)?;
+    let (w, inner_vg, inner_kvm, inner_kvm_after) = inner_adapt(wam, human, robot.goal, cfg, rng)?;
     let (lv, la) = flow_loss(wam, robot, Mode::Policy, Some(&w), rng)?;
     let la = la.ok_or_else(|| candle_core::Error::Msg("the robot batch needs actions".into()))?;
-    Ok(MetaLoss { video: scalar(&lv)?, action: scalar(&la)?, outer: (lv + &la)?, action_loss: la, inner_vg, inner_kvm })
+    Ok(MetaLoss { video: scalar(&lv)?, action: scalar(&la)?, outer: (lv + &la)?, action_loss: la, inner_vg, inner_kvm, inner_kvm_after })
 }

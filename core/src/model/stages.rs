@@ -150,6 +150,9 @@ pub struct WamStep {
     pub inner_vg: f64,
     /// Inner Σ L_KVM at W_0 (meta-training).
     pub inner_kvm: f64,
+    /// Inner Σ L_KVM at W_N (meta-training): below `inner_kvm` when the step writes the memory.
+    #[serde(default)]
+    pub inner_kvm_after: f64,
     /// Learning rate.
     pub lr: f64,
     /// Gradient norm before clipping.
@@ -219,7 +222,7 @@ pub fn train_stage(
                 let fb = b.robot(None);
                 let (lv, la) = robot_loss(&model.wam, &fb, &mut rng)?;
                 let (v, a) = (scalar(&lv)?, scalar(&la)?);
-                ((lv + (la * opts.action_weight)?)?, (v, a, 0.0, 0.0))
+                ((lv + (la * opts.action_weight)?)?, (v, a, 0.0, 0.0, 0.0))
             }
             StageData::Paired(p, meta) => {
                 let which = if meta.human_clips == 0 { HumanClips::Synced } else { HumanClips::Spread(meta.human_clips) };
@@ -227,7 +230,7 @@ pub fn train_stage(
                 let fb = b.robot(None);
                 let human = b.human.as_ref().ok_or_else(|| candle_core::Error::Msg("no human clips".into()))?;
                 let m = meta_loss(&model.wam, human, &fb, meta, &mut rng)?;
-                ((&m.outer + (&m.action_loss * (opts.action_weight - 1.0))?)?, (m.video, m.action, m.inner_vg, m.inner_kvm))
+                ((&m.outer + (&m.action_loss * (opts.action_weight - 1.0))?)?, (m.video, m.action, m.inner_vg, m.inner_kvm, m.inner_kvm_after))
             }
             StageData::Cotrain(p) => {
                 let b = draw_batch(&p.robot, Some((&p.human, &p.pairs, HumanClips::Synced)), &cfg, spec, opts.batch, &mut rng)?;
@@ -238,21 +241,21 @@ pub fn train_stage(
                 let (lh, _) = flow_loss(&model.wam, &hb, Mode::VideoGen, None, &mut rng)?;
                 let (v, a, h) = (scalar(&lv)?, scalar(&la)?, scalar(&lh)?);
                 // The human video loss is logged where meta-training logs its inner L_vg.
-                ((lv + (la * opts.action_weight)? + lh)?, (v, a, h, 0.0))
+                ((lv + (la * opts.action_weight)? + lh)?, (v, a, h, 0.0, 0.0))
             }
             StageData::InContext(p, clips) => {
                 let b = draw_batch(&p.robot, Some((&p.human, &p.pairs, HumanClips::Spread(*clips))), &cfg, spec, opts.batch, &mut rng)?;
                 let fb = b.robot(b.human.as_ref());
                 let (lv, la) = robot_loss(&model.wam, &fb, &mut rng)?;
                 let (v, a) = (scalar(&lv)?, scalar(&la)?);
-                ((lv + (la * opts.action_weight)?)?, (v, a, 0.0, 0.0))
+                ((lv + (la * opts.action_weight)?)?, (v, a, 0.0, 0.0, 0.0))
             }
         };
         let mut grads = loss.backward()?;
         let grad_norm = clip_grad_norm(&mut grads, &vars, opts.clip)?;
         opt.step(&grads)?;
         model.step += 1;
-        on_step(&WamStep { step, loss: log.0 + log.1, video: log.0, action: log.1, inner_vg: log.2, inner_kvm: log.3, lr, grad_norm });
+        on_step(&WamStep { step, loss: log.0 + log.1, video: log.0, action: log.1, inner_vg: log.2, inner_kvm: log.3, inner_kvm_after: log.4, lr, grad_norm });
     }
     Ok(())
 }

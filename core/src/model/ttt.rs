@@ -49,6 +49,12 @@ pub struct TttConfig {
     pub fast_hidden: usize,
     /// The fast network.
     pub kind: FastKind,
+    /// Keys and queries RMS-normalised per head and token (‖k‖² = d): the inner step's
+    /// curvature, and so the η λ it tolerates without overshooting, no longer follows the scale
+    /// of θ_K and of the block's input, which meta-training moves. Off in checkpoints from
+    /// before it existed.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub qk_norm: bool,
 }
 
 impl TttConfig {
@@ -176,7 +182,16 @@ impl TttLayer {
 
     /// Keys and values of context tokens `h` `[B, L_h, D]`.
     pub fn keys_values(&self, h: &Tensor) -> Result<(Tensor, Tensor)> {
-        Ok((self.heads(h, &self.theta_k)?, self.heads(h, &self.theta_v)?))
+        Ok((self.key_norm(self.heads(h, &self.theta_k)?)?, self.heads(h, &self.theta_v)?))
+    }
+
+    /// A key or query per head `[B, H, L, d]`, RMS-normalised when the config asks for it.
+    fn key_norm(&self, x: Tensor) -> Result<Tensor> {
+        if !self.cfg.qk_norm {
+            return Ok(x);
+        }
+        // Composed from tensor ops: differentiable twice, like the rest of the inner step.
+        x.broadcast_div(&(x.sqr()?.mean_keepdim(D::Minus1)? + 1e-6)?.sqrt()?)
     }
 
     /// f_W(x) for per-head inputs `[B, H, L, d]`.
@@ -250,7 +265,7 @@ impl TttLayer {
     /// The residual the layer adds to the video stream (eq. 2): θ_O f_W(θ_Q z), `[B, L, D]`.
     pub fn readout(&self, fast: &FastWeights, z: &Tensor) -> Result<Tensor> {
         let (b, l, _) = z.dims3()?;
-        let q = self.heads(z, &self.theta_q)?;
+        let q = self.key_norm(self.heads(z, &self.theta_q)?)?;
         let y = self.apply(fast, &q)?.transpose(1, 2)?.contiguous()?.reshape((b * l, self.cfg.inner()))?;
         y.matmul(&self.theta_o)?.reshape((b, l, self.cfg.dim))
     }
