@@ -300,7 +300,10 @@ macro_rules! softmax_rows {
     ($t:ty, $x:expr, $n:expr, $s:expr) => {{
         let (x, n, s): (&[$t], usize, $t) = ($x, $n, $s);
         let mut out = vec![0 as $t; x.len()];
-        out.par_chunks_mut(n * 64).zip(x.par_chunks(n * 64)).for_each(|(o, xs)| {
+        // Whole rows per task, at least GRAIN elements: a batch-1 policy step's attention
+        // (a few hundred short rows) stays on one thread.
+        let rows = n * (GRAIN / n).max(1);
+        out.par_chunks_mut(rows).zip(x.par_chunks(rows)).for_each(|(o, xs)| {
             for (o, xr) in o.chunks_mut(n).zip(xs.chunks(n)) {
                 let m = xr.iter().fold(<$t>::NEG_INFINITY, |a, &b| a.max(b));
                 let mut z = 0 as $t;
@@ -320,7 +323,8 @@ macro_rules! softmax_dx_rows {
     ($t:ty, $y:expr, $dy:expr, $n:expr, $s:expr) => {{
         let (y, dy, n, s): (&[$t], &[$t], usize, $t) = ($y, $dy, $n, $s);
         let mut out = vec![0 as $t; y.len()];
-        out.par_chunks_mut(n * 64).zip(y.par_chunks(n * 64).zip(dy.par_chunks(n * 64))).for_each(|(o, (ys, gs))| {
+        let rows = n * (GRAIN / n).max(1);
+        out.par_chunks_mut(rows).zip(y.par_chunks(rows).zip(dy.par_chunks(rows))).for_each(|(o, (ys, gs))| {
             for (o, (yr, gr)) in o.chunks_mut(n).zip(ys.chunks(n).zip(gs.chunks(n))) {
                 let dot: $t = yr.iter().zip(gr).map(|(a, b)| a * b).sum();
                 for ((o, &y), &g) in o.iter_mut().zip(yr).zip(gr) {

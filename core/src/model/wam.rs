@@ -358,12 +358,6 @@ pub struct WamInput<'a> {
     pub context: Option<&'a Tensor>,
 }
 
-/// Per TTT block: the fast weights to use and the context tokens' keys/values source.
-pub struct TttState {
-    /// Fast weights per TTT block, in block order.
-    pub fast: Vec<FastWeights>,
-}
-
 /// What a forward pass returns.
 pub struct WamOutput {
     /// Predicted velocity of the future video tokens `[B, Lf, token_dim]` (the context tokens
