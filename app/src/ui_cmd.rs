@@ -33,7 +33,7 @@ impl ViewerArgs {
             let mut rng = rand::thread_rng();
             (0..16).map(|_| format!("{:x}", rng.gen_range(0..16u8))).collect::<String>()
         });
-        Ok(wam_web::serve(ws, wam_web::ServeOptions { host: self.host, port: self.port, token })?)
+        Ok(wam_web::serve(ws, wam_web::ServeOptions { host: self.host, port: self.port, token, ..Default::default() })?)
     }
 }
 

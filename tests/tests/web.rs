@@ -166,13 +166,13 @@ async fn exposing_the_viewer_needs_a_token_and_cross_origin_pages_are_refused() 
     let dir = tempfile::tempdir().unwrap();
     let lib = dir.path().join("lib");
     let ws = Arc::new(Workstation::new(shipped_model(), &lib, Options::for_library(&lib)).unwrap());
-    let open = ServeOptions { host: "0.0.0.0".parse().unwrap(), port: 0, token: None };
+    let open = ServeOptions { host: "0.0.0.0".parse().unwrap(), port: 0, token: None, ..Default::default() };
     match serve(ws.clone(), open) {
         Err(e @ WebError::NoToken(_)) => assert!(e.to_string().contains("without a token")),
         Err(e) => panic!("{e}"),
         Ok(_) => panic!("served on 0.0.0.0 without a token"),
     }
-    let v = serve(ws.clone(), ServeOptions { host: "0.0.0.0".parse().unwrap(), port: 0, token: Some("s3cret".into()) }).unwrap();
+    let v = serve(ws.clone(), ServeOptions { host: "0.0.0.0".parse().unwrap(), port: 0, token: Some("s3cret".into()), ..Default::default() }).unwrap();
     assert!(v.url.ends_with("/?token=s3cret"), "{}", v.url);
     let local: std::net::SocketAddr = format!("127.0.0.1:{}", v.addr.port()).parse().unwrap();
     assert!(http_get(&local, "/").starts_with("HTTP/1.1 401"));
@@ -253,4 +253,60 @@ async fn a_dns_rebinding_page_cannot_reach_the_loopback_viewer() {
     let mut req = format!("ws://{}/ws", v.addr).into_client_request().unwrap();
     req.headers_mut().insert("Origin", format!("http://{}", v.addr).parse().unwrap());
     tokio_tungstenite::connect_async(req).await.expect("the workstation's own page is accepted");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn pages_are_capped_and_a_silent_page_is_disconnected() {
+    use wam_web::MAX_PAGES;
+    let dir = tempfile::tempdir().unwrap();
+    let lib = dir.path().join("lib");
+    let ws = Arc::new(Workstation::new(shipped_model(), &lib, Options::for_library(&lib)).unwrap());
+    let idle = Duration::from_millis(1500);
+    let v = serve(ws, ServeOptions { idle_timeout: idle, ..Default::default() }).unwrap();
+    // At most MAX_PAGES pages at once: one more is refused (503) until one leaves.
+    let mut pages = Vec::new();
+    for _ in 0..MAX_PAGES {
+        pages.push(connect(&v).await);
+    }
+    match tokio_tungstenite::connect_async(format!("ws://{}/ws", v.addr)).await {
+        Err(tokio_tungstenite::tungstenite::Error::Http(r)) => assert_eq!(r.status(), 503),
+        other => panic!("page {} was not refused: {:?}", MAX_PAGES + 1, other.map(|_| ())),
+    }
+    let mut left = pages.pop().unwrap();
+    left.close(None).await.unwrap();
+    drop(left);
+    drop(pages);
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    // A page that reads (and so answers the pings) stays; one that reads nothing is closed
+    // after the idle timeout, with 1001 and a reason.
+    let mut live = connect(&v).await;
+    // The silent page: a websocket handshake by hand on a raw socket, then nothing read or
+    // written, as a hung tab would (a client library would answer the pings when polled).
+    let silent = std::thread::spawn({
+        let addr = v.addr;
+        move || {
+            use std::io::{Read, Write};
+            let mut s = std::net::TcpStream::connect(addr).unwrap();
+            write!(s, "GET /ws HTTP/1.1\r\nHost: {addr}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n\r\n").unwrap();
+            std::thread::sleep(3 * idle);
+            s.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
+            let mut bytes = Vec::new();
+            let _ = s.read_to_end(&mut bytes); // ends when the server has closed the connection
+            bytes
+        }
+    });
+    let until = tokio::time::Instant::now() + 3 * idle;
+    while tokio::time::Instant::now() < until {
+        match tokio::time::timeout(Duration::from_millis(100), live.next()).await {
+            Ok(Some(Ok(Message::Close(f)))) => panic!("a page that answers was closed: {f:?}"),
+            Ok(None) | Ok(Some(Err(_))) => panic!("a page that answers was dropped"),
+            _ => {}
+        }
+    }
+    let bytes = tokio::task::spawn_blocking(move || silent.join().unwrap()).await.unwrap();
+    assert!(bytes.starts_with(b"HTTP/1.1 101"), "no upgrade: {:?}", String::from_utf8_lossy(&bytes[..bytes.len().min(200)]));
+    // The server's close frame (unmasked): 0x88, length, code 1001 (0x03 0xE9), the reason.
+    let at = bytes.windows(4).position(|w| w[0] == 0x88 && w[2] == 0x03 && w[3] == 0xE9).expect("the silent page got no close frame with code 1001");
+    let reason = String::from_utf8_lossy(&bytes[at + 4..at + 2 + bytes[at + 1] as usize]).to_string();
+    assert!(reason.contains("no answer"), "{reason}");
 }

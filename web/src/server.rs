@@ -52,11 +52,17 @@ pub struct ServeOptions {
     pub port: u16,
     /// Token every request must carry (`?token=`); required off loopback.
     pub token: Option<String>,
+    /// A page that answers nothing (not even the pings sent every third of this) or does not
+    /// read what it is sent for this long is disconnected.
+    pub idle_timeout: std::time::Duration,
 }
+
+/// Pages connected at once at most; one more gets 503.
+pub const MAX_PAGES: usize = 32;
 
 impl Default for ServeOptions {
     fn default() -> Self {
-        ServeOptions { host: IpAddr::from([127, 0, 0, 1]), port: 0, token: None }
+        ServeOptions { host: IpAddr::from([127, 0, 0, 1]), port: 0, token: None, idle_timeout: std::time::Duration::from_secs(45) }
     }
 }
 
@@ -177,6 +183,26 @@ struct Hub {
     replay: Mutex<Replay>,
     token: Option<String>,
     hello: Out,
+    /// Pages connected now (at most [`MAX_PAGES`]).
+    pages: std::sync::atomic::AtomicUsize,
+    idle_timeout: std::time::Duration,
+}
+
+/// One page's place among the [`MAX_PAGES`]; freed when dropped (the page left, or its upgrade
+/// failed).
+struct PageSlot(Arc<Hub>);
+
+impl PageSlot {
+    fn take(hub: &Arc<Hub>) -> Option<PageSlot> {
+        use std::sync::atomic::Ordering;
+        hub.pages.fetch_update(Ordering::AcqRel, Ordering::Acquire, |n| (n < MAX_PAGES).then_some(n + 1)).ok().map(|_| PageSlot(hub.clone()))
+    }
+}
+
+impl Drop for PageSlot {
+    fn drop(&mut self) {
+        self.0.pages.fetch_sub(1, std::sync::atomic::Ordering::AcqRel);
+    }
 }
 
 impl Hub {
@@ -390,7 +416,7 @@ pub fn serve(ws: Arc<Workstation>, opts: ServeOptions) -> Result<Viewer, WebErro
     let addr = listener.local_addr().map_err(|e| WebError::Bind(bind, e))?;
     let (tx, _) = broadcast::channel(8192);
     let hello = Out::msg(&ServerMsg::Hello { version: VERSION, model: ws.model().fingerprint.clone(), controls: controls() });
-    let hub = Arc::new(Hub { ws: ws.clone(), tx, replay: Mutex::new(Replay::default()), token: opts.token.clone(), hello });
+    let hub = Arc::new(Hub { ws: ws.clone(), tx, replay: Mutex::new(Replay::default()), token: opts.token.clone(), hello, pages: 0.into(), idle_timeout: opts.idle_timeout });
     let kept = hub.clone();
     hub.show_scene(Task::DeliverDrink, Setting::New, 0).map_err(WebError::Scene)?;
     // The bridge: workstation events → messages, for as long as the workstation lives.
@@ -530,56 +556,96 @@ async fn socket(State(hub): State<Arc<Hub>>, Query(q): Query<HashMap<String, Str
     }
     // The transport reads up to 4× the protocol's limit, so that a message over the limit can be
     // answered with a close frame (1009, message too big) rather than a dropped connection.
-    up.max_message_size(4 * MAX_CLIENT_MESSAGE).max_frame_size(4 * MAX_CLIENT_MESSAGE).on_upgrade(move |s| client(s, hub))
+    let Some(slot) = PageSlot::take(&hub) else {
+        tracing::warn!("refused a websocket: {MAX_PAGES} pages are connected");
+        return (StatusCode::SERVICE_UNAVAILABLE, format!("{MAX_PAGES} viewer pages are open already; close one")).into_response();
+    };
+    up.max_message_size(4 * MAX_CLIENT_MESSAGE).max_frame_size(4 * MAX_CLIENT_MESSAGE).on_upgrade(move |s| client(s, hub, slot))
+}
+
+/// Closes a page's socket that answered nothing for the idle timeout (1001, going away).
+async fn close_idle(socket: &mut WebSocket, idle: std::time::Duration) {
+    let reason = format!("no answer from the page for {} s", idle.as_secs_f64());
+    let frame = axum::extract::ws::CloseFrame { code: axum::extract::ws::close_code::AWAY, reason: reason.into() };
+    let _ = tokio::time::timeout(std::time::Duration::from_secs(1), socket.send(Message::Close(Some(frame)))).await;
 }
 
 /// Closes a page's socket with 1009 (message too big) and a reason, as RFC 6455 §7.4.1 asks.
 async fn close_too_big(socket: &mut WebSocket) {
     let reason = format!("messages from pages are limited to {MAX_CLIENT_MESSAGE} bytes");
     let frame = axum::extract::ws::CloseFrame { code: axum::extract::ws::close_code::SIZE, reason: reason.into() };
-    let _ = socket.send(Message::Close(Some(frame))).await;
+    let _ = tokio::time::timeout(std::time::Duration::from_secs(1), socket.send(Message::Close(Some(frame)))).await;
 }
 
-async fn client(mut socket: WebSocket, hub: Arc<Hub>) {
+/// Sends one message to a page; false when the page is gone or has not read for `idle` (a page
+/// that does not read stops sends completing once the TCP window is full).
+async fn send_within(socket: &mut WebSocket, m: Message, idle: std::time::Duration) -> bool {
+    match tokio::time::timeout(idle, socket.send(m)).await {
+        Ok(r) => r.is_ok(),
+        Err(_) => {
+            tracing::warn!("closing a page's websocket: it has not read for {} s", idle.as_secs_f64());
+            false
+        }
+    }
+}
+
+async fn client(mut socket: WebSocket, hub: Arc<Hub>, _slot: PageSlot) {
+    let idle = hub.idle_timeout;
     // Subscribe before the snapshot: a message in between arrives twice, never not at all.
     let mut rx = hub.tx.subscribe();
     let catch_up = hub.replay().all();
     for o in std::iter::once(hub.hello.clone()).chain(catch_up) {
-        if socket.send(o.message()).await.is_err() {
+        if !send_within(&mut socket, o.message(), idle).await {
             return;
         }
     }
+    // Anything from the page (a pong included) counts as an answer; pings go out every third
+    // of the idle timeout, so a live page always answers in time.
+    let mut heard = tokio::time::Instant::now();
+    let mut ping = tokio::time::interval(idle / 3);
+    ping.tick().await;
     loop {
         tokio::select! {
+            _ = ping.tick() => {
+                if heard.elapsed() >= idle {
+                    tracing::warn!("closing a page's websocket: no answer for {} s", idle.as_secs_f64());
+                    close_idle(&mut socket, idle).await;
+                    break;
+                }
+                if !send_within(&mut socket, Message::Ping(Vec::new().into()), idle).await { break }
+            }
             out = rx.recv() => match out {
-                Ok(o) => if socket.send(o.message()).await.is_err() { break },
+                Ok(o) => if !send_within(&mut socket, o.message(), idle).await { break },
                 Err(broadcast::error::RecvError::Lagged(n)) => tracing::warn!("a slow page skipped {n} messages"),
                 Err(broadcast::error::RecvError::Closed) => break,
             },
-            msg = socket.recv() => match msg {
-                Some(Ok(Message::Text(t))) if t.len() > MAX_CLIENT_MESSAGE => {
-                    tracing::warn!("closing a page's websocket: a {} byte message", t.len());
-                    close_too_big(&mut socket).await;
-                    break;
-                }
-                Some(Ok(Message::Text(t))) => {
-                    if let Err(e) = hub.command(t.as_str()) {
-                        tracing::warn!("page command refused: {e}");
-                        let m = Out::msg(&ServerMsg::Error { message: e });
-                        if socket.send(m.message()).await.is_err() { break }
+            msg = socket.recv() => {
+                heard = tokio::time::Instant::now();
+                match msg {
+                    Some(Ok(Message::Text(t))) if t.len() > MAX_CLIENT_MESSAGE => {
+                        tracing::warn!("closing a page's websocket: a {} byte message", t.len());
+                        close_too_big(&mut socket).await;
+                        break;
                     }
-                }
-                Some(Ok(Message::Binary(_))) => {
-                    let m = Out::msg(&ServerMsg::Error { message: "binary messages are not accepted from pages".into() });
-                    if socket.send(m.message()).await.is_err() { break }
-                }
-                Some(Ok(Message::Close(_))) | None => break,
-                Some(Ok(_)) => {}
-                Some(Err(e)) => {
-                    tracing::warn!("closing a page's websocket: {e}");
-                    // Over even the transport's limit: still say why, if the socket can.
-                    close_too_big(&mut socket).await;
-                    break;
+                    Some(Ok(Message::Text(t))) => {
+                        if let Err(e) = hub.command(t.as_str()) {
+                            tracing::warn!("page command refused: {e}");
+                            let m = Out::msg(&ServerMsg::Error { message: e });
+                            if !send_within(&mut socket, m.message(), idle).await { break }
+                        }
+                    }
+                    Some(Ok(Message::Binary(_))) => {
+                        let m = Out::msg(&ServerMsg::Error { message: "binary messages are not accepted from pages".into() });
+                        if !send_within(&mut socket, m.message(), idle).await { break }
+                    }
+                    Some(Ok(Message::Close(_))) | None => break,
+                    Some(Ok(_)) => {}
+                    Some(Err(e)) => {
+                        tracing::warn!("closing a page's websocket: {e}");
+                        // Over even the transport's limit: still say why, if the socket can.
+                        close_too_big(&mut socket).await;
+                        break;
+                    }
                 }
             },
         }
