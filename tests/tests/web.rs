@@ -310,3 +310,52 @@ async fn pages_are_capped_and_a_silent_page_is_disconnected() {
     let reason = String::from_utf8_lossy(&bytes[at + 4..at + 2 + bytes[at + 1] as usize]).to_string();
     assert!(reason.contains("no answer"), "{reason}");
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_flooding_page_is_rate_limited_and_its_scene_requests_coalesced() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_ws, v) = start(dir.path());
+    let mut flood = connect(&v).await;
+    let mut other = connect(&v).await;
+    for s in [&mut flood, &mut other] {
+        read_until(s, |m| pose_step(m).is_some()).await;
+    }
+    // 2000 scene requests as fast as a page can send them, the last for another task: a few
+    // scenes are built, the last one is the last request's.
+    let t0 = std::time::Instant::now();
+    for i in 0..2000 {
+        let task = if i == 1999 { "stamp-paper" } else { "table-bussing" };
+        flood.send(Message::Text(format!(r#"{{"type":"show_scene","task":"{task}","setting":"orig","seed":{i}}}"#).into())).await.unwrap();
+    }
+    let mut resets = Vec::new();
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(30);
+    while let Ok(Some(Ok(m))) = tokio::time::timeout_at(deadline, other.next()).await {
+        if let Some(j) = json(&m).filter(|j| j["type"] == "scene_reset") {
+            let name = j["name"].as_str().unwrap().to_string();
+            let last = name.contains("stamp-paper");
+            resets.push(name);
+            if last {
+                break;
+            }
+        }
+    }
+    assert!(resets.last().is_some_and(|n| n.contains("stamp-paper")), "the latest scene request was not built: {resets:?}");
+    assert!(resets.len() < 200, "{} scenes built for 2000 requests sent in {:?}", resets.len(), t0.elapsed());
+    // 500 malformed messages: a burst is answered, the rest dropped with one counted notice,
+    // and the server still answers at once (a new page gets its hello).
+    for _ in 0..500 {
+        flood.send(Message::Text("not json".into())).await.unwrap();
+    }
+    let mut errors = Vec::new();
+    while let Ok(Some(Ok(m))) = tokio::time::timeout(Duration::from_millis(1500), flood.next()).await {
+        if let Some(j) = json(&m).filter(|j| j["type"] == "error") {
+            errors.push(j["message"].as_str().unwrap().to_string());
+        }
+    }
+    assert!(errors.len() < 100, "{} error replies to 500 messages", errors.len());
+    assert!(errors.iter().any(|e| e.contains("too many messages") && e.contains("dropped")), "{errors:?}");
+    let t = std::time::Instant::now();
+    let mut late = connect(&v).await;
+    read_until(&mut late, |m| is_type(m, "hello")).await;
+    assert!(t.elapsed() < Duration::from_secs(2), "a new page waited {:?} for its hello", t.elapsed());
+}

@@ -7,4 +7,4 @@
 pub mod protocol;
 mod server;
 
-pub use server::{serve, ServeOptions, Viewer, WebError, MAX_PAGES};
+pub use server::{serve, ServeOptions, Viewer, WebError, COMMANDS_PER_SECOND, MAX_PAGES};

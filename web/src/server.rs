@@ -337,8 +337,7 @@ impl Hub {
     }
 
     /// Carries out a page's command; an error is for that page only.
-    fn command(&self, text: &str) -> Result<(), String> {
-        let msg: ClientMsg = serde_json::from_str(text).map_err(|e| format!("malformed message ({e}); see web/PROTOCOL.md"))?;
+    fn execute(&self, msg: ClientMsg) -> Result<(), String> {
         let task = |t: &str| t.parse::<Task>().map_err(|e| e.to_string());
         let setting = |s: &str| s.parse::<Setting>().map_err(|e| e.to_string());
         match msg {
@@ -372,6 +371,41 @@ impl Hub {
                 }
                 self.show_scene(task(&t)?, setting(&s)?, seed)
             }
+        }
+    }
+}
+
+/// A page's message, parsed.
+fn parse(text: &str) -> Result<ClientMsg, String> {
+    serde_json::from_str(text).map_err(|e| format!("malformed message ({e}); see web/PROTOCOL.md"))
+}
+
+/// Commands a page may send per second, sustained (`show_scene` aside: it is coalesced).
+pub const COMMANDS_PER_SECOND: f64 = 20.0;
+/// Commands a page may send in a burst.
+const COMMAND_BURST: f64 = 40.0;
+/// `show_scene` builds at most one scene per page this often; the latest request wins.
+const SCENE_EVERY: std::time::Duration = std::time::Duration::from_millis(100);
+
+/// A token bucket: `take` is false when the page is over its rate.
+struct Bucket {
+    tokens: f64,
+    at: tokio::time::Instant,
+}
+
+impl Bucket {
+    fn new() -> Bucket {
+        Bucket { tokens: COMMAND_BURST, at: tokio::time::Instant::now() }
+    }
+    fn take(&mut self) -> bool {
+        let now = tokio::time::Instant::now();
+        self.tokens = (self.tokens + (now - self.at).as_secs_f64() * COMMANDS_PER_SECOND).min(COMMAND_BURST);
+        self.at = now;
+        if self.tokens >= 1.0 {
+            self.tokens -= 1.0;
+            true
+        } else {
+            false
         }
     }
 }
@@ -604,8 +638,23 @@ async fn client(mut socket: WebSocket, hub: Arc<Hub>, _slot: PageSlot) {
     let mut heard = tokio::time::Instant::now();
     let mut ping = tokio::time::interval(idle / 3);
     ping.tick().await;
+    let mut bucket = Bucket::new();
+    // Commands dropped over the rate since the page was last told (told at most once a second).
+    let (mut dropped, mut told) = (0usize, tokio::time::Instant::now() - std::time::Duration::from_secs(1));
+    // The latest show_scene not yet built, and when the last one was.
+    let mut pending_scene: Option<ClientMsg> = None;
+    let mut scene_at = tokio::time::Instant::now() - SCENE_EVERY;
     loop {
         tokio::select! {
+            _ = tokio::time::sleep_until(scene_at + SCENE_EVERY), if pending_scene.is_some() => {
+                scene_at = tokio::time::Instant::now();
+                if let Some(m) = pending_scene.take() {
+                    if let Err(e) = hub.execute(m) {
+                        let m = Out::msg(&ServerMsg::Error { message: e });
+                        if !send_within(&mut socket, m.message(), idle).await { break }
+                    }
+                }
+            }
             _ = ping.tick() => {
                 if heard.elapsed() >= idle {
                     tracing::warn!("closing a page's websocket: no answer for {} s", idle.as_secs_f64());
@@ -628,7 +677,26 @@ async fn client(mut socket: WebSocket, hub: Arc<Hub>, _slot: PageSlot) {
                         break;
                     }
                     Some(Ok(Message::Text(t))) => {
-                        if let Err(e) = hub.command(t.as_str()) {
+                        let result = match parse(t.as_str()) {
+                            // Coalesced: a burst of scene requests builds the latest one only.
+                            Ok(m @ ClientMsg::ShowScene { .. }) => {
+                                pending_scene = Some(m);
+                                Ok(())
+                            }
+                            // Commands and malformed messages alike count against the rate
+                            // (so do their replies and warnings).
+                            r if bucket.take() => r.and_then(|m| hub.execute(m)),
+                            _ => {
+                                dropped += 1;
+                                if told.elapsed() < std::time::Duration::from_secs(1) {
+                                    continue;
+                                }
+                                told = tokio::time::Instant::now();
+                                let n = std::mem::take(&mut dropped);
+                                Err(format!("too many messages: at most {COMMANDS_PER_SECOND} a second from a page; {n} dropped"))
+                            }
+                        };
+                        if let Err(e) = result {
                             tracing::warn!("page command refused: {e}");
                             let m = Out::msg(&ServerMsg::Error { message: e });
                             if !send_within(&mut socket, m.message(), idle).await { break }
