@@ -41,9 +41,14 @@ pub struct MetaConfig {
     pub vg: VgGrad,
     /// The human context each example's memory is adapted on: 0, the phase-synchronised clip
     /// (paper §3.2); n ≥ 1, n clips spread over the whole paired human video, one memory over
-    /// all of them, as a demo is cut and adapted on at test time.
-    #[serde(default)]
+    /// all of them, as a demo is cut and adapted on at test time. (Not written when 0, so the
+    /// configurations of models from before it existed read back unchanged.)
+    #[serde(default, skip_serializing_if = "is_zero")]
     pub human_clips: usize,
+}
+
+fn is_zero(n: &usize) -> bool {
+    *n == 0
 }
 
 /// Whether this process computes exact second-order gradients (read by candle per thread).
