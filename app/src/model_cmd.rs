@@ -249,6 +249,10 @@ pub struct MetaTrainArgs {
     /// and the blocks' inputs (without it the step can overshoot: the KVM loss rises).
     #[arg(long)]
     qk_norm: bool,
+    /// A diagnostic read-out (when starting from --init): the TTT branch adds θ_O (f_W(q) −
+    /// f_{W_init}(q)), the memory's change only, instead of the paper's θ_O f_W(q).
+    #[arg(long)]
+    read_delta: bool,
 }
 
 /// Train one of the baselines of DESIGN §5.2 from the pretrained WAM, on the same paired data
@@ -509,7 +513,7 @@ pub fn meta_train(a: MetaTrainArgs) -> Result<()> {
     let ae = TrainedAe::load(&a.stage.ae, &dev).with_context(|| format!("loading the autoencoder {}", a.stage.ae.display()))?;
     let p = PairedDataset::open(&a.stage.data).with_context(|| format!("reading {}", a.stage.data.display()))?;
     let pairs = encode_pairs(&p, &ae, &dev)?;
-    let changes_layers = a.fast.is_some() || a.qk_norm;
+    let changes_layers = a.fast.is_some() || a.qk_norm || a.read_delta;
     let mut model = match (changes_layers, &a.init) {
         (true, Some(init)) if a.stage.resume.is_none() => {
             let base = TrainedWam::load(init, &dev).with_context(|| format!("loading {}", init.display()))?;
@@ -519,12 +523,13 @@ pub fn meta_train(a: MetaTrainArgs) -> Result<()> {
                 tc.kind = if fast == "mlp-ln" { FastKind::MlpLn } else { FastKind::Mlp };
             }
             tc.qk_norm |= a.qk_norm;
+            tc.read_delta |= a.read_delta;
             // The fast network's weights keep their shapes: every tensor carries over.
             let (m, _) = TrainedWam::adopt(init, cfg, &dev, a.stage.seed).with_context(|| format!("starting from {}", init.display()))?;
             same_ae(&m, &a.stage, &ae)?;
             m
         }
-        (true, _) => anyhow::bail!("--fast and --qk-norm change the model started from --init; a resumed run keeps its own"),
+        (true, _) => anyhow::bail!("--fast, --qk-norm and --read-delta change the model started from --init; a resumed run keeps its own"),
         (false, _) => start_model(&a.stage, a.init.as_ref(), &ae, &dev)?,
     };
     if model.wam.ttt_blocks().is_empty() {

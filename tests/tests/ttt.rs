@@ -6,7 +6,7 @@ use wam_core::model::candle_nn::{VarBuilder, VarMap};
 use wam_core::model::ttt::{adapt_kvm, FastKind, FastWeights, TttConfig, TttLayer};
 
 fn cfg(kind: FastKind) -> TttConfig {
-    TttConfig { dim: 6, heads: 2, head_dim: 3, fast_hidden: if kind == FastKind::LowRank { 2 } else { 5 }, kind, qk_norm: false }
+    TttConfig { dim: 6, heads: 2, head_dim: 3, fast_hidden: if kind == FastKind::LowRank { 2 } else { 5 }, kind, qk_norm: false, read_delta: false }
 }
 
 fn randn(shape: &[usize], seed: u64) -> Tensor {
@@ -146,7 +146,7 @@ fn least_squares(k: &[f64], v: &[f64], l: usize, d: usize) -> Vec<f64> {
 
 #[test]
 fn linear_witness_converges_to_least_squares_and_reads_out_linear_attention() {
-    let c = TttConfig { dim: 4, heads: 1, head_dim: 4, fast_hidden: 4, kind: FastKind::Linear, qk_norm: false };
+    let c = TttConfig { dim: 4, heads: 1, head_dim: 4, fast_hidden: 4, kind: FastKind::Linear, qk_norm: false, read_delta: false };
     let vm = VarMap::new();
     let l = layer(&vm, c);
     let (len, d) = (12, 4);
@@ -232,4 +232,24 @@ fn normalised_keys_make_the_inner_step_independent_of_the_key_scale() {
         let (_, w_raw10, _) = run(false, 10.0);
         assert!(w_raw.iter().zip(&w_raw10).any(|(x, y)| (x - y).abs() > 1e-3), "{kind:?}: without qk_norm the step follows the key scale");
     }
+}
+
+#[test]
+fn the_delta_read_out_adds_nothing_at_w_init_and_what_was_written_after_a_step() {
+    let vm = VarMap::new();
+    let _ = layer(&vm, TttConfig { read_delta: true, ..cfg(FastKind::Mlp) });
+    wam_core::model::seeded_init(&vm, 5, |_, _| 0.5).unwrap();
+    let l = layer(&vm, TttConfig { read_delta: true, ..cfg(FastKind::Mlp) });
+    let l = TttLayer { theta_o: randn(&[6, 6], 9), ..l };
+    let (h, z) = (randn(&[1, 5, 6], 1), randn(&[2, 4, 6], 2));
+    let w0 = l.init_fast(1).unwrap();
+    assert!(flat(&l.readout(&w0, &z).unwrap()).iter().all(|x| x.abs() < 1e-12), "the memory at W_init adds something");
+    let (k, v) = l.keys_values(&h).unwrap();
+    let w = adapt_kvm(&l, &w0, &k, &v, 1, 0.5, 1.0).unwrap();
+    // What it adds is the paper's read-out at W minus the one at W_init.
+    let paper = TttLayer { cfg: TttConfig { read_delta: false, ..l.cfg }, ..l.clone() };
+    let want: Vec<f64> = flat(&paper.readout(&w, &z).unwrap()).iter().zip(flat(&paper.readout(&w0, &z).unwrap())).map(|(a, b)| a - b).collect();
+    let got = flat(&l.readout(&w, &z).unwrap());
+    assert!(got.iter().any(|x| x.abs() > 1e-6));
+    got.iter().zip(&want).for_each(|(a, b)| close(*a, *b, 1e-9, "delta read-out"));
 }

@@ -55,6 +55,11 @@ pub struct TttConfig {
     /// before it existed.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub qk_norm: bool,
+    /// The branch reads the memory's change only, θ_O (f_W(q) − f_{W_init}(q)) (a diagnostic,
+    /// not the paper's read-out): at W_init it adds nothing, so all it adds comes from what the
+    /// human video wrote, not from the identity path and W_init that every example shares.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub read_delta: bool,
 }
 
 impl TttConfig {
@@ -266,7 +271,11 @@ impl TttLayer {
     pub fn readout(&self, fast: &FastWeights, z: &Tensor) -> Result<Tensor> {
         let (b, l, _) = z.dims3()?;
         let q = self.key_norm(self.heads(z, &self.theta_q)?)?;
-        let y = self.apply(fast, &q)?.transpose(1, 2)?.contiguous()?.reshape((b * l, self.cfg.inner()))?;
+        let mut y = self.apply(fast, &q)?;
+        if self.cfg.read_delta {
+            y = (y - self.apply(&self.init_fast(1)?, &q)?)?;
+        }
+        let y = y.transpose(1, 2)?.contiguous()?.reshape((b * l, self.cfg.inner()))?;
         y.matmul(&self.theta_o)?.reshape((b, l, self.cfg.dim))
     }
 
