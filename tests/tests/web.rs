@@ -11,14 +11,29 @@ use wam_web::{serve, ServeOptions, Viewer, WebError};
 type Ws = tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
 
 fn start(dir: &std::path::Path) -> (Arc<Workstation>, Viewer) {
+    start_with(dir, ServeOptions::default())
+}
+
+fn start_with(dir: &std::path::Path, opts: ServeOptions) -> (Arc<Workstation>, Viewer) {
     let lib = dir.join("lib");
     let ws = Arc::new(Workstation::new(shipped_model(), &lib, Options::for_library(&lib)).unwrap());
-    let v = serve(ws.clone(), ServeOptions::default()).unwrap();
+    let v = serve(ws.clone(), opts).unwrap();
     (ws, v)
 }
 
 async fn connect(v: &Viewer) -> Ws {
     tokio_tungstenite::connect_async(format!("ws://{}/ws", v.addr)).await.expect("websocket handshake").0
+}
+
+/// `N` pages, each past its catch-up (it has seen the scene's first poses).
+async fn pages_at_the_scene<const N: usize>(v: &Viewer) -> [Ws; N] {
+    let mut pages = Vec::new();
+    for _ in 0..N {
+        let mut s = connect(v).await;
+        read_until(&mut s, |m| pose_step(m).is_some()).await;
+        pages.push(s);
+    }
+    pages.try_into().ok().expect("N pages")
 }
 
 /// Reads messages until `stop` says so (or 60 s pass); returns them as JSON or binary.
@@ -83,12 +98,7 @@ async fn a_late_joiner_gets_hello_and_the_current_scene_at_once() {
 async fn bad_messages_are_refused_and_other_clients_carry_on() {
     let dir = tempfile::tempdir().unwrap();
     let (_ws, v) = start(dir.path());
-    let mut a = connect(&v).await;
-    let mut b = connect(&v).await;
-    let mut big = connect(&v).await;
-    for s in [&mut a, &mut b, &mut big] {
-        read_until(s, |m| pose_step(m).is_some()).await;
-    }
+    let [mut a, mut b, mut big] = pages_at_the_scene::<3>(&v).await;
     for bad in ["not json", r#"{"type":"launch_missiles"}"#, r#"{"type":"rollout","task":"fly","variant":"left","setting":"new","seed":0}"#, r#"{"type":"apply_memory","name":"x","extra":1}"#, r#"{"type":"stop","extra":1}"#] {
         a.send(Message::Text(bad.into())).await.unwrap();
         let m = read_until(&mut a, |m| is_type(m, "error")).await;
@@ -259,10 +269,8 @@ async fn a_dns_rebinding_page_cannot_reach_the_loopback_viewer() {
 async fn pages_are_capped_and_a_silent_page_is_disconnected() {
     use wam_web::MAX_PAGES;
     let dir = tempfile::tempdir().unwrap();
-    let lib = dir.path().join("lib");
-    let ws = Arc::new(Workstation::new(shipped_model(), &lib, Options::for_library(&lib)).unwrap());
     let idle = Duration::from_millis(1500);
-    let v = serve(ws, ServeOptions { idle_timeout: idle, ..Default::default() }).unwrap();
+    let (_ws, v) = start_with(dir.path(), ServeOptions { idle_timeout: idle, ..Default::default() });
     // At most MAX_PAGES pages at once: one more is refused (503) until one leaves.
     let mut pages = Vec::new();
     for _ in 0..MAX_PAGES {
@@ -315,11 +323,7 @@ async fn pages_are_capped_and_a_silent_page_is_disconnected() {
 async fn a_flooding_page_is_rate_limited_and_its_scene_requests_coalesced() {
     let dir = tempfile::tempdir().unwrap();
     let (_ws, v) = start(dir.path());
-    let mut flood = connect(&v).await;
-    let mut other = connect(&v).await;
-    for s in [&mut flood, &mut other] {
-        read_until(s, |m| pose_step(m).is_some()).await;
-    }
+    let [mut flood, mut other] = pages_at_the_scene::<2>(&v).await;
     // 2000 scene requests as fast as a page can send them, the last for another task: a few
     // scenes are built, the last one is the last request's.
     let t0 = std::time::Instant::now();
