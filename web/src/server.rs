@@ -597,18 +597,21 @@ async fn socket(State(hub): State<Arc<Hub>>, Query(q): Query<HashMap<String, Str
     up.max_message_size(4 * MAX_CLIENT_MESSAGE).max_frame_size(4 * MAX_CLIENT_MESSAGE).on_upgrade(move |s| client(s, hub, slot))
 }
 
-/// Closes a page's socket that answered nothing for the idle timeout (1001, going away).
-async fn close_idle(socket: &mut WebSocket, idle: std::time::Duration) {
-    let reason = format!("no answer from the page for {} s", idle.as_secs_f64());
-    let frame = axum::extract::ws::CloseFrame { code: axum::extract::ws::close_code::AWAY, reason: reason.into() };
+/// Closes a page's socket with a close frame (code and reason, RFC 6455 §7.4.1), giving up after
+/// a second if the page does not read it.
+async fn close_with(socket: &mut WebSocket, code: u16, reason: String) {
+    let frame = axum::extract::ws::CloseFrame { code, reason: reason.into() };
     let _ = tokio::time::timeout(std::time::Duration::from_secs(1), socket.send(Message::Close(Some(frame)))).await;
 }
 
-/// Closes a page's socket with 1009 (message too big) and a reason, as RFC 6455 §7.4.1 asks.
+/// 1001 (going away): the page answered nothing for the idle timeout.
+async fn close_idle(socket: &mut WebSocket, idle: std::time::Duration) {
+    close_with(socket, axum::extract::ws::close_code::AWAY, format!("no answer from the page for {} s", idle.as_secs_f64())).await;
+}
+
+/// 1009 (message too big).
 async fn close_too_big(socket: &mut WebSocket) {
-    let reason = format!("messages from pages are limited to {MAX_CLIENT_MESSAGE} bytes");
-    let frame = axum::extract::ws::CloseFrame { code: axum::extract::ws::close_code::SIZE, reason: reason.into() };
-    let _ = tokio::time::timeout(std::time::Duration::from_secs(1), socket.send(Message::Close(Some(frame)))).await;
+    close_with(socket, axum::extract::ws::close_code::SIZE, format!("messages from pages are limited to {MAX_CLIENT_MESSAGE} bytes")).await;
 }
 
 /// Sends one message to a page; false when the page is gone or has not read for `idle` (a page
