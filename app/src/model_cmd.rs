@@ -588,6 +588,10 @@ pub struct OpenLoopArgs {
     /// The memory each example reads: `none`; `paired`: adapted on its episode's paired human
     /// video (same task and variant); `other`: adapted on a human video of the same task and
     /// setting showing another variant. paired < other means the memory decides the variant.
+    /// `paired` also prints a variant probe per task: whether the variant each demo shows can
+    /// be told from the demo video, from its memory W_N − W_init and from the memory's read-out
+    /// on a robot clip (scenes centred), and how large a share of the TTT blocks' outputs the
+    /// part that differs between variants is.
     #[arg(long, default_value = "none")]
     memory: String,
     /// Test-time adaptation: inner steps N.
@@ -611,6 +615,52 @@ pub struct OpenLoopArgs {
     /// the model reads the variant from its goal.
     #[arg(long, default_value = "shown", value_parser = ["shown", "other"])]
     goal_variant: String,
+}
+
+/// Per task, whether the paired memories hold their demos' variants (see
+/// [`wam_core::model::adapt::VariantProbe`]): the write half of steering, read on the first
+/// clip of the task's first robot episode.
+fn print_variant_probe(
+    wam: &wam_core::model::wam::Wam,
+    pairs: &wam_core::model::samples::EncodedPairs,
+    human_meta: &wam_core::data::lerobot::Dataset,
+    memories: &BTreeMap<usize, Vec<wam_core::model::ttt::FastWeights>>,
+    robot: &[wam_core::model::samples::EncodedEpisode],
+    frame_stride: usize,
+) -> Result<()> {
+    use wam_core::model::adapt::{variant_probe, ProbeDemo};
+    use wam_core::model::candle_core::Tensor;
+    use wam_core::model::samples::video_clips;
+    let tasks: std::collections::BTreeSet<&str> = robot.iter().map(|r| r.task.as_str()).collect();
+    println!("variant probe (leave-one-out nearest centroid, each scene centred; shares of the TTT blocks' outputs on one robot clip):");
+    for task in tasks {
+        let Some(r) = robot.iter().find(|r| r.task == task) else { continue };
+        // The task's demos, each with the indices of its variant and scene (setting, seed).
+        let index = |names: &mut Vec<String>, v: &str| -> usize {
+            names.iter().position(|n| n == v).unwrap_or_else(|| {
+                names.push(v.to_string());
+                names.len() - 1
+            })
+        };
+        let (mut variants, mut scenes) = (Vec::new(), Vec::new());
+        let mut demos = Vec::new();
+        for (&h, w) in memories.iter().filter(|(&h, _)| pairs.human[h].task == task) {
+            let e = &pairs.human[h];
+            let video = video_clips(&e.latents, &wam.cfg, frame_stride, 16)?.flatten_all()?.to_vec1::<f32>()?;
+            let seed = human_meta.episodes[h].info.as_ref().map_or(0, |i| i.seed);
+            let scene = format!("{}/{seed}", e.setting);
+            demos.push(ProbeDemo { variant: index(&mut variants, &e.variant), group: index(&mut scenes, &scene), video, memory: w.clone() });
+        }
+        let clip = video_clips(&r.latents, &wam.cfg, frame_stride, 1)?;
+        let goal = Tensor::new(&[r.goal], clip.device())?;
+        let p = variant_probe(wam, &clip, &goal, &demos)?;
+        println!(
+            "  {task:<16} {} demos, {} variants: variant from the video {}/{n}, from ΔW {}/{n}, from the read-out {}/{n}; read-out change {:.3} %, between demos {:.3} %, between variants {:.3} %",
+            p.memories, p.variants, p.from_video, p.from_weights, p.from_readout, p.readout_share * 100.0, p.demo_share * 100.0, p.variant_share * 100.0,
+            n = p.memories
+        );
+    }
+    Ok(())
 }
 
 pub fn open_loop(a: OpenLoopArgs) -> Result<()> {
@@ -660,7 +710,12 @@ pub fn open_loop(a: OpenLoopArgs) -> Result<()> {
                 eps.push(r.clone());
                 mems.push(cache.get(&hi).cloned());
             }
-            println!("adapted {} memories (N = {}, η = {}, λ = {}) on {which} human videos", cache.len(), cfg.steps, cfg.eta, cfg.lambda);
+            if !a.json {
+                println!("adapted {} memories (N = {}, η = {}, λ = {}) on {which} human videos", cache.len(), cfg.steps, cfg.eta, cfg.lambda);
+            }
+            if which == "paired" && !a.json {
+                print_variant_probe(&model.wam, &pairs, &p.human, &cache, &eps, a.frame_stride)?;
+            }
             (eps, mems)
         }
         m => anyhow::bail!("unknown --memory {m:?}: use none, paired or other"),

@@ -344,3 +344,35 @@ fn examples_can_be_drawn_from_the_start_of_episodes() {
     assert!((0.5..0.7).contains(&share), "half early, plus the uniform half's own 16 %: {share}");
     assert!(early.iter().any(|t| *t >= 8.0));
 }
+
+#[test]
+fn the_variant_probe_finds_what_memories_hold_and_nothing_in_copies_of_w_init() {
+    use wam_core::model::adapt::{leave_one_out_nearest_centroid, variant_probe, ProbeDemo};
+    // Two separated clusters are recovered; a label with a single member cannot be.
+    let f = |x: f32| vec![x, x * 0.5];
+    let feats = vec![f(0.0), f(0.1), f(-0.1), f(5.0), f(5.2), f(4.9), f(2.4)];
+    assert_eq!(leave_one_out_nearest_centroid(&feats, &[0, 0, 0, 1, 1, 1, 2]), 6);
+
+    // All weights random: θ_O (zero in the trained presets' init) reads the memory.
+    let (_, w) = model(21, true);
+    let d = data(22);
+    let clip = d.video.narrow(0, 0, 1).unwrap();
+    let goal = d.goal.narrow(0, 0, 1).unwrap();
+    // Memories that are W_init: nothing written, nothing read, nothing recovered beyond a tie.
+    let init = w.init_fast(1).unwrap();
+    // Two scenes (groups) that differ by a constant: centred away.
+    let demo = |variant: usize, group: usize, x: f32, memory: Vec<FastWeights>| ProbeDemo { variant, group, video: vec![x + 10.0 * group as f32, 1.0], memory };
+    let same = [demo(0, 0, 0.0, init.clone()), demo(1, 0, 0.0, init.clone()), demo(0, 1, 0.0, init.clone()), demo(1, 1, 0.0, init.clone())];
+    let p = variant_probe(&w, &clip, &goal, &same).unwrap();
+    assert_eq!((p.memories, p.variants), (4, 2));
+    assert_eq!((p.readout_share, p.demo_share, p.variant_share), (0.0, 0.0, 0.0));
+    assert!(p.from_video <= 2 && p.from_weights <= 2 && p.from_readout <= 2, "{p:?}");
+    // Memories that differ by variant along W₂.
+    let shift = |s: f32| -> Vec<FastWeights> {
+        init.iter().map(|f| FastWeights { w1: f.w1.clone(), w2: f.w2.as_ref().map(|t| (t + s as f64).unwrap()) }).collect()
+    };
+    let mems = [demo(0, 0, 1.0, shift(0.1)), demo(0, 1, 1.1, shift(0.11)), demo(1, 0, -1.0, shift(-0.1)), demo(1, 1, -1.1, shift(-0.11))];
+    let p = variant_probe(&w, &clip, &goal, &mems).unwrap();
+    assert_eq!((p.from_video, p.from_weights, p.from_readout), (4, 4, 4), "{p:?}");
+    assert!(p.variant_share > 0.0 && p.variant_share <= p.demo_share * (1.0 + 1e-6) && p.demo_share <= p.readout_share * (1.0 + 1e-6), "{p:?}");
+}

@@ -185,3 +185,157 @@ pub fn memory_stats(wam: &Wam, videos: &Tensor, goal: &Tensor, fast: &[FastWeigh
     }
     Ok(MemoryStats { change, residual_share })
 }
+
+/// Whether a set of memories holds the variants their demos show (the *write* half of
+/// steering, apart from whether anything reads it). Each memory comes with its demo's variant
+/// and a group — its scene (setting and seed): demos of one scene differ only by the variant
+/// shown (and the human's motion), while scenes differ in layout and household whatever the
+/// variant — and every feature is centred per group first, so only what differs *within* a
+/// scene can tell variants apart. The read-out is measured on one fixed robot clip, so
+/// memories differ only by what their demos wrote.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct VariantProbe {
+    /// Memories probed.
+    pub memories: usize,
+    /// Distinct variants among them (chance of the rules below ≈ 1 / variants; with no
+    /// structure at all the leave-one-out rule scores *below* chance, since leaving a vector
+    /// out moves its own class's centroid away from it).
+    pub variants: usize,
+    /// Demos whose variant the leave-one-out nearest-centroid rule recovers from the demo video
+    /// itself (its clips' tokens): what there is to write.
+    pub from_video: usize,
+    /// The same from W_N − W_init: what was written.
+    pub from_weights: usize,
+    /// The same from the read-out's change θ_O (f_{W_N}(q) − f_{W_init}(q)) on the robot clip:
+    /// what reaches the video stream.
+    pub from_readout: usize,
+    /// ‖read-out change‖ / ‖block output‖, RMS over memories and TTT blocks.
+    pub readout_share: f64,
+    /// The part of the read-out change that differs between memories of a scene, same measure.
+    pub demo_share: f64,
+    /// The part that differs between variants (each memory's variant centroid over the
+    /// centred features): what a policy reading the memory could act on.
+    pub variant_share: f64,
+}
+
+/// One demo of a [`variant_probe`].
+pub struct ProbeDemo {
+    /// Index of the variant it shows.
+    pub variant: usize,
+    /// Index of its group (scene).
+    pub group: usize,
+    /// Its clips' tokens, flattened.
+    pub video: Vec<f32>,
+    /// The memory adapted on it.
+    pub memory: Vec<FastWeights>,
+}
+
+/// `features` minus the mean of their group.
+fn center_by(features: &[Vec<f32>], groups: &[usize]) -> Vec<Vec<f32>> {
+    let dim = features.first().map_or(0, Vec::len);
+    let mut out = features.to_vec();
+    for g in groups.iter().collect::<std::collections::BTreeSet<_>>() {
+        let members: Vec<usize> = (0..features.len()).filter(|&i| groups[i] == *g).collect();
+        for j in 0..dim {
+            let m = members.iter().map(|&i| features[i][j] as f64).sum::<f64>() / members.len() as f64;
+            members.iter().for_each(|&i| out[i][j] -= m as f32);
+        }
+    }
+    out
+}
+/// Memories correctly labelled by the leave-one-out nearest-centroid rule (Euclidean): each
+/// feature vector is given the label whose centroid over the *other* vectors is nearest. A
+/// label with no other member cannot be predicted for its only vector.
+pub fn leave_one_out_nearest_centroid(features: &[Vec<f32>], labels: &[usize]) -> usize {
+    let classes = labels.iter().copied().max().map_or(0, |m| m + 1);
+    let dim = features.first().map_or(0, Vec::len);
+    let mut sum = vec![vec![0f64; dim]; classes];
+    let mut count = vec![0usize; classes];
+    for (f, &l) in features.iter().zip(labels) {
+        count[l] += 1;
+        sum[l].iter_mut().zip(f).for_each(|(s, &x)| *s += x as f64);
+    }
+    let mut correct = 0;
+    for (f, &l) in features.iter().zip(labels) {
+        let mut best: Option<(f64, usize)> = None;
+        for c in 0..classes {
+            let n = count[c] - usize::from(c == l);
+            if n == 0 {
+                continue;
+            }
+            let d: f64 = (0..dim)
+                .map(|j| {
+                    let m = (sum[c][j] - if c == l { f[j] as f64 } else { 0.0 }) / n as f64;
+                    (f[j] as f64 - m).powi(2)
+                })
+                .sum();
+            if best.is_none_or(|(bd, _)| d < bd) {
+                best = Some((d, c));
+            }
+        }
+        correct += usize::from(best.map(|(_, c)| c) == Some(l));
+    }
+    correct
+}
+
+/// [`VariantProbe`] of `demos`, their memories read on the robot clip `[1, Lv, ·]`.
+pub fn variant_probe(wam: &Wam, robot_clip: &Tensor, goal: &Tensor, demos: &[ProbeDemo]) -> Result<VariantProbe> {
+    let init = wam.init_fast(1)?;
+    let flat = |ts: &[Tensor]| -> Result<Vec<f32>> {
+        let mut v = Vec::new();
+        for t in ts {
+            v.extend(t.flatten_all()?.to_dtype(candle_core::DType::F32)?.to_vec1::<f32>()?);
+        }
+        Ok(v)
+    };
+    // The clip's stream through the blocks at W_init: every memory is read on the same inputs.
+    let t1 = Tensor::ones(1, robot_clip.dtype(), robot_clip.device())?;
+    let out = wam.forward(&super::wam::WamInput { video: robot_clip, state: None, actions: None, t: &t1, goal, mode: Mode::VideoGen, context: None }, Some(&init))?;
+    let blocks = wam.ttt_blocks();
+    let mut base = Vec::new();
+    let mut out_norm = Vec::new();
+    for (fi, &bi) in blocks.iter().enumerate() {
+        let layer = wam.blocks[bi].ttt.as_ref().ok_or_else(|| candle_core::Error::Msg("TTT block without layer".into()))?;
+        base.push(layer.readout(&init[fi], &out.block_inputs[bi])?);
+        out_norm.push(out.block_outputs[bi].sqr()?.sum_all()?.to_dtype(candle_core::DType::F64)?.to_scalar::<f64>()?.sqrt().max(1e-12));
+    }
+    let (mut weights, mut reads) = (Vec::new(), Vec::new());
+    for demo in demos {
+        let mut dw = Vec::new();
+        let mut dr = Vec::new();
+        for (fi, &bi) in blocks.iter().enumerate() {
+            let layer = wam.blocks[bi].ttt.as_ref().ok_or_else(|| candle_core::Error::Msg("TTT block without layer".into()))?;
+            for (a, b) in demo.memory[fi].tensors().into_iter().zip(init[fi].tensors()) {
+                dw.push((a - b)?);
+            }
+            dr.push(((layer.readout(&demo.memory[fi], &out.block_inputs[bi])? - &base[fi])? / out_norm[fi])?);
+        }
+        weights.push(flat(&dw)?);
+        reads.push(flat(&dr)?);
+    }
+    let labels: Vec<usize> = demos.iter().map(|d| d.variant).collect();
+    let groups: Vec<usize> = demos.iter().map(|d| d.group).collect();
+    let videos: Vec<Vec<f32>> = demos.iter().map(|d| d.video.clone()).collect();
+    let n = demos.len();
+    let dim = reads.first().map_or(0, Vec::len);
+    let centred = center_by(&reads, &groups);
+    // Each memory's variant centroid over the centred features (their overall mean is 0).
+    let class_mean = |i: usize, j: usize| -> f64 {
+        let members: Vec<usize> = (0..n).filter(|&m| labels[m] == labels[i]).collect();
+        members.iter().map(|&m| centred[m][j] as f64).sum::<f64>() / members.len() as f64
+    };
+    // Shares are RMS over memories and blocks: each read-out change was already divided by
+    // its block's output norm, so a sum of squares over its entries is Σ_blocks share².
+    let blocks_n = blocks.len().max(1) as f64;
+    let rms = |f: &dyn Fn(usize, usize) -> f64| -> f64 { ((0..n).map(|i| (0..dim).map(|j| f(i, j).powi(2)).sum::<f64>()).sum::<f64>() / (n.max(1) as f64 * blocks_n)).sqrt() };
+    Ok(VariantProbe {
+        memories: n,
+        variants: labels.iter().collect::<std::collections::BTreeSet<_>>().len(),
+        from_video: leave_one_out_nearest_centroid(&center_by(&videos, &groups), &labels),
+        from_weights: leave_one_out_nearest_centroid(&center_by(&weights, &groups), &labels),
+        from_readout: leave_one_out_nearest_centroid(&centred, &labels),
+        readout_share: rms(&|i, j| reads[i][j] as f64),
+        demo_share: rms(&|i, j| centred[i][j] as f64),
+        variant_share: rms(&class_mean),
+    })
+}
