@@ -29,7 +29,7 @@ $W meta-train --data data/train --init assets/wam-pretrain.safetensors --steps "
 # The oracle diagnostic (the variant in the goal), 600 steps from the pretrained WAM, 3 min.
 $W train-baseline oracle --data data/train --init assets/wam-pretrain.safetensors --steps "$META" --seed 0 \
   --out assets/wam-oracle.safetensors --log out/train-oracle.jsonl
-# The other baselines of DESIGN §5.2, from the same pretrained WAM, data and step budget.
+# The paper's other baselines, from the same pretrained WAM, data and step budget.
 for m in cotrain lora icl; do
   $W train-baseline $m --data data/train --init assets/wam-pretrain.safetensors --steps "$META" --seed 0 \
     --out assets/wam-$m.safetensors --log out/train-$m.jsonl

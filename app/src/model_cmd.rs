@@ -253,9 +253,23 @@ pub struct MetaTrainArgs {
     /// f_{W_init}(q)), the memory's change only, instead of the paper's θ_O f_W(q).
     #[arg(long)]
     read_delta: bool,
+    /// A diagnostic read-out gain α (when starting from --init): the TTT branch reads
+    /// f_{W_init + α (W − W_init)}(q), the memory's change amplified α times (1: the paper's).
+    /// The inner step is unchanged; one step of a mean loss over the context's tokens writes
+    /// what differs between demos at 1e-4–1e-3 of a block's output (`open-loop --memory
+    /// paired` prints it), and this tests whether that size is why nothing reads it.
+    #[arg(long, value_parser = positive_gain)]
+    read_gain: Option<f64>,
 }
 
-/// Train one of the baselines of DESIGN §5.2 from the pretrained WAM, on the same paired data
+fn positive_gain(s: &str) -> std::result::Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(x) if x.is_finite() && x > 0.0 => Ok(x),
+        _ => Err(format!("{s:?} is not a positive number")),
+    }
+}
+
+/// Train one of the paper's baselines from the pretrained WAM, on the same paired data
 /// and (by default) the same step budget as meta-training:
 ///
 /// - `cotrain`: the robot loss plus the video-generation loss on the human clips; no TTT
@@ -513,7 +527,7 @@ pub fn meta_train(a: MetaTrainArgs) -> Result<()> {
     let ae = TrainedAe::load(&a.stage.ae, &dev).with_context(|| format!("loading the autoencoder {}", a.stage.ae.display()))?;
     let p = PairedDataset::open(&a.stage.data).with_context(|| format!("reading {}", a.stage.data.display()))?;
     let pairs = encode_pairs(&p, &ae, &dev)?;
-    let changes_layers = a.fast.is_some() || a.qk_norm || a.read_delta;
+    let changes_layers = a.fast.is_some() || a.qk_norm || a.read_delta || a.read_gain.is_some();
     let mut model = match (changes_layers, &a.init) {
         (true, Some(init)) if a.stage.resume.is_none() => {
             let base = TrainedWam::load(init, &dev).with_context(|| format!("loading {}", init.display()))?;
@@ -524,12 +538,15 @@ pub fn meta_train(a: MetaTrainArgs) -> Result<()> {
             }
             tc.qk_norm |= a.qk_norm;
             tc.read_delta |= a.read_delta;
+            if let Some(g) = a.read_gain {
+                tc.read_gain = g;
+            }
             // The fast network's weights keep their shapes: every tensor carries over.
             let (m, _) = TrainedWam::adopt(init, cfg, &dev, a.stage.seed).with_context(|| format!("starting from {}", init.display()))?;
             same_ae(&m, &a.stage, &ae)?;
             m
         }
-        (true, _) => anyhow::bail!("--fast, --qk-norm and --read-delta change the model started from --init; a resumed run keeps its own"),
+        (true, _) => anyhow::bail!("--fast, --qk-norm, --read-delta and --read-gain change the model started from --init; a resumed run keeps its own"),
         (false, _) => start_model(&a.stage, a.init.as_ref(), &ae, &dev)?,
     };
     if model.wam.ttt_blocks().is_empty() {

@@ -92,13 +92,14 @@ fn datagen_then_inspect() {
     // With TTT-MLP's LayerNorm in the fast network, every pretrained tensor carries over.
     let ln = dir.path().join("meta-ln.safetensors");
     // Also with normalised keys and the memory adapted on two clips spread over the paired
-    // human video: the model records both, and the run says what the inner step did.
-    let args: Vec<&str> = ["meta-train", "--steps", "1", "--fast", "mlp-ln", "--qk-norm", "--human-clips", "2", "--vg", "off", "--ttt-lr-scale", "10", "--init", pre.to_str().unwrap(), "--out", ln.to_str().unwrap()].into_iter().chain(common).collect();
+    // human video, read at 5× the memory's change: the model records them, and the run says
+    // what the inner step did.
+    let args: Vec<&str> = ["meta-train", "--steps", "1", "--fast", "mlp-ln", "--qk-norm", "--human-clips", "2", "--vg", "off", "--ttt-lr-scale", "10", "--read-gain", "5", "--init", pre.to_str().unwrap(), "--out", ln.to_str().unwrap()].into_iter().chain(common).collect();
     let (ok, out, err) = wam(&args);
     assert!(ok, "{err}");
     assert!(out.contains("on 2 human clips spread over the paired video") && out.contains("after the inner step"), "{out}");
     let m = wam_core::model::stages::TrainedWam::load(&ln, &wam_core::model::candle_core::Device::Cpu).unwrap();
-    assert_eq!(m.wam.cfg.ttt.as_ref().map(|t| (t.0.kind, t.0.qk_norm)), Some((wam_core::model::ttt::FastKind::MlpLn, true)));
+    assert_eq!(m.wam.cfg.ttt.as_ref().map(|t| (t.0.kind, t.0.qk_norm, t.0.read_gain)), Some((wam_core::model::ttt::FastKind::MlpLn, true, 5.0)));
     assert_eq!(m.inner.map(|i| i.human_clips), Some(2));
     // A resumed run keeps its own layers.
     let (ok, _, err) = wam(&["meta-train", "--qk-norm", "--resume", ln.to_str().unwrap(), "--steps", "2", "--out", ln.to_str().unwrap(), "--data", common[1], "--ae", common[3]]);

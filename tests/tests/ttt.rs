@@ -1,4 +1,4 @@
-//! The TTT layer's math (DESIGN §5.1): the analytic KVM gradient against autodiff and finite
+//! The TTT layer's math: the analytic KVM gradient against autodiff and finite
 //! differences, the outer gradient through the inner step against finite differences (f64), and
 //! the linear witness of appendix A.
 use wam_core::model::candle_core::{DType, Device, Tensor, Var};
@@ -6,7 +6,7 @@ use wam_core::model::candle_nn::{VarBuilder, VarMap};
 use wam_core::model::ttt::{adapt_kvm, FastKind, FastWeights, TttConfig, TttLayer};
 
 fn cfg(kind: FastKind) -> TttConfig {
-    TttConfig { dim: 6, heads: 2, head_dim: 3, fast_hidden: if kind == FastKind::LowRank { 2 } else { 5 }, kind, qk_norm: false, read_delta: false }
+    TttConfig { dim: 6, heads: 2, head_dim: 3, fast_hidden: if kind == FastKind::LowRank { 2 } else { 5 }, kind, qk_norm: false, read_delta: false, read_gain: 1.0 }
 }
 
 fn randn(shape: &[usize], seed: u64) -> Tensor {
@@ -146,7 +146,7 @@ fn least_squares(k: &[f64], v: &[f64], l: usize, d: usize) -> Vec<f64> {
 
 #[test]
 fn linear_witness_converges_to_least_squares_and_reads_out_linear_attention() {
-    let c = TttConfig { dim: 4, heads: 1, head_dim: 4, fast_hidden: 4, kind: FastKind::Linear, qk_norm: false, read_delta: false };
+    let c = TttConfig { dim: 4, heads: 1, head_dim: 4, fast_hidden: 4, kind: FastKind::Linear, qk_norm: false, read_delta: false, read_gain: 1.0 };
     let vm = VarMap::new();
     let l = layer(&vm, c);
     let (len, d) = (12, 4);
@@ -252,4 +252,31 @@ fn the_delta_read_out_adds_nothing_at_w_init_and_what_was_written_after_a_step()
     let got = flat(&l.readout(&w, &z).unwrap());
     assert!(got.iter().any(|x| x.abs() > 1e-6));
     got.iter().zip(&want).for_each(|(a, b)| close(*a, *b, 1e-9, "delta read-out"));
+}
+
+#[test]
+fn the_read_gain_amplifies_what_the_memory_wrote_and_nothing_else() {
+    let vm = VarMap::new();
+    let c = TttConfig { read_gain: 7.0, ..cfg(FastKind::Mlp) };
+    let _ = layer(&vm, c);
+    wam_core::model::seeded_init(&vm, 6, |_, _| 0.5).unwrap();
+    let l = layer(&vm, c);
+    let l = TttLayer { theta_o: randn(&[6, 6], 10), ..l };
+    let paper = TttLayer { cfg: TttConfig { read_gain: 1.0, ..l.cfg }, ..l.clone() };
+    let (h, z) = (randn(&[1, 5, 6], 3), randn(&[2, 4, 6], 4));
+    let w0 = l.init_fast(1).unwrap();
+    // At W_init the gain changes nothing.
+    flat(&l.readout(&w0, &z).unwrap()).iter().zip(flat(&paper.readout(&w0, &z).unwrap())).for_each(|(a, b)| close(*a, b, 1e-12, "read-out at W_init"));
+    // After a step it reads W_init + 7 (W − W_init) with the paper's read-out.
+    let (k, v) = l.keys_values(&h).unwrap();
+    let w = adapt_kvm(&l, &w0, &k, &v, 1, 0.5, 1.0).unwrap();
+    let amp = |a: &Tensor, b: &Tensor| (b + ((a - b).unwrap() * 7.0).unwrap()).unwrap();
+    let wide = FastWeights { w1: amp(&w.w1, &w0.w1), w2: Some(amp(w.w2.as_ref().unwrap(), w0.w2.as_ref().unwrap())) };
+    let got = flat(&l.readout(&w, &z).unwrap());
+    let want = flat(&paper.readout(&wide, &z).unwrap());
+    assert!(got.iter().zip(flat(&paper.readout(&w, &z).unwrap())).any(|(a, b)| (a - b).abs() > 1e-6), "the gain changed nothing");
+    got.iter().zip(&want).for_each(|(a, b)| close(*a, *b, 1e-9, "gained read-out"));
+    // The inner step itself is the paper's.
+    let wp = adapt_kvm(&paper, &w0, &k, &v, 1, 0.5, 1.0).unwrap();
+    flat(&w.w1).iter().zip(flat(&wp.w1)).for_each(|(a, b)| close(*a, b, 0.0, "the write"));
 }

@@ -1,4 +1,4 @@
-//! Episodes on disk (DESIGN §4): the LeRobot v3.0 dataset layout ([`lerobot`]), the paired
+//! Episodes on disk: the LeRobot v3.0 dataset layout ([`lerobot`]), the paired
 //! robot/human dataset that meta-training reads ([`paired`]), and the phase synchronisation of
 //! paper §3.2 that aligns a human video with a robot episode.
 

@@ -1,4 +1,4 @@
-//! Skill memories (DESIGN §6): the adapted fast weights {W_N^(ℓ)} of every TTT block plus what a
+//! Skill memories: the adapted fast weights {W_N^(ℓ)} of every TTT block plus what a
 //! person needs to trust and find them again, in one safetensors file — weights as tensors, the
 //! metadata as JSON in the header, the thumbnail as a tensor. [`library`] keeps them by name.
 

@@ -1,4 +1,4 @@
-//! Test-time adaptation (paper §3.3, eqs. 6–8): the WAM, θ and W_init frozen, only the fast
+//! Test-time adaptation (paper §3.3, eqs. 7–9): the WAM, θ and W_init frozen, only the fast
 //! weights W of the TTT blocks move, by N SGD steps on
 //! L_TTT(W) = L_vg(human videos; W) + λ Σ_ℓ L_KVM^(ℓ)(W), starting from W_init. All the videos
 //! share one memory (batch 1), which is the same as one long context of their tokens.
@@ -140,7 +140,7 @@ pub fn adapt(
                 Some(b) => Some(grads.get(b.as_tensor()).cloned().unwrap_or(b.as_tensor().zeros_like()?)),
                 None => None,
             };
-            // eq. 7: W_{i+1} = W_i − η ∇_W L_TTT(W_i)
+            // eq. 8: W_{i+1} = W_i − η ∇_W L_TTT(W_i)
             let cur = FastWeights { w1: a.as_tensor().detach(), w2: b.as_ref().map(|v| v.as_tensor().detach()) };
             next.push(cur.sgd(&FastWeights { w1: g1, w2: g2 }, cfg.eta)?.detach());
         }

@@ -1,4 +1,4 @@
-//! The frame autoencoder (DESIGN §5): LDA works on frozen DINOv3 features and has no pixel
+//! The frame autoencoder: LDA works on frozen DINOv3 features and has no pixel
 //! decoder; we need pixels for the imagined-video preview, so a small convolutional autoencoder
 //! trained on sim frames of both embodiments and settings maps 64×64×3 frames to 8×8×c latents
 //! (the WAM's visual tokens) and back. It is trained once (`wam train-ae`) and frozen.

@@ -168,7 +168,7 @@ pub fn inner_adapt(wam: &Wam, human: &Tensor, goal: &Tensor, cfg: &MetaConfig, r
                 kvm0 += scalar(&layer.kvm_loss(&w[i], k, v)?.mean_all()?)?;
             }
             let gk = layer.kvm_grad(&w[i], k, v)?;
-            // eq. 4: W_{i+1} = W_i − η ∇_W (L_vg + λ Σ L_KVM)
+            // eq. 5: W_{i+1} = W_i − η ∇_W (L_vg + λ Σ L_KVM)
             let mut step_w = w[i].sgd(&gk, cfg.eta * cfg.lambda)?;
             if let Some(g) = &g_vg {
                 step_w = step_w.sgd(&g[i], cfg.eta)?;

@@ -1,10 +1,15 @@
-//! The world-action model with test-time-training memory (DESIGN §5, paper §3 and appendix A).
+//! The world-action model with its test-time-training memory (paper §3 and appendix A), on
+//! candle, CPU:
 //!
-//! What is here so far is the paper's contribution itself, [`ttt`]: the fast-weight TTT layer of
-//! eqs. 1–3, its key–value memory loss, the inner SGD step with the KVM gradient written
-//! analytically (so the outer gradient through the step needs first-order autodiff only), and
-//! the linear witness of appendix A. The MM-DiT around it, the autoencoder and the training
-//! commands build on this module.
+//! - [`wam`]: the MM-DiT (video and action experts, joint attention, AdaLN), flow matching and
+//!   the Euler sampler; [`ttt`]: the fast-weight TTT layer of eqs. 1–5, its key–value memory
+//!   loss with the analytic inner gradient, and the linear witness; [`kernels`]: fused CPU ops.
+//! - Training: [`samples`] (episodes encoded once into latents, batches), [`train`] (schedule,
+//!   clipping, logs), [`optim`] (AdamW with saved state), [`stages`] (pretrain, meta-train, the
+//!   baselines, and the checkpoint they write), [`meta`] (the inner loop of meta-training),
+//!   [`checkpoint`] (files and fingerprints), [`ae`] (the frozen frame autoencoder).
+//! - Use: [`adapt`] (test-time adaptation and the memory diagnostics), [`policy`] (the
+//!   closed-loop policy and imagined previews), [`openloop`] (open-loop accuracy).
 
 pub mod adapt;
 pub mod ae;

@@ -1,7 +1,7 @@
 //! Using a trained WAM: the closed-loop policy with action chunking, and imagined previews.
 //! Frames go through the frozen autoencoder into normalised latents; context frames are the
 //! last ones `stride` control steps apart; each call samples an action chunk and the imagined
-//! future frames jointly (the paper's eq. 8 with the memory W_N fixed).
+//! future frames jointly (the paper's eq. 9 with the memory W_N fixed).
 
 use super::ae::{images_to_tensor, tensor_to_images, TrainedAe};
 use super::samples::denormalize_action;

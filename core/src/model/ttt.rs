@@ -1,4 +1,4 @@
-//! Fast-weight TTT layers (paper eqs. 1–4, DESIGN §5.1).
+//! Fast-weight TTT layers (paper eqs. 1–5 and appendix A).
 //!
 //! A TTT layer has slow projections θ_K, θ_V, θ_Q (D → H·d) and θ_O (H·d → D) and a per-head
 //! fast network f_W with initial weights W_init. Keys and values come from context (human)
@@ -60,6 +60,22 @@ pub struct TttConfig {
     /// human video wrote, not from the identity path and W_init that every example shares.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub read_delta: bool,
+    /// The read-out sees the memory's change amplified, f_{W_init + α (W − W_init)}(q) with
+    /// α = `read_gain` (1: the paper's read-out). The write is untouched (the inner step and
+    /// its KVM fit are the same), only how strongly what it wrote reaches the video stream:
+    /// L_KVM is a mean over the context's L_h·d entries, so one step writes each human token
+    /// with weight ∝ η λ / (L_h d), and what differs between demos reaches the stream at
+    /// 1e-4–1e-3 of a block's output. Not written when 1.
+    #[serde(default = "unit", skip_serializing_if = "is_unit")]
+    pub read_gain: f64,
+}
+
+fn unit() -> f64 {
+    1.0
+}
+
+fn is_unit(x: &f64) -> bool {
+    *x == 1.0
 }
 
 impl TttConfig {
@@ -79,7 +95,7 @@ pub struct FastWeights {
 }
 
 impl FastWeights {
-    /// `self − η · grad`, elementwise per tensor (eq. 4).
+    /// `self − η · grad`, elementwise per tensor (eq. 5).
     pub fn sgd(&self, grad: &FastWeights, eta: f64) -> Result<FastWeights> {
         let w1 = (&self.w1 - (&grad.w1 * eta)?)?;
         let w2 = match (&self.w2, &grad.w2) {
@@ -267,11 +283,25 @@ impl TttLayer {
         }
     }
 
-    /// The residual the layer adds to the video stream (eq. 2): θ_O f_W(θ_Q z), `[B, L, D]`.
+    /// The residual the layer adds to the video stream (eq. 2): θ_O f_W(θ_Q z), `[B, L, D]`
+    /// (see [`TttConfig::read_delta`] and [`TttConfig::read_gain`] for the diagnostic forms).
     pub fn readout(&self, fast: &FastWeights, z: &Tensor) -> Result<Tensor> {
         let (b, l, _) = z.dims3()?;
         let q = self.key_norm(self.heads(z, &self.theta_q)?)?;
-        let mut y = self.apply(fast, &q)?;
+        let gained;
+        let read = if self.cfg.read_gain == 1.0 {
+            fast
+        } else {
+            let init = self.init_fast(fast.w1.dim(0)?)?;
+            let amp = |w: &Tensor, w0: &Tensor| -> Result<Tensor> { w0 + ((w - w0)? * self.cfg.read_gain)? };
+            let w2 = match (&fast.w2, &init.w2) {
+                (Some(w), Some(w0)) => Some(amp(w, w0)?),
+                _ => None,
+            };
+            gained = FastWeights { w1: amp(&fast.w1, &init.w1)?, w2 };
+            &gained
+        };
+        let mut y = self.apply(read, &q)?;
         if self.cfg.read_delta {
             y = (y - self.apply(&self.init_fast(1)?, &q)?)?;
         }
@@ -295,7 +325,7 @@ fn head_norm(y: &Tensor) -> Result<(Tensor, Tensor)> {
     Ok((c.broadcast_mul(&inv)?, inv))
 }
 
-/// `n` inner SGD steps on λ·L_KVM alone (eq. 4 with the L_vg term left to the caller), from `w0`.
+/// `n` inner SGD steps on λ·L_KVM alone (eq. 5 with the L_vg term left to the caller), from `w0`.
 /// The result stays differentiable w.r.t. W_init, θ_K and θ_V through the analytic gradient.
 pub fn adapt_kvm(layer: &TttLayer, w0: &FastWeights, k: &Tensor, v: &Tensor, steps: usize, eta: f64, lambda: f64) -> Result<FastWeights> {
     let mut w = w0.clone();

@@ -1,4 +1,4 @@
-//! The world-action model: an MM-DiT in the shape of LDA (DESIGN §5, paper §3.1).
+//! The world-action model: an MM-DiT in the shape of LDA (paper §3.1).
 //!
 //! Two token streams — video (latent patches of context and future frames) and action (a
 //! proprioception token and an action chunk) — each with its own expert (norm modulation,
@@ -119,7 +119,7 @@ impl WamConfig {
     pub fn context_bytes(&self, tokens: usize) -> usize {
         tokens * 2 * self.dim * self.blocks * 4
     }
-    /// The CPU default (DESIGN §5): D 128, 4 blocks, 4 heads, 8×8×8 latents in 2×2 patches
+    /// The CPU default: D 128, 4 blocks, 4 heads, 8×8×8 latents in 2×2 patches
     /// (16 tokens a frame), 2 context + 2 future frames, chunks of 8 actions, TTT on blocks 1 and
     /// 3 (4 heads of d = 32, f_h = 64).
     pub fn cpu_small() -> WamConfig {
@@ -137,7 +137,7 @@ impl WamConfig {
             chunk: 8,
             state_dim: 10,
             goals: 5,
-            ttt: Some((TttConfig { dim: 128, heads: 4, head_dim: 32, fast_hidden: 64, kind: super::ttt::FastKind::Mlp, qk_norm: false, read_delta: false }, vec![1, 3])),
+            ttt: Some((TttConfig { dim: 128, heads: 4, head_dim: 32, fast_hidden: 64, kind: super::ttt::FastKind::Mlp, qk_norm: false, read_delta: false, read_gain: 1.0 }, vec![1, 3])),
             icl_clips: 0,
             state_norm: None,
             variant_goals: false,
@@ -160,7 +160,7 @@ impl WamConfig {
             chunk: 4,
             state_dim: 3,
             goals: 2,
-            ttt: Some((TttConfig { dim: 16, heads: 2, head_dim: 4, fast_hidden: 6, kind: super::ttt::FastKind::Mlp, qk_norm: false, read_delta: false }, vec![1])),
+            ttt: Some((TttConfig { dim: 16, heads: 2, head_dim: 4, fast_hidden: 6, kind: super::ttt::FastKind::Mlp, qk_norm: false, read_delta: false, read_gain: 1.0 }, vec![1])),
             icl_clips: 0,
             state_norm: None,
             variant_goals: false,

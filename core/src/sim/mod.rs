@@ -1,4 +1,4 @@
-//! The simulated tabletop world (DESIGN §3): MuJoCo scenes with a bimanual robot or a human hand
+//! The simulated tabletop world: MuJoCo scenes with a bimanual robot or a human hand
 //! avatar, the paper's tasks with their variants and settings, the progress rubric of appendix C,
 //! and scripted experts for both embodiments.
 //!

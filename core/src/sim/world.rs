@@ -2,7 +2,7 @@
 //! through differential IK, the human avatar's mocap hands, attach-on-grasp, and offscreen
 //! rendering of the egocentric camera.
 //!
-//! Grasping is attach-on-grasp (NOTES-sim.md: finger contacts slip unless heavily tuned): when a
+//! Grasping is attach-on-grasp (MuJoCo finger contacts slip unless heavily tuned): when a
 //! gripper closes within [`GRASP_RADIUS`] of an object's grasp point the object follows the end
 //! effector rigidly until the gripper opens; then physics takes over (it falls, rests, stacks).
 //! The arms and hands are visual only; objects, fixtures and the table collide.

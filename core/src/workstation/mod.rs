@@ -1,4 +1,4 @@
-//! The session API (DESIGN §7): one [`Workstation`] owns the model, the simulator, the memory
+//! The session API: one [`Workstation`] owns the model, the simulator, the memory
 //! library and the session (loaded demos, current memory, last preview, last rollout). The
 //! TUI, the web viewer, the CLI and the tests all drive it.
 //!
