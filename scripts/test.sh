@@ -18,6 +18,11 @@ cargo test --release --locked --no-fail-fast --workspace --features wam/rerun 2>
 passed=$(grep -o '[0-9]* passed' "$log" | awk '{s += $1} END {print s + 0}')
 failed=$(grep -o '[0-9]* failed' "$log" | awk '{s += $1} END {print s + 0}')
 echo "tests: $passed passed, $failed failed"
+# House style (rustfmt.toml): formatting drift fails the run too, after the tests have reported.
+if ! cargo fmt --all --check >/dev/null; then
+    echo "cargo fmt --check: the code is not formatted; run cargo fmt" >&2
+    status=1
+fi
 # Wall times (issue 16: a fresh machine's setup and test commands, measured where they run).
 echo "times: setup ${t_setup} s, build with Rerun ${t_build} s, tests $((SECONDS - t0 - t_setup - t_build)) s, total ${SECONDS} s"
 exit "$status"

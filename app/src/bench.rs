@@ -127,12 +127,7 @@ fn sim(steps: usize, frames: usize, episodes: usize, json: bool) -> Result<()> {
         println!("  physics steps/s         {physics:>10.0}   (dt 2 ms)");
         println!("  control steps/s         {control:>10.1}   ({SUBSTEPS} physics steps + IK each)");
         println!("  rendered frames/s       {fps:>10.0}   ({DEFAULT_RESOLUTION}×{DEFAULT_RESOLUTION}, EGL)");
-        println!(
-            "  datagen episodes/min    {:>10.0}   ({} robot + {} human episodes, rendered and encoded, {workers} workers)",
-            2.0 * pairs_min,
-            m.robot_episodes,
-            m.human_episodes
-        );
+        println!("  datagen episodes/min    {:>10.0}   ({} robot + {} human episodes, rendered and encoded, {workers} workers)", 2.0 * pairs_min, m.robot_episodes, m.human_episodes);
     }
     Ok(())
 }
@@ -164,4 +159,3 @@ fn experts(first: u64, seeds: u64) -> Result<()> {
     println!("all: {all}/{n} episodes reached progress 1.0 ({:.1} s)", t0.elapsed().as_secs_f64());
     Ok(())
 }
-

@@ -15,14 +15,14 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
 use std::time::Instant;
 use wam_core::model::adapt::{adapt, memory_stats, AdaptConfig};
-use wam_core::model::samples::video_clips;
-use wam_core::sim::expert::{human_episode, RecordOptions};
 use wam_core::model::ae::{AeConfig, TrainedAe};
 use wam_core::model::candle_core::{Device, Tensor};
 use wam_core::model::meta::{meta_loss, second_order_enabled, MetaConfig, VgGrad};
 use wam_core::model::policy::{imagine, Policy};
+use wam_core::model::samples::video_clips;
 use wam_core::model::stages::TrainedWam;
 use wam_core::model::wam::{flow_loss, randn, sample, FlowBatch, Mode, WamConfig};
+use wam_core::sim::expert::{human_episode, RecordOptions};
 use wam_core::sim::{Embodiment, SceneSpec, Setting, Task, DEFAULT_RESOLUTION};
 
 /// Options of `wam bench model`.
@@ -337,12 +337,9 @@ fn other_figures(exe: &Path, o: &ModelBench) -> Result<Value> {
     // The table of builds before --json: "  <label>: <ms> ms".
     let text = String::from_utf8_lossy(&out.stdout);
     let mut m = Map::new();
-    for (label, key) in [
-        ("forward, batch", "forward_b16_ms"),
-        ("forward + backward, batch", "train_step_b16_ms"),
-        ("adaptation, 10 s video", "adapt_10s_ms"),
-        ("policy step (8 Euler steps)", "policy_sample_only_ms"),
-    ] {
+    for (label, key) in
+        [("forward, batch", "forward_b16_ms"), ("forward + backward, batch", "train_step_b16_ms"), ("adaptation, 10 s video", "adapt_10s_ms"), ("policy step (8 Euler steps)", "policy_sample_only_ms")]
+    {
         if let Some(line) = text.lines().find(|l| l.trim_start().starts_with(label)) {
             if let Some(ms) = line.split(':').nth(1).and_then(|s| s.split_whitespace().next()).and_then(|s| s.parse::<f64>().ok()) {
                 m.insert(key.into(), json!(ms));

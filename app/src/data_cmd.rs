@@ -77,11 +77,7 @@ pub fn datagen(a: DatagenArgs) -> Result<()> {
         workers: a.workers.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)),
     };
     let bar = ProgressBar::new(0);
-    bar.set_style(
-        ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} pairs  {elapsed_precise} elapsed, ETA {eta}")
-            .unwrap_or_else(|_| ProgressStyle::default_bar())
-            .progress_chars("=> "),
-    );
+    bar.set_style(ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} pairs  {elapsed_precise} elapsed, ETA {eta}").unwrap_or_else(|_| ProgressStyle::default_bar()).progress_chars("=> "));
     bar.set_message("datagen");
     let cancel = AtomicBool::new(false);
     let m = paired::generate(
@@ -161,16 +157,7 @@ fn inspect(dir: &Path, json: bool) -> Result<()> {
         }
         println!("  {:<16} {:<11} {:<7} {:<10} {:>8} {:>8} {:>10}", "task", "variant", "setting", "embodiment", "episodes", "frames", "mean len");
         for r in paired::summarize(ds) {
-            println!(
-                "  {:<16} {:<11} {:<7} {:<10} {:>8} {:>8} {:>10.1}",
-                r.task,
-                r.variant,
-                r.setting,
-                r.embodiment,
-                r.episodes,
-                r.frames,
-                r.frames as f64 / r.episodes.max(1) as f64
-            );
+            println!("  {:<16} {:<11} {:<7} {:<10} {:>8} {:>8} {:>10.1}", r.task, r.variant, r.setting, r.embodiment, r.episodes, r.frames, r.frames as f64 / r.episodes.max(1) as f64);
         }
     }
     Ok(())

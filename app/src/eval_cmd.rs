@@ -97,7 +97,11 @@ pub fn eval(mut a: EvalArgs) -> Result<()> {
     let tasks: Vec<Task> = list(&a.tasks, &Task::ALL)?;
     let settings: Vec<Setting> = a.settings.split(',').map(|s| s.trim().parse::<Setting>()).collect::<Result<_, _>>()?;
     let dir = a.models.clone().unwrap_or_else(|| asset_path("wam.safetensors").parent().map(PathBuf::from).unwrap_or_default());
-    let demos: Vec<usize> = a.demos.split(',').map(|d| d.trim().parse::<usize>().ok().filter(|n| *n > 0).ok_or_else(|| anyhow::anyhow!("--demos wants counts ≥ 1 separated by commas, got {:?}", a.demos))).collect::<Result<_>>()?;
+    let demos: Vec<usize> = a
+        .demos
+        .split(',')
+        .map(|d| d.trim().parse::<usize>().ok().filter(|n| *n > 0).ok_or_else(|| anyhow::anyhow!("--demos wants counts ≥ 1 separated by commas, got {:?}", a.demos)))
+        .collect::<Result<_>>()?;
     if a.execute == 0 || a.execute > 8 || a.samples == 0 {
         anyhow::bail!("--execute wants 1 to 8 actions of each chunk and --samples at least 1 (got {} and {})", a.execute, a.samples);
     }
@@ -172,25 +176,25 @@ pub fn eval(mut a: EvalArgs) -> Result<()> {
         for _ in 0..a.workers.max(1) {
             s.spawn(|| {
                 while let Some(key) = queue.lock().ok().and_then(|mut q| q.pop()) {
-                let model = &loaded.iter().find(|l| l.0 == key.method).expect("loaded").1;
-                match run_trial(model, &cfg, key) {
-                    Ok(r) => {
-                        if let Ok(mut f) = file.lock() {
-                            let _ = writeln!(f, "{}", serde_json::to_string(&r).unwrap_or_default());
-                            let _ = f.flush();
+                    let model = &loaded.iter().find(|l| l.0 == key.method).expect("loaded").1;
+                    match run_trial(model, &cfg, key) {
+                        Ok(r) => {
+                            if let Ok(mut f) = file.lock() {
+                                let _ = writeln!(f, "{}", serde_json::to_string(&r).unwrap_or_default());
+                                let _ = f.flush();
+                            }
+                            bar.set_message(format!("{} {} {}: {:.2}", key.method.name(), key.task, key.setting, r.progress));
+                            if let Ok(mut v) = results.lock() {
+                                v.push(r);
+                            }
                         }
-                        bar.set_message(format!("{} {} {}: {:.2}", key.method.name(), key.task, key.setting, r.progress));
-                        if let Ok(mut v) = results.lock() {
-                            v.push(r);
+                        Err(e) => {
+                            if let Ok(mut v) = failures.lock() {
+                                v.push(format!("{key:?}: {e}"));
+                            }
                         }
                     }
-                    Err(e) => {
-                        if let Ok(mut v) = failures.lock() {
-                            v.push(format!("{key:?}: {e}"));
-                        }
-                    }
-                }
-                bar.inc(1);
+                    bar.inc(1);
                 }
             });
         }
@@ -224,8 +228,30 @@ fn report(a: &EvalArgs, cfg: &EvalConfig, all: &[TrialResult], missing: &[(Metho
     let pct = |v: f64| if v.is_finite() { format!("{:.1}", 100.0 * v) } else { "-".into() };
     let mut md = String::new();
     md += "# Evaluation report\n\n";
-    md += &format!("Command: `wam eval --methods {} --tasks {} --settings {} --trials {} --seed {} --demos {} --steps {}{}{}{}{}`  \n", a.methods, a.tasks, a.settings, a.trials, a.seed, a.demos, a.steps, a.max_steps.map(|m| format!(" --max-steps {m}")).unwrap_or_default(), a.eta.map(|e| format!(" --eta {e}")).unwrap_or_default(), if a.swap { " --swap" } else { "" }, if a.quick { " --quick" } else { "" });
-    md += &format!("{} trials ({} with {} human video(s) per trial in the tables below), wall time of this invocation {:.0} s on this machine ({} workers). Test scene seeds {}…{}.\n\n", all.len(), results.len(), demos[0], wall, a.workers, cfg.seed, cfg.seed + a.trials as u64 - 1);
+    md += &format!(
+        "Command: `wam eval --methods {} --tasks {} --settings {} --trials {} --seed {} --demos {} --steps {}{}{}{}{}`  \n",
+        a.methods,
+        a.tasks,
+        a.settings,
+        a.trials,
+        a.seed,
+        a.demos,
+        a.steps,
+        a.max_steps.map(|m| format!(" --max-steps {m}")).unwrap_or_default(),
+        a.eta.map(|e| format!(" --eta {e}")).unwrap_or_default(),
+        if a.swap { " --swap" } else { "" },
+        if a.quick { " --quick" } else { "" }
+    );
+    md += &format!(
+        "{} trials ({} with {} human video(s) per trial in the tables below), wall time of this invocation {:.0} s on this machine ({} workers). Test scene seeds {}…{}.\n\n",
+        all.len(),
+        results.len(),
+        demos[0],
+        wall,
+        a.workers,
+        cfg.seed,
+        cfg.seed + a.trials as u64 - 1
+    );
     md += "Checkpoints: ";
     md += &fps.iter().map(|(m, f)| format!("{m} = {f}")).collect::<Vec<_>>().join("; ");
     md += "\n\n";
@@ -292,7 +318,13 @@ fn report(a: &EvalArgs, cfg: &EvalConfig, all: &[TrialResult], missing: &[(Metho
     for m in &methods {
         let rs: Vec<&TrialResult> = results.iter().filter(|r| r.key.method == *m).collect();
         let n = rs.len().max(1) as f64;
-        md += &format!("| {} | {:.2} | {} | {:.2} |\n", m.name(), rs.iter().map(|r| r.adapt_s).sum::<f64>() / n, rs.first().map(|r| r.memory_bytes).unwrap_or(0), rs.iter().map(|r| r.rollout_s).sum::<f64>() / n);
+        md += &format!(
+            "| {} | {:.2} | {} | {:.2} |\n",
+            m.name(),
+            rs.iter().map(|r| r.adapt_s).sum::<f64>() / n,
+            rs.first().map(|r| r.memory_bytes).unwrap_or(0),
+            rs.iter().map(|r| r.rollout_s).sum::<f64>() / n
+        );
     }
     // The paper's main target, checked as stated.
     if let Some(new) = settings.iter().find(|s| **s == Setting::New) {
@@ -341,7 +373,8 @@ fn report(a: &EvalArgs, cfg: &EvalConfig, all: &[TrialResult], missing: &[(Metho
     }
     md += "\n![progress by method](chart.png)\n";
     std::fs::write(a.out.join("report.md"), &md)?;
-    let by_key: BTreeMap<String, &TrialResult> = all.iter().map(|r| (format!("{}/{}/{}/d{}/{:04}{}", r.key.method.name(), r.key.task, r.key.setting, r.key.demos, r.key.index, if r.key.swap { "/swap" } else { "" }), r)).collect();
+    let by_key: BTreeMap<String, &TrialResult> =
+        all.iter().map(|r| (format!("{}/{}/{}/d{}/{:04}{}", r.key.method.name(), r.key.task, r.key.setting, r.key.demos, r.key.index, if r.key.swap { "/swap" } else { "" }), r)).collect();
     std::fs::write(a.out.join("results.json"), serde_json::to_string_pretty(&serde_json::json!({ "config": cfg, "wall_s": wall, "trials": by_key }))?)?;
     let series: Vec<&str> = settings.iter().map(|s| s.name()).collect();
     let img = bar_chart("mean rubric progress by method", &chart, &series)?;

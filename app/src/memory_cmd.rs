@@ -200,15 +200,9 @@ pub fn run(c: MemoryCommand) -> Result<()> {
             println!("{:<24} {:<16} {:<11} {:>9} {:<17} tags", "name", "task", "variant", "L_after", "created");
             for e in &entries {
                 match e {
-                    Entry::Ok { meta: m, .. } => println!(
-                        "{:<24} {:<16} {:<11} {:>9} {:<17} {}",
-                        m.name,
-                        m.task,
-                        m.variant.as_deref().unwrap_or("?"),
-                        loss(m.loss_after),
-                        memory::utc(m.created),
-                        m.tags.join(",")
-                    ),
+                    Entry::Ok { meta: m, .. } => {
+                        println!("{:<24} {:<16} {:<11} {:>9} {:<17} {}", m.name, m.task, m.variant.as_deref().unwrap_or("?"), loss(m.loss_after), memory::utc(m.created), m.tags.join(","))
+                    }
                     Entry::Corrupt { name, error } => println!("{name:<24} CORRUPT: {error}"),
                 }
             }

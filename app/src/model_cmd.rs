@@ -67,11 +67,7 @@ pub fn train_ae(a: TrainAeArgs) -> Result<()> {
     println!("train-ae: {} frames of {res}×{res} → latents {}×{}×{}; {} steps of {}", frames.len(), cfg.latent, cfg.latent, cfg.channels, a.steps, a.batch);
     let opts = TrainOptions { steps: a.steps, batch: a.batch, lr: a.lr, min_lr: a.lr * 0.02, warmup: a.warmup, weight_decay: 1e-4, clip: a.clip, seed: a.seed, action_weight: 1.0 };
     let bar = ProgressBar::new(a.steps as u64);
-    bar.set_style(
-        ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} steps  {elapsed_precise} elapsed, ETA {eta}")
-            .unwrap_or_else(|_| ProgressStyle::default_bar())
-            .progress_chars("=> "),
-    );
+    bar.set_style(ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} steps  {elapsed_precise} elapsed, ETA {eta}").unwrap_or_else(|_| ProgressStyle::default_bar()).progress_chars("=> "));
     let mut log = JsonlLog::open(a.log.as_deref())?;
     let mut ema = None::<f64>;
     let dev = Device::Cpu;
@@ -96,12 +92,7 @@ pub fn train_ae(a: TrainAeArgs) -> Result<()> {
     extra.insert("command".into(), std::env::args().collect::<Vec<_>>().join(" "));
     extra.insert("train_mse".into(), format!("{mse:.6}"));
     let fp = model.save(&a.out, &extra)?;
-    println!(
-        "wrote {} (fingerprint {fp}): reconstruction MSE {mse:.5} ([−1,1] units, PSNR {:.1} dB) after {:.0} s",
-        a.out.display(),
-        10.0 * (4.0 / mse).log10(),
-        t0.elapsed().as_secs_f64()
-    );
+    println!("wrote {} (fingerprint {fp}): reconstruction MSE {mse:.5} ([−1,1] units, PSNR {:.1} dB) after {:.0} s", a.out.display(), 10.0 * (4.0 / mse).log10(), t0.elapsed().as_secs_f64());
     if let Some(p) = &a.samples {
         let picks: Vec<_> = frames.iter().step_by((frames.len() / 8).max(1)).take(8).cloned().collect();
         let rec = train::reconstruct(&model, &picks, &dev)?;
@@ -413,11 +404,7 @@ fn run_stage(a: &StageArgs, stage: &str, model: &mut TrainedWam, data: StageData
         model.step = 0;
     }
     let bar = ProgressBar::new(a.steps as u64);
-    bar.set_style(
-        ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} steps  {elapsed_precise} elapsed, ETA {eta}")
-            .unwrap_or_else(|_| ProgressStyle::default_bar())
-            .progress_chars("=> "),
-    );
+    bar.set_style(ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} steps  {elapsed_precise} elapsed, ETA {eta}").unwrap_or_else(|_| ProgressStyle::default_bar()).progress_chars("=> "));
     bar.set_position(model.step as u64);
     let mut log = JsonlLog::open(a.log.as_deref())?;
     let t0 = Instant::now();
@@ -673,7 +660,14 @@ fn print_variant_probe(
         let p = variant_probe(wam, &clip, &goal, &demos)?;
         println!(
             "  {task:<16} {} demos, {} variants: variant from the video {}/{n}, from ΔW {}/{n}, from the read-out {}/{n}; read-out change {:.3} %, between demos {:.3} %, between variants {:.3} %",
-            p.memories, p.variants, p.from_video, p.from_weights, p.from_readout, p.readout_share * 100.0, p.demo_share * 100.0, p.variant_share * 100.0,
+            p.memories,
+            p.variants,
+            p.from_video,
+            p.from_weights,
+            p.from_readout,
+            p.readout_share * 100.0,
+            p.demo_share * 100.0,
+            p.variant_share * 100.0,
             n = p.memories
         );
     }
@@ -712,11 +706,7 @@ pub fn open_loop(a: OpenLoopArgs) -> Result<()> {
             let mut cache: BTreeMap<usize, Vec<FastWeights>> = BTreeMap::new();
             let (mut eps, mut mems) = (Vec::new(), Vec::new());
             for (ri, r) in pairs.robot.iter().enumerate().filter(|(_, r)| keep(r)) {
-                let hi = if which == "paired" {
-                    pairs.pairs[ri].first().copied()
-                } else {
-                    pairs.human.iter().position(|h| h.task == r.task && h.setting == r.setting && h.variant != r.variant)
-                };
+                let hi = if which == "paired" { pairs.pairs[ri].first().copied() } else { pairs.human.iter().position(|h| h.task == r.task && h.setting == r.setting && h.variant != r.variant) };
                 let Some(hi) = hi else { continue };
                 if let std::collections::btree_map::Entry::Vacant(slot) = cache.entry(hi) {
                     let h = &pairs.human[hi];

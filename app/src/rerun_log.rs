@@ -87,11 +87,7 @@ mod imp {
     fn blueprint() -> Blueprint {
         Blueprint::new(Horizontal::new([
             Spatial3DView::new("world").with_origin("world").into(),
-            Vertical::new([
-                Spatial2DView::new("robot camera").with_origin("observation.images.ego").into(),
-                Spatial2DView::new("imagined").with_origin("preview").into(),
-            ])
-            .into(),
+            Vertical::new([Spatial2DView::new("robot camera").with_origin("observation.images.ego").into(), Spatial2DView::new("imagined").with_origin("preview").into()]).into(),
             Vertical::new([
                 TimeSeriesView::new("action").with_origin("action").into(),
                 TimeSeriesView::new("state").with_origin("state").into(),

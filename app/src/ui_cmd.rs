@@ -117,7 +117,15 @@ pub fn serve(a: ServeArgs) -> Result<()> {
             let r = wam_core::data::replay::replay_episode(&ds, a.episode)?;
             println!(
                 "replaying {} episode {}: {} / {} / {} seed {}, {} steps (replayed state within {:.1e} of the recorded one, progress {:.2})",
-                d.display(), a.episode, r.spec.task, r.spec.task.variants()[r.variant], r.spec.setting, r.spec.seed, r.poses.len(), r.max_state_error, r.score.progress
+                d.display(),
+                a.episode,
+                r.spec.task,
+                r.spec.task.variants()[r.variant],
+                r.spec.setting,
+                r.spec.seed,
+                r.poses.len(),
+                r.max_state_error,
+                r.score.progress
             );
             Some(r)
         }

@@ -217,12 +217,14 @@ impl PolicyArgs {
         let ws = session(&self.model, &self.library, |o| o.ode_steps = self.ode_steps)?;
         if let Some(m) = &self.memory {
             let as_file = Path::new(m);
-            let meta = if m.ends_with(".safetensors") || m.contains('/') {
-                ws.apply_memory_file(as_file).with_context(|| format!("loading the memory file {m}"))?
-            } else {
-                ws.apply_memory(m)?
-            };
-            println!("memory {}: {} ({}), L_adapt {}", if meta.name.is_empty() { m } else { &meta.name }, meta.task, meta.variant.as_deref().unwrap_or("variant unknown"), meta.loss_after.map(|l| format!("{l:.4}")).unwrap_or("-".into()));
+            let meta = if m.ends_with(".safetensors") || m.contains('/') { ws.apply_memory_file(as_file).with_context(|| format!("loading the memory file {m}"))? } else { ws.apply_memory(m)? };
+            println!(
+                "memory {}: {} ({}), L_adapt {}",
+                if meta.name.is_empty() { m } else { &meta.name },
+                meta.task,
+                meta.variant.as_deref().unwrap_or("variant unknown"),
+                meta.loss_after.map(|l| format!("{l:.4}")).unwrap_or("-".into())
+            );
         }
         Ok(ws)
     }
@@ -320,8 +322,15 @@ pub fn rollout(a: RolloutArgs) -> Result<()> {
         let v = r.task.variants();
         let performed = r.performed.map(|p| v[p]).unwrap_or("none");
         match r.shown {
-            Some(s) => println!("episode {e} (seed {seed}): progress {:.2} after {} steps ({:.1} s); shown {}, performed {performed}", r.score.progress, r.poses.len(), t0.elapsed().as_secs_f64(), v[s]),
-            None => println!("episode {e} (seed {seed}): performed {performed}, un-gated progress {:.2} after {} steps ({:.1} s) (the memory does not record its demos' variant)", r.score.progress, r.poses.len(), t0.elapsed().as_secs_f64()),
+            Some(s) => {
+                println!("episode {e} (seed {seed}): progress {:.2} after {} steps ({:.1} s); shown {}, performed {performed}", r.score.progress, r.poses.len(), t0.elapsed().as_secs_f64(), v[s])
+            }
+            None => println!(
+                "episode {e} (seed {seed}): performed {performed}, un-gated progress {:.2} after {} steps ({:.1} s) (the memory does not record its demos' variant)",
+                r.score.progress,
+                r.poses.len(),
+                t0.elapsed().as_secs_f64()
+            ),
         }
         for m in &r.score.milestones {
             println!("  [{}] {:.2}  {}", if m.reached_at.is_some() { "x" } else { " " }, m.weight, m.name);

@@ -221,7 +221,16 @@ pub fn run_trial(model: &Loaded, cfg: &EvalConfig, key: TrialKey) -> Result<Tria
     let res = model.ae.ae.cfg.resolution as u32;
     let (_, uses) = key.method.recipe();
     let wcfg = &model.wam.wam.cfg;
-    let mut pol = Policy { wam: &model.wam.wam, ae: &model.ae, fast: None, context: None, stride: cfg.frame_stride, ode_steps: cfg.ode_steps, goal: goal_index(wcfg, key.task.name(), shown), samples: cfg.samples };
+    let mut pol = Policy {
+        wam: &model.wam.wam,
+        ae: &model.ae,
+        fast: None,
+        context: None,
+        stride: cfg.frame_stride,
+        ode_steps: cfg.ode_steps,
+        goal: goal_index(wcfg, key.task.name(), shown),
+        samples: cfg.samples,
+    };
     let t0 = std::time::Instant::now();
     let mut memory_bytes = 0;
     if uses != Uses::Nothing {
@@ -268,16 +277,7 @@ pub fn run_trial(model: &Loaded, cfg: &EvalConfig, key: TrialKey) -> Result<Tria
     let layout = Layout::sample(key.task, key.setting, seed);
     let performed = performed_variant(&layout, &r.rubric_frames);
     let v = key.task.variants();
-    Ok(TrialResult {
-        key,
-        seed,
-        shown: v[shown].into(),
-        performed: performed.map(|p| v[p].to_string()),
-        progress: r.score.progress,
-        adapt_s,
-        memory_bytes,
-        rollout_s: t1.elapsed().as_secs_f64(),
-    })
+    Ok(TrialResult { key, seed, shown: v[shown].into(), performed: performed.map(|p| v[p].to_string()), progress: r.score.progress, adapt_s, memory_bytes, rollout_s: t1.elapsed().as_secs_f64() })
 }
 
 /// Mean and 95 % bootstrap interval (2 000 resamples, seeded) of values.

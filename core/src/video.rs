@@ -121,14 +121,7 @@ pub fn decode(path: &Path, opts: &DecodeOptions) -> Result<Video, VideoError> {
 /// Records from camera `index` (OpenCV): up to `max_frames` frames at about `fps`, resized to
 /// `size`; `on_frame` sees each frame as it arrives, `cancel` ends the recording early (what
 /// was recorded is kept). A missing camera is [`VideoError::NoCamera`].
-pub fn record(
-    index: i32,
-    fps: f64,
-    max_frames: usize,
-    size: Option<(u32, u32)>,
-    on_frame: &mut dyn FnMut(usize, &Image),
-    cancel: &std::sync::atomic::AtomicBool,
-) -> Result<Video, VideoError> {
+pub fn record(index: i32, fps: f64, max_frames: usize, size: Option<(u32, u32)>, on_frame: &mut dyn FnMut(usize, &Image), cancel: &std::sync::atomic::AtomicBool) -> Result<Video, VideoError> {
     let mut cap = videoio::VideoCapture::new(index, videoio::CAP_ANY).map_err(|_| VideoError::NoCamera(index))?;
     if !cap.is_opened().unwrap_or(false) {
         return Err(VideoError::NoCamera(index));
@@ -173,9 +166,7 @@ fn decode_folder(dir: &Path, opts: &DecodeOptions) -> Result<Video, VideoError> 
     let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
         .map_err(|_| VideoError::Missing(dir.into()))?
         .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| {
-            p.extension().and_then(|e| e.to_str()).is_some_and(|e| IMAGE_EXTS.contains(&e.to_ascii_lowercase().as_str()))
-        })
+        .filter(|p| p.extension().and_then(|e| e.to_str()).is_some_and(|e| IMAGE_EXTS.contains(&e.to_ascii_lowercase().as_str())))
         .collect();
     files.sort();
     if files.is_empty() {
@@ -271,14 +262,7 @@ impl VideoWriter {
     /// Appends a frame.
     pub fn write(&mut self, img: &Image) -> Result<(), VideoError> {
         if (img.width, img.height) != self.size {
-            return Err(VideoError::Invalid(format!(
-                "{}: frame of {}×{} in a {}×{} video",
-                self.path.display(),
-                img.width,
-                img.height,
-                self.size.0,
-                self.size.1
-            )));
+            return Err(VideoError::Invalid(format!("{}: frame of {}×{} in a {}×{} video", self.path.display(), img.width, img.height, self.size.0, self.size.1)));
         }
         self.writer.write(&to_bgr(img)?)?;
         self.frames += 1;

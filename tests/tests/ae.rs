@@ -15,13 +15,7 @@ fn tiny() -> AeConfig {
 }
 
 fn frames(n: usize, r: u32) -> Vec<Image> {
-    (0..n)
-        .map(|k| Image {
-            width: r,
-            height: r,
-            rgb: (0..r * r * 3).map(|i| (((i / 3) % r * 16 + (i / 3) / r * 8 + (i % 3) * 50 + k as u32 * 40) % 256) as u8).collect(),
-        })
-        .collect()
+    (0..n).map(|k| Image { width: r, height: r, rgb: (0..r * r * 3).map(|i| (((i / 3) % r * 16 + (i / 3) / r * 8 + (i % 3) * 50 + k as u32 * 40) % 256) as u8).collect() }).collect()
 }
 
 fn flat(t: &Tensor) -> Vec<f32> {
@@ -44,7 +38,7 @@ fn shapes_and_pixel_shuffles() {
     let sv = flat(&s);
     assert_eq!(sv[3], xv[3]); // pixel (0, 1), channel 0
     assert_eq!(sv[12], xv[16 * 3]); // pixel (1, 0), channel 0
-    // Image ↔ tensor is exact on the pixel grid.
+                                    // Image ↔ tensor is exact on the pixel grid.
     let imgs = frames(2, 16);
     let back = ae::tensor_to_images(&ae::images_to_tensor(&imgs.iter().collect::<Vec<_>>(), 16, &dev).unwrap()).unwrap();
     assert_eq!(back, imgs);

@@ -12,7 +12,22 @@ fn wam(args: &[&str]) -> (bool, String, String) {
 fn help_lists_every_subcommand_with_its_purpose() {
     let (ok, out, _) = wam(&["--help"]);
     assert!(ok);
-    for (cmd, words) in [("render", "PNG"), ("demo", "expert"), ("tasks", "variants"), ("datagen", "LeRobot"), ("data", "Inspect"), ("bench", "speed"), ("train-ae", "autoencoder"), ("pretrain", "robot"), ("meta-train", "paired"), ("train-baseline", "baselines"), ("adapt", "memory"), ("imagine", "imagines"), ("rollout", "closed-loop"), ("memory", "library")] {
+    for (cmd, words) in [
+        ("render", "PNG"),
+        ("demo", "expert"),
+        ("tasks", "variants"),
+        ("datagen", "LeRobot"),
+        ("data", "Inspect"),
+        ("bench", "speed"),
+        ("train-ae", "autoencoder"),
+        ("pretrain", "robot"),
+        ("meta-train", "paired"),
+        ("train-baseline", "baselines"),
+        ("adapt", "memory"),
+        ("imagine", "imagines"),
+        ("rollout", "closed-loop"),
+        ("memory", "library"),
+    ] {
         let line = out.lines().find(|l| l.trim_start().starts_with(&format!("{cmd} "))).unwrap_or_else(|| panic!("{cmd} missing from\n{out}"));
         assert!(line.contains(words), "{line}");
     }
@@ -94,7 +109,29 @@ fn datagen_then_inspect() {
     // Also with normalised keys and the memory adapted on two clips spread over the paired
     // human video, read at 5× the memory's change: the model records them, and the run says
     // what the inner step did.
-    let args: Vec<&str> = ["meta-train", "--steps", "1", "--fast", "mlp-ln", "--qk-norm", "--human-clips", "2", "--vg", "off", "--ttt-lr-scale", "10", "--read-gain", "5", "--init", pre.to_str().unwrap(), "--out", ln.to_str().unwrap()].into_iter().chain(common).collect();
+    let args: Vec<&str> = [
+        "meta-train",
+        "--steps",
+        "1",
+        "--fast",
+        "mlp-ln",
+        "--qk-norm",
+        "--human-clips",
+        "2",
+        "--vg",
+        "off",
+        "--ttt-lr-scale",
+        "10",
+        "--read-gain",
+        "5",
+        "--init",
+        pre.to_str().unwrap(),
+        "--out",
+        ln.to_str().unwrap(),
+    ]
+    .into_iter()
+    .chain(common)
+    .collect();
     let (ok, out, err) = wam(&args);
     assert!(ok, "{err}");
     assert!(out.contains("on 2 human clips spread over the paired video") && out.contains("after the inner step"), "{out}");
@@ -142,13 +179,36 @@ fn datagen_then_inspect() {
     assert!(ok, "{err}");
     assert!(out.contains("step   0: L_vg") && out.contains("step   2: L_vg") && out.contains("wrote"), "{out}");
     let preview = dir.path().join("preview.mp4");
-    let args: Vec<&str> = ["imagine", "--memory", mem.to_str().unwrap(), "--task", "swap-place", "--chunks", "2", "--ode-steps", "2", "--demo", demo.to_str().unwrap(), "--out", preview.to_str().unwrap()].into_iter().chain(m).collect();
+    let args: Vec<&str> =
+        ["imagine", "--memory", mem.to_str().unwrap(), "--task", "swap-place", "--chunks", "2", "--ode-steps", "2", "--demo", demo.to_str().unwrap(), "--out", preview.to_str().unwrap()]
+            .into_iter()
+            .chain(m)
+            .collect();
     let (ok, out, err) = wam(&args);
     assert!(ok, "{out}{err}");
     let v = video::decode(&preview, &DecodeOptions::default()).unwrap();
     assert_eq!(v.frames[0].width, 64, "demo and imagined frames side by side");
     let video_out = dir.path().join("roll.mp4");
-    let args: Vec<&str> = ["rollout", "--memory", mem.to_str().unwrap(), "--task", "swap-place", "--variant", "red-first", "--episodes", "2", "--max-steps", "12", "--ode-steps", "2", "--video", video_out.to_str().unwrap()].into_iter().chain(m).collect();
+    let args: Vec<&str> = [
+        "rollout",
+        "--memory",
+        mem.to_str().unwrap(),
+        "--task",
+        "swap-place",
+        "--variant",
+        "red-first",
+        "--episodes",
+        "2",
+        "--max-steps",
+        "12",
+        "--ode-steps",
+        "2",
+        "--video",
+        video_out.to_str().unwrap(),
+    ]
+    .into_iter()
+    .chain(m)
+    .collect();
     let (ok, out, err) = wam(&args);
     assert!(ok, "{out}{err}");
     assert!(out.contains("episode 1 (seed 1): progress") && out.contains("object A picked up") && out.contains("mean progress"), "{out}");

@@ -164,9 +164,7 @@ fn encoded_latents_are_cached_per_autoencoder_and_dataset() {
     let dev = wam_core::model::candle_core::Device::Cpu;
     let cfg = AeConfig { resolution: 48, latent: 12, channels: 4, width: 8 };
     let mut ae = TrainedAe::new(cfg, &dev, 3).unwrap();
-    let flat = |eps: &[wam_core::model::samples::EncodedEpisode]| -> Vec<f32> {
-        eps.iter().flat_map(|e| e.latents.flatten_all().unwrap().to_vec1::<f32>().unwrap()).collect()
-    };
+    let flat = |eps: &[wam_core::model::samples::EncodedEpisode]| -> Vec<f32> { eps.iter().flat_map(|e| e.latents.flatten_all().unwrap().to_vec1::<f32>().unwrap()).collect() };
     // An autoencoder that was never saved has no fingerprint: nothing is cached.
     let fresh = flat(&encode_dataset(&p.robot, &ae, &dev).unwrap());
     let cache = p.robot.root.join(".wam-cache");

@@ -68,7 +68,20 @@ fn wam_eval_quick_writes_a_well_formed_report_and_resumes() {
     assert!(o.status.success(), "{so}\n{se}");
     assert!(so.contains("16 trials to run (0 already done)"), "{so}");
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
-    for part in ["## Progress (%) per task", "| deliver-drink |", "| stamp-paper |", "**average**", "## Steering accuracy", "## Protocol ablation", "| no-meta | not run |", "## Target", "wam-ttt − no-ttt on `new`", "## Demo-count scaling", "| icl | 2 |", "| wam-ttt | 1 |"] {
+    for part in [
+        "## Progress (%) per task",
+        "| deliver-drink |",
+        "| stamp-paper |",
+        "**average**",
+        "## Steering accuracy",
+        "## Protocol ablation",
+        "| no-meta | not run |",
+        "## Target",
+        "wam-ttt − no-ttt on `new`",
+        "## Demo-count scaling",
+        "| icl | 2 |",
+        "| wam-ttt | 1 |",
+    ] {
         assert!(md.contains(part), "{part:?} missing from\n{md}");
     }
     let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
@@ -89,7 +102,8 @@ fn wam_eval_quick_writes_a_well_formed_report_and_resumes() {
         std::fs::copy(assets.join(f), models.join(f)).unwrap();
     }
     let out2 = dir.path().join("eval2");
-    let o = Command::new(wam_bin()).args(["eval", "--quick", "--methods", "no-ttt,icl", "--tasks", "swap-place", "--models", models.to_str().unwrap(), "--out", out2.to_str().unwrap()]).output().unwrap();
+    let o =
+        Command::new(wam_bin()).args(["eval", "--quick", "--methods", "no-ttt,icl", "--tasks", "swap-place", "--models", models.to_str().unwrap(), "--out", out2.to_str().unwrap()]).output().unwrap();
     let so = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success() && so.contains("skipping icl"), "{so}");
     assert!(std::fs::read_to_string(out2.join("report.md")).unwrap().contains("**icl** not run"));

@@ -15,8 +15,13 @@ fn robot_expert_completes_every_task_variant_and_setting() {
                 for seed in 0..3 {
                     let ep = robot_episode(SceneSpec::new(task, setting, Embodiment::Robot, seed), v, opts()).unwrap();
                     if ep.score.progress < 1.0 {
-                        failures.push(format!("{task} {} {setting} seed {seed}: {:.2} after {} steps, missing {:?}", task.variants()[v], ep.score.progress, ep.steps.len(),
-                            ep.score.milestones.iter().filter(|m| m.reached_at.is_none()).map(|m| m.name.clone()).collect::<Vec<_>>()));
+                        failures.push(format!(
+                            "{task} {} {setting} seed {seed}: {:.2} after {} steps, missing {:?}",
+                            task.variants()[v],
+                            ep.score.progress,
+                            ep.steps.len(),
+                            ep.score.milestones.iter().filter(|m| m.reached_at.is_none()).map(|m| m.name.clone()).collect::<Vec<_>>()
+                        ));
                     }
                 }
             }
@@ -34,8 +39,13 @@ fn human_expert_completes_every_task_variant_and_setting() {
                 for seed in 0..3 {
                     let ep = human_episode(SceneSpec::new(task, setting, Embodiment::Human, seed), v, seed, opts()).unwrap();
                     if ep.score.progress < 1.0 {
-                        failures.push(format!("{task} {} {setting} seed {seed}: {:.2} after {} steps, missing {:?}", task.variants()[v], ep.score.progress, ep.steps.len(),
-                            ep.score.milestones.iter().filter(|m| m.reached_at.is_none()).map(|m| m.name.clone()).collect::<Vec<_>>()));
+                        failures.push(format!(
+                            "{task} {} {setting} seed {seed}: {:.2} after {} steps, missing {:?}",
+                            task.variants()[v],
+                            ep.score.progress,
+                            ep.steps.len(),
+                            ep.score.milestones.iter().filter(|m| m.reached_at.is_none()).map(|m| m.name.clone()).collect::<Vec<_>>()
+                        ));
                     }
                 }
             }

@@ -249,11 +249,7 @@ fn crafted_memory_files_are_refused_with_the_field_named_and_hide_nothing() {
     craft("inf", "1", one(t(&[1, 1, 4, 4], f32::INFINITY)));
     craft("huge-weight", "1", one(t(&[1, 1, 4, 4], 3e38)));
     craft("w2-mismatch", "1", HashMap::from([("ttt0.w1".to_string(), t(&[1, 1, 4, 6], 0.1)), ("ttt0.w2".to_string(), t(&[1, 1, 4, 6], 0.1))]));
-    craft("w2-missing", "2", HashMap::from([
-        ("ttt0.w1".to_string(), t(&[1, 1, 4, 6], 0.1)),
-        ("ttt0.w2".to_string(), t(&[1, 1, 6, 4], 0.1)),
-        ("ttt1.w1".to_string(), t(&[1, 1, 4, 6], 0.1)),
-    ]));
+    craft("w2-missing", "2", HashMap::from([("ttt0.w1".to_string(), t(&[1, 1, 4, 6], 0.1)), ("ttt0.w2".to_string(), t(&[1, 1, 6, 4], 0.1)), ("ttt1.w1".to_string(), t(&[1, 1, 4, 6], 0.1))]));
     let mut zero_thumb = one(t(&[1, 1, 4, 4], 0.1));
     zero_thumb.insert("thumbnail".to_string(), t(&[0, 0, 3], 0.0));
     craft("zero-thumbnail", "1", zero_thumb);

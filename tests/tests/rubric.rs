@@ -20,12 +20,12 @@ fn transfer_bottle_scores_each_milestone_with_the_papers_weights() {
     let in_box = [near_box.pos[0], near_box.pos[1], near_box.top() + l.objects[0].shape.rest_height()];
     let seq = vec![
         frame([AWAY, AWAY], [0.0, 0.0], &[p0]),
-        frame([off(p0, -g, 0.0, 0.05), AWAY], [0.0, 0.0], &[p0]), // reach +0.05
-        frame([off(p0, -g, 0.0, 0.0), AWAY], [1.0, 0.0], &[p0]),  // closed but not lifted
-        frame([off(up, -g, 0.0, 0.0), AWAY], [1.0, 0.0], &[up]),  // grasp +0.10
+        frame([off(p0, -g, 0.0, 0.05), AWAY], [0.0, 0.0], &[p0]),                 // reach +0.05
+        frame([off(p0, -g, 0.0, 0.0), AWAY], [1.0, 0.0], &[p0]),                  // closed but not lifted
+        frame([off(up, -g, 0.0, 0.0), AWAY], [1.0, 0.0], &[up]),                  // grasp +0.10
         frame([off(up, -g, 0.0, 0.0), off(up, g, 0.0, 0.05)], [1.0, 0.0], &[up]), // receive +0.05
-        frame([off(up, -g, 0.0, 0.0), off(up, g, 0.0, 0.0)], [1.0, 1.0], &[up]), // right grasp +0.15
-        frame([off(up, -g, 0.0, 0.0), off(up, g, 0.0, 0.0)], [0.0, 1.0], &[up]), // left releases +0.10
+        frame([off(up, -g, 0.0, 0.0), off(up, g, 0.0, 0.0)], [1.0, 1.0], &[up]),  // right grasp +0.15
+        frame([off(up, -g, 0.0, 0.0), off(up, g, 0.0, 0.0)], [0.0, 1.0], &[up]),  // left releases +0.10
     ];
     close(score(&l, 0, &seq).progress, 0.45);
     let over = off(in_box, 0.0, 0.0, 0.12);
@@ -67,11 +67,7 @@ fn deliver_drink_counts_only_the_shown_recipient() {
     let lifted = off(d0, 0.0, 0.0, 0.1);
     let carried = [right.pos[0] - 0.05, right.pos[1], lifted[2]];
     let on = [right.pos[0], right.pos[1], right.top() + l.objects[0].shape.rest_height()];
-    let seq = vec![
-        frame([AWAY, lifted], [0.0, 1.0], &[lifted]),
-        frame([AWAY, carried], [0.0, 1.0], &[carried]),
-        frame([AWAY, off(on, 0.0, 0.0, 0.1)], [0.0, 0.0], &[on]),
-    ];
+    let seq = vec![frame([AWAY, lifted], [0.0, 1.0], &[lifted]), frame([AWAY, carried], [0.0, 1.0], &[carried]), frame([AWAY, off(on, 0.0, 0.0, 0.1)], [0.0, 0.0], &[on])];
     close(score(&l, 2, &seq).progress, 1.0);
     close(score(&l, 2, &seq[..2]).progress, 0.6);
     close(score(&l, 0, &seq).progress, 0.3); // shown "left": only the grasp counts
@@ -87,12 +83,12 @@ fn swap_place_follows_the_order_of_the_shown_variant() {
     let at = |p: [f64; 3]| [p[0], p[1], l.table_h + rest];
     let up = |p: [f64; 3]| off(p, 0.0, 0.0, 0.1);
     let seq = vec![
-        frame([up(red0), AWAY], [1.0, 0.0], &[up(red0), blue0]),     // A (red) picked: 0.2
-        frame([AWAY, AWAY], [0.0, 0.0], &[on_buf, blue0]),            // A staged: 0.3
+        frame([up(red0), AWAY], [1.0, 0.0], &[up(red0), blue0]), // A (red) picked: 0.2
+        frame([AWAY, AWAY], [0.0, 0.0], &[on_buf, blue0]),       // A staged: 0.3
         frame([AWAY, up(blue0)], [0.0, 1.0], &[on_buf, up(blue0)]),
-        frame([AWAY, AWAY], [0.0, 0.0], &[on_buf, at(red0)]),         // B at A's place: 0.3
+        frame([AWAY, AWAY], [0.0, 0.0], &[on_buf, at(red0)]), // B at A's place: 0.3
         frame([AWAY, up(on_buf)], [0.0, 1.0], &[up(on_buf), at(red0)]),
-        frame([AWAY, AWAY], [0.0, 0.0], &[at(blue0), at(red0)]),      // A at B's place: 0.2
+        frame([AWAY, AWAY], [0.0, 0.0], &[at(blue0), at(red0)]), // A at B's place: 0.2
     ];
     close(score(&l, 0, &seq).progress, 1.0);
     close(score(&l, 0, &seq[..2]).progress, 0.5);
@@ -114,17 +110,17 @@ fn stamp_paper_needs_ink_before_the_shown_mark() {
     let on = |f: &wam_core::sim::scene::Fixture| [f.pos[0], f.pos[1], f.top() + rest];
     let seq_ink = vec![
         frame([AWAY, off(s0, 0.0, 0.0, g + 0.05)], [0.0, 0.0], &[s0]), // reach 0.05
-        held(off(s0, 0.0, 0.0, 0.1)),                                   // grasped 0.15
-        held(off(on(ink), 0.0, 0.0, 0.05)),                             // reach ink 0.05
-        held(on(ink)),                                                  // inked 0.20
+        held(off(s0, 0.0, 0.0, 0.1)),                                  // grasped 0.15
+        held(off(on(ink), 0.0, 0.0, 0.05)),                            // reach ink 0.05
+        held(on(ink)),                                                 // inked 0.20
     ];
     close(score(&l, 0, &seq_ink).progress, 0.45);
     let mut to_left = seq_ink.clone();
     to_left.push(held(off(on(left), 0.0, 0.0, 0.05))); // reach paper 0.05
-    to_left.push(held(on(left)));                       // stamped 0.50
+    to_left.push(held(on(left))); // stamped 0.50
     close(score(&l, 0, &to_left).progress, 1.0);
     close(score(&l, 1, &to_left).progress, 0.45); // the right mark was shown
-    // Stamping without ink earns only the reach and the grasp.
+                                                  // Stamping without ink earns only the reach and the grasp.
     let dry = vec![seq_ink[0].clone(), seq_ink[1].clone(), held(off(on(right), 0.0, 0.0, 0.05)), held(on(right))];
     close(score(&l, 1, &dry).progress, 0.2);
 }

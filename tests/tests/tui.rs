@@ -113,10 +113,8 @@ fn every_screen_renders_in_its_main_states() {
 
     // Rollout with milestones ticked (set as the events would; the shipped policy reaches none).
     key(&mut a, KeyCode::Char('4'));
-    a.checklist = vec![
-        Milestone { name: "drink grasped".into(), weight: 0.3, reached_at: Some(12) },
-        Milestone { name: "drink transported toward the recipient".into(), weight: 0.3, reached_at: None },
-    ];
+    a.checklist =
+        vec![Milestone { name: "drink grasped".into(), weight: 0.3, reached_at: Some(12) }, Milestone { name: "drink transported toward the recipient".into(), weight: 0.3, reached_at: None }];
     a.live_progress = 0.3;
     let s = screen(&a);
     has(&s, "[x] 0.30  drink grasped  step 12");

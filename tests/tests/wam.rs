@@ -78,11 +78,7 @@ fn every_parameter_of_every_preset_gets_a_finite_nonzero_gradient() {
         let mut r = ChaCha8Rng::seed_from_u64(5);
         // Fast weights adapted on context tokens, so θ_K, θ_V and W_init are on the path too.
         let kv = wam_core::model::adapt::context_keys_values(&w, &d.video, &d.goal).unwrap();
-        let fast: Vec<FastWeights> = kv
-            .iter()
-            .zip(w.init_fast(2).unwrap())
-            .map(|((layer, k, v), w0)| wam_core::model::ttt::adapt_kvm(layer, &w0, k, v, 1, 0.1, 1.0).unwrap())
-            .collect();
+        let fast: Vec<FastWeights> = kv.iter().zip(w.init_fast(2).unwrap()).map(|((layer, k, v), w0)| wam_core::model::ttt::adapt_kvm(layer, &w0, k, v, 1, 0.1, 1.0).unwrap()).collect();
         let batch = FlowBatch { video: &d.video, state: Some(&d.state), actions: Some(&d.actions), goal: &d.goal, context: None };
         let (lv, la) = flow_loss(&w, &batch, Mode::Policy, Some(&fast), &mut r).unwrap();
         let grads = (lv + la.unwrap()).unwrap().backward().unwrap();
@@ -284,16 +280,7 @@ fn an_oracle_goal_names_task_and_variant() {
 
 /// A recorded deliver-drink/left/orig episode of synthetic latents, states and actions.
 fn recorded(latents: Tensor, states: Vec<Vec<f32>>, actions: Vec<Vec<f32>>) -> wam_core::model::samples::EncodedEpisode {
-    wam_core::model::samples::EncodedEpisode {
-        latents,
-        states,
-        actions: Some(actions),
-        goal: 0,
-        task: "deliver-drink".into(),
-        variant: "left".into(),
-        setting: "orig".into(),
-        table_h: 0.75,
-    }
+    wam_core::model::samples::EncodedEpisode { latents, states, actions: Some(actions), goal: 0, task: "deliver-drink".into(), variant: "left".into(), setting: "orig".into(), table_h: 0.75 }
 }
 
 #[test]
@@ -368,9 +355,7 @@ fn the_variant_probe_finds_what_memories_hold_and_nothing_in_copies_of_w_init() 
     assert_eq!((p.readout_share, p.demo_share, p.variant_share), (0.0, 0.0, 0.0));
     assert!(p.from_video <= 2 && p.from_weights <= 2 && p.from_readout <= 2, "{p:?}");
     // Memories that differ by variant along W₂.
-    let shift = |s: f32| -> Vec<FastWeights> {
-        init.iter().map(|f| FastWeights { w1: f.w1.clone(), w2: f.w2.as_ref().map(|t| (t + s as f64).unwrap()) }).collect()
-    };
+    let shift = |s: f32| -> Vec<FastWeights> { init.iter().map(|f| FastWeights { w1: f.w1.clone(), w2: f.w2.as_ref().map(|t| (t + s as f64).unwrap()) }).collect() };
     let mems = [demo(0, 0, 1.0, shift(0.1)), demo(0, 1, 1.1, shift(0.11)), demo(1, 0, -1.0, shift(-0.1)), demo(1, 1, -1.1, shift(-0.11))];
     let p = variant_probe(&w, &clip, &goal, &mems).unwrap();
     assert_eq!((p.from_video, p.from_weights, p.from_readout), (4, 4, 4), "{p:?}");

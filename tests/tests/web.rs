@@ -99,7 +99,13 @@ async fn bad_messages_are_refused_and_other_clients_carry_on() {
     let dir = tempfile::tempdir().unwrap();
     let (_ws, v) = start(dir.path());
     let [mut a, mut b, mut big] = pages_at_the_scene::<3>(&v).await;
-    for bad in ["not json", r#"{"type":"launch_missiles"}"#, r#"{"type":"rollout","task":"fly","variant":"left","setting":"new","seed":0}"#, r#"{"type":"apply_memory","name":"x","extra":1}"#, r#"{"type":"stop","extra":1}"#] {
+    for bad in [
+        "not json",
+        r#"{"type":"launch_missiles"}"#,
+        r#"{"type":"rollout","task":"fly","variant":"left","setting":"new","seed":0}"#,
+        r#"{"type":"apply_memory","name":"x","extra":1}"#,
+        r#"{"type":"stop","extra":1}"#,
+    ] {
         a.send(Message::Text(bad.into())).await.unwrap();
         let m = read_until(&mut a, |m| is_type(m, "error")).await;
         let e = json(m.last().unwrap()).unwrap();

@@ -147,7 +147,11 @@ fn adapt(f: &mut Frame, app: &App, area: Rect) {
         Line::from(format!("          {}", app.task.instruction())).dim(),
         Line::from(format!("shown     {shown}  (v)")),
         Line::from(format!("TTT       N = {} (n/N)   η = {} (e/E)   λ = {} (l/L)   defaults N = 1, η = 0.01, λ = 0.04", app.cfg.steps, app.cfg.eta, app.cfg.lambda)),
-        Line::from(format!("demos     {} of {n_demos} ({frames} frames; u on 1 Demos includes/excludes)   start from {}  (m)", used.len(), if app.continue_current { "the current memory" } else { "W_init" })),
+        Line::from(format!(
+            "demos     {} of {n_demos} ({frames} frames; u on 1 Demos includes/excludes)   start from {}  (m)",
+            used.len(),
+            if app.continue_current { "the current memory" } else { "W_init" }
+        )),
     ];
     f.render_widget(Paragraph::new(lines).block(Block::bordered().title(" Adapt a skill memory ")), info);
     let running = app.ws.busy() == Some(Job::Adapt);
@@ -280,7 +284,11 @@ fn rollout(f: &mut Frame, app: &App, area: Rect) {
     }
     f.render_widget(Paragraph::new(lines).block(Block::bordered().title(" Rollout ")).wrap(Wrap { trim: false }), side);
     f.render_widget(
-        Gauge::default().block(Block::bordered().title(" Progress (rubric) ")).gauge_style(Style::new().fg(Color::Green)).ratio(app.live_progress.clamp(0.0, 1.0)).label(format!("{:.2}", app.live_progress)),
+        Gauge::default()
+            .block(Block::bordered().title(" Progress (rubric) "))
+            .gauge_style(Style::new().fg(Color::Green))
+            .ratio(app.live_progress.clamp(0.0, 1.0))
+            .label(format!("{:.2}", app.live_progress)),
         gauge,
     );
     keys(f, hint, "Enter start · c stop · t task · v variant · s setting · +/- seed · ←→ replay · w save video");
@@ -328,7 +336,9 @@ fn library(f: &mut Frame, app: &App, area: Rect) {
                 Line::from(format!("L_TTT {} → {}", m.loss_before.map(|l| format!("{l:.4}")).unwrap_or("-".into()), m.loss_after.map(|l| format!("{l:.4}")).unwrap_or("-".into()))),
             ];
             for s in &m.sources {
-                lines.push(Line::from(format!("• {} [{}..{}]", std::path::Path::new(&s.path).file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or(s.path.clone()), s.frames.0, s.frames.1)).dim());
+                lines.push(
+                    Line::from(format!("• {} [{}..{}]", std::path::Path::new(&s.path).file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or(s.path.clone()), s.frames.0, s.frames.1)).dim(),
+                );
             }
             for l in &m.lineage {
                 lines.push(Line::from(l.clone()).italic());
@@ -374,9 +384,5 @@ Press any key to close.";
 /// The text of a rendered buffer, line by line (for tests and captures).
 pub fn buffer_text(buf: &ratatui::buffer::Buffer) -> String {
     let a = buf.area;
-    (a.y..a.y + a.height)
-        .map(|y| (a.x..a.x + a.width).map(|x| buf[(x, y)].symbol().to_string()).collect::<String>().trim_end().to_string())
-        .collect::<Vec<_>>()
-        .join("\n")
+    (a.y..a.y + a.height).map(|y| (a.x..a.x + a.width).map(|x| buf[(x, y)].symbol().to_string()).collect::<String>().trim_end().to_string()).collect::<Vec<_>>().join("\n")
 }
-

@@ -256,7 +256,16 @@ pub fn scene_nodes(d: &SceneDescription) -> Vec<Node> {
         if geom.rgba[3] <= 0.0 {
             continue;
         }
-        out.push(Node { name: format!("body/{}/geom/{g}", geom.body), parent: format!("body/{}", geom.body), kind: kind(geom.kind).into(), pos: geom.pos, quat: geom.quat, size: geom.size, color: geom.rgba, text: String::new() });
+        out.push(Node {
+            name: format!("body/{}/geom/{g}", geom.body),
+            parent: format!("body/{}", geom.body),
+            kind: kind(geom.kind).into(),
+            pos: geom.pos,
+            quat: geom.quat,
+            size: geom.size,
+            color: geom.rgba,
+            text: String::new(),
+        });
     }
     out
 }

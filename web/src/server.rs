@@ -32,7 +32,6 @@ pub enum WebError {
     Scene(String),
 }
 
-
 impl std::fmt::Display for WebError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
@@ -464,11 +463,7 @@ pub fn serve(ws: Arc<Workstation>, opts: ServeOptions) -> Result<Viewer, WebErro
             }
         }
     });
-    let app = Router::new()
-        .route("/", get(index))
-        .route("/static/{*path}", get(asset))
-        .route("/ws", get(socket))
-        .with_state(hub.clone());
+    let app = Router::new().route("/", get(index)).route("/static/{*path}", get(asset)).route("/ws", get(socket)).with_state(hub.clone());
     drop(hub);
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
     let thread = std::thread::Builder::new()
@@ -480,10 +475,11 @@ pub fn serve(ws: Arc<Workstation>, opts: ServeOptions) -> Result<Viewer, WebErro
             };
             rt.block_on(async move {
                 let Ok(l) = tokio::net::TcpListener::from_std(listener) else { return };
-                let _ = axum::serve(l, app).with_graceful_shutdown(async move {
-                    let _ = stop_rx.await;
-                })
-                .await;
+                let _ = axum::serve(l, app)
+                    .with_graceful_shutdown(async move {
+                        let _ = stop_rx.await;
+                    })
+                    .await;
             });
         })
         .map_err(|e| WebError::Bind(addr, e))?;
@@ -509,8 +505,7 @@ const TOKEN_COOKIE: &str = "wam_token";
 /// Whether a request carries the token, in its query or in the page's cookie.
 fn authorised_with_cookie(hub: &Hub, q: &HashMap<String, String>, headers: &HeaderMap) -> bool {
     let Some(t) = &hub.token else { return true };
-    authorised(hub, q)
-        || headers.get_all(header::COOKIE).iter().filter_map(|c| c.to_str().ok()).flat_map(|c| c.split(';')).any(|kv| kv.trim().split_once('=') == Some((TOKEN_COOKIE, t.as_str())))
+    authorised(hub, q) || headers.get_all(header::COOKIE).iter().filter_map(|c| c.to_str().ok()).flat_map(|c| c.split(';')).any(|kv| kv.trim().split_once('=') == Some((TOKEN_COOKIE, t.as_str())))
 }
 
 async fn index(State(hub): State<Arc<Hub>>, Query(q): Query<HashMap<String, String>>, headers: HeaderMap) -> Response {
@@ -722,6 +717,5 @@ async fn client(mut socket: WebSocket, hub: Arc<Hub>, _slot: PageSlot) {
         }
     }
 }
-
 
 impl std::error::Error for WebError {}

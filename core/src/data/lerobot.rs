@@ -18,9 +18,7 @@
 use super::DataError;
 use crate::sim::world::Image;
 use crate::video::{self, DecodeOptions, VideoWriter};
-use arrow::array::{
-    Array, ArrayRef, FixedSizeListArray, Float32Array, Float64Array, Int64Array, ListArray, RecordBatch, StringArray,
-};
+use arrow::array::{Array, ArrayRef, FixedSizeListArray, Float32Array, Float64Array, Int64Array, ListArray, RecordBatch, StringArray};
 use arrow::buffer::OffsetBuffer;
 use arrow::datatypes::{DataType, Field, Schema};
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
@@ -44,10 +42,7 @@ pub const EPISODES_PATH: &str = "meta/episodes/chunk-000/file-000.parquet";
 pub const IMAGE_KEY: &str = "observation.images.ego";
 
 fn fill(template: &str, video_key: &str, chunk: usize, file: usize) -> String {
-    template
-        .replace("{video_key}", video_key)
-        .replace("{chunk_index:03d}", &format!("{chunk:03}"))
-        .replace("{file_index:03d}", &format!("{file:03}"))
+    template.replace("{video_key}", video_key).replace("{chunk_index:03d}", &format!("{chunk:03}")).replace("{file_index:03d}", &format!("{file:03}"))
 }
 
 /// What a dataset holds.
@@ -158,8 +153,7 @@ fn vec_field(name: &str, dim: usize) -> Field {
 fn vec_array(rows: &[Vec<f32>], dim: usize, path: &Path) -> Result<ArrayRef, DataError> {
     let flat: Vec<f32> = rows.iter().flat_map(|r| r.iter().copied()).collect();
     let values = Arc::new(Float32Array::from(flat));
-    let a = FixedSizeListArray::try_new(Arc::new(Field::new("item", DataType::Float32, false)), dim as i32, values, None)
-        .map_err(ar(path))?;
+    let a = FixedSizeListArray::try_new(Arc::new(Field::new("item", DataType::Float32, false)), dim as i32, values, None).map_err(ar(path))?;
     Ok(Arc::new(a))
 }
 
@@ -304,12 +298,7 @@ impl DatasetWriter {
         }
         fields.push(Field::new("timestamp", DataType::Float32, false));
         cols.push(Arc::new(Float32Array::from(self.timestamps.clone())));
-        for (name, v) in [
-            ("frame_index", &self.frame_index),
-            ("episode_index", &self.episode_index),
-            ("index", &(0..n as i64).collect::<Vec<_>>()),
-            ("task_index", &self.task_index),
-        ] {
+        for (name, v) in [("frame_index", &self.frame_index), ("episode_index", &self.episode_index), ("index", &(0..n as i64).collect::<Vec<_>>()), ("task_index", &self.task_index)] {
             fields.push(Field::new(name, DataType::Int64, false));
             cols.push(Arc::new(Int64Array::from(v.clone())));
         }
@@ -377,10 +366,7 @@ fn info_json(spec: &DatasetSpec, episodes: usize, frames: usize, tasks: usize) -
                "info": {"video.height": h, "video.width": w, "video.codec": "h264", "video.pix_fmt": "yuv420p",
                         "video.is_depth_map": false, "video.fps": spec.fps, "video.channels": 3, "has_audio": false}}),
     );
-    features.insert(
-        "observation.state".into(),
-        json!({"dtype": "float32", "shape": [spec.state_dim], "names": spec.state_names}),
-    );
+    features.insert("observation.state".into(), json!({"dtype": "float32", "shape": [spec.state_dim], "names": spec.state_names}));
     if let Some(d) = spec.action_dim {
         features.insert("action".into(), json!({"dtype": "float32", "shape": [d], "names": spec.state_names}));
     }
@@ -411,8 +397,7 @@ fn episodes_batch(eps: &[EpisodeMeta], path: &Path) -> Result<RecordBatch, DataE
     let strcol = |f: &dyn Fn(&EpisodeMeta) -> String| Arc::new(StringArray::from(eps.iter().map(f).collect::<Vec<_>>())) as ArrayRef;
     let flat: Vec<&str> = eps.iter().flat_map(|e| e.tasks.iter().map(|s| s.as_str())).collect();
     let offsets = OffsetBuffer::from_lengths(eps.iter().map(|e| e.tasks.len()));
-    let tasks = ListArray::try_new(Arc::new(Field::new("item", DataType::Utf8, true)), offsets, Arc::new(StringArray::from(flat)), None)
-        .map_err(ar(path))?;
+    let tasks = ListArray::try_new(Arc::new(Field::new("item", DataType::Utf8, true)), offsets, Arc::new(StringArray::from(flat)), None).map_err(ar(path))?;
     let v = format!("videos/{IMAGE_KEY}");
     let info = |e: &EpisodeMeta| e.info.clone();
     RecordBatch::try_from_iter(vec![
@@ -486,19 +471,13 @@ pub struct Dataset {
 }
 
 fn col<'a, T: 'static>(b: &'a RecordBatch, name: &str, path: &Path) -> Result<&'a T, DataError> {
-    b.column_by_name(name)
-        .and_then(|c| c.as_any().downcast_ref::<T>())
-        .ok_or_else(|| DataError::Invalid(path.into(), format!("column {name:?} is missing or has the wrong type")))
+    b.column_by_name(name).and_then(|c| c.as_any().downcast_ref::<T>()).ok_or_else(|| DataError::Invalid(path.into(), format!("column {name:?} is missing or has the wrong type")))
 }
 
 fn fsl_rows(b: &RecordBatch, name: &str, path: &Path) -> Result<Vec<Vec<f32>>, DataError> {
     let a: &FixedSizeListArray = col(b, name, path)?;
     let d = a.value_length() as usize;
-    let vals = a
-        .values()
-        .as_any()
-        .downcast_ref::<Float32Array>()
-        .ok_or_else(|| DataError::Invalid(path.into(), format!("{name} is not float32")))?;
+    let vals = a.values().as_any().downcast_ref::<Float32Array>().ok_or_else(|| DataError::Invalid(path.into(), format!("{name} is not float32")))?;
     let off = a.offset();
     Ok((0..a.len()).map(|i| (0..d).map(|k| vals.value((off + i) * d + k)).collect()).collect())
 }
@@ -508,23 +487,15 @@ impl Dataset {
     /// checks that every data and video file the episodes name exists.
     pub fn open(root: &Path) -> Result<Dataset, DataError> {
         let ipath = root.join("meta/info.json");
-        let text = std::fs::read_to_string(&ipath)
-            .map_err(|e| DataError::Missing(ipath.clone(), format!("{e}; is {} a LeRobot dataset?", root.display())))?;
+        let text = std::fs::read_to_string(&ipath).map_err(|e| DataError::Missing(ipath.clone(), format!("{e}; is {} a LeRobot dataset?", root.display())))?;
         let v: Value = serde_json::from_str(&text).map_err(|e| DataError::Invalid(ipath.clone(), format!("not valid JSON: {e}")))?;
         let bad = |m: &str| DataError::Invalid(ipath.clone(), m.to_string());
         let version = v["codebase_version"].as_str().ok_or_else(|| bad("no codebase_version"))?.to_string();
         if version != CODEBASE_VERSION {
-            return Err(bad(&format!(
-                "codebase_version is {version}; this reader reads {CODEBASE_VERSION} (convert older datasets with LeRobot's converter)"
-            )));
+            return Err(bad(&format!("codebase_version is {version}; this reader reads {CODEBASE_VERSION} (convert older datasets with LeRobot's converter)")));
         }
         let num = |k: &str| v[k].as_u64().ok_or_else(|| bad(&format!("{k} missing or not a number")));
-        let features: BTreeMap<String, Value> = v["features"]
-            .as_object()
-            .ok_or_else(|| bad("features missing or not an object"))?
-            .iter()
-            .map(|(k, x)| (k.clone(), x.clone()))
-            .collect();
+        let features: BTreeMap<String, Value> = v["features"].as_object().ok_or_else(|| bad("features missing or not an object"))?.iter().map(|(k, x)| (k.clone(), x.clone())).collect();
         if !features.contains_key("observation.state") {
             return Err(bad("features has no observation.state"));
         }
@@ -672,9 +643,10 @@ impl Dataset {
             for &i in eps {
                 let e = &self.episodes[i];
                 let start = (e.from_timestamp * self.info.fps as f64).round() as usize;
-                let frames = v.frames.get(start..start + e.length).ok_or_else(|| {
-                    DataError::Invalid(path.clone(), format!("episode {} needs frames {start}..{} of {}", e.index, start + e.length, v.frames.len()))
-                })?;
+                let frames = v
+                    .frames
+                    .get(start..start + e.length)
+                    .ok_or_else(|| DataError::Invalid(path.clone(), format!("episode {} needs frames {start}..{} of {}", e.index, start + e.length, v.frames.len())))?;
                 out[i] = frames.to_vec();
             }
         }

@@ -7,7 +7,7 @@
 use super::lerobot::{Dataset, DatasetSpec, DatasetWriter, EpisodeInfo, EpisodeRecord};
 use super::DataError;
 use crate::sim::expert::{self, Episode, RecordOptions};
-use crate::sim::world::{AXIS_NAMES, STATE_DIM, ACTION_DIM};
+use crate::sim::world::{ACTION_DIM, AXIS_NAMES, STATE_DIM};
 use crate::sim::{Embodiment, SceneSpec, Setting, Task, CONTROL_HZ};
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, HashMap};
@@ -124,12 +124,7 @@ fn spec_for(emb: Embodiment, res: u32) -> DatasetSpec {
 
 /// An expert episode as a dataset record.
 pub fn record_of(ep: &Episode) -> Result<EpisodeRecord, DataError> {
-    let images = ep
-        .steps
-        .iter()
-        .map(|s| s.image.clone())
-        .collect::<Option<Vec<_>>>()
-        .ok_or_else(|| DataError::Invalid(PathBuf::new(), "the episode was recorded without images".into()))?;
+    let images = ep.steps.iter().map(|s| s.image.clone()).collect::<Option<Vec<_>>>().ok_or_else(|| DataError::Invalid(PathBuf::new(), "the episode was recorded without images".into()))?;
     let actions = match ep.spec.embodiment {
         Embodiment::Robot => Some(ep.steps.iter().map(|s| s.action.map(|a| a.to_vec()).unwrap_or_else(|| vec![0.0; ACTION_DIM])).collect()),
         Embodiment::Human => None,
@@ -175,10 +170,7 @@ fn combos(cfg: &DatagenConfig) -> Result<Vec<(Task, usize)>, DataError> {
         }
     }
     if let Some(k) = used.iter().position(|u| !u) {
-        return Err(DataError::Invalid(
-            PathBuf::from("--variants"),
-            format!("variant {:?} belongs to none of the chosen tasks (see `wam tasks`)", cfg.variants[k]),
-        ));
+        return Err(DataError::Invalid(PathBuf::from("--variants"), format!("variant {:?} belongs to none of the chosen tasks (see `wam tasks`)", cfg.variants[k])));
     }
     Ok(out)
 }
@@ -195,12 +187,7 @@ pub struct DatagenProgress {
 /// Runs the experts and writes a paired dataset to `out` (which must not exist or be empty).
 /// `on_progress` is called after every pair; `cancel` stops the run (nothing is left half written
 /// except the output folder, which the caller may remove).
-pub fn generate(
-    cfg: &DatagenConfig,
-    out: &Path,
-    on_progress: &mut dyn FnMut(DatagenProgress),
-    cancel: &AtomicBool,
-) -> Result<Manifest, DataError> {
+pub fn generate(cfg: &DatagenConfig, out: &Path, on_progress: &mut dyn FnMut(DatagenProgress), cancel: &AtomicBool) -> Result<Manifest, DataError> {
     let start = std::time::Instant::now();
     if cfg.episodes == 0 || cfg.tasks.is_empty() || cfg.settings.is_empty() {
         return Err(DataError::Invalid(out.into(), "nothing to generate: give at least one task, setting and episode".into()));
@@ -300,13 +287,7 @@ pub fn generate(
         .collect();
     let ppath = out.join("pairs.json");
     std::fs::write(&ppath, serde_json::to_string_pretty(&pairs).unwrap_or_default()).map_err(|e| DataError::Io(ppath, e))?;
-    let manifest = Manifest {
-        config: cfg.clone(),
-        robot_episodes: written,
-        human_episodes: written,
-        skipped_seeds: skipped,
-        seconds: start.elapsed().as_secs_f64(),
-    };
+    let manifest = Manifest { config: cfg.clone(), robot_episodes: written, human_episodes: written, skipped_seeds: skipped, seconds: start.elapsed().as_secs_f64() };
     let mpath = out.join("manifest.json");
     std::fs::write(&mpath, serde_json::to_string_pretty(&manifest).unwrap_or_default()).map_err(|e| DataError::Io(mpath, e))?;
     Ok(manifest)
@@ -330,10 +311,7 @@ fn run_job(job: Job, base: u64, res: u32, stride: usize, action_noise: f64) -> R
         }
         return Ok((r, h, attempt as usize));
     }
-    Err(DataError::Invalid(
-        PathBuf::new(),
-        format!("the experts failed 20 scenes in a row on {} {} {}", job.task, job.task.variants()[job.variant], job.setting),
-    ))
+    Err(DataError::Invalid(PathBuf::new(), format!("the experts failed 20 scenes in a row on {} {} {}", job.task, job.task.variants()[job.variant], job.setting)))
 }
 
 /// One row of a dataset summary.
@@ -366,7 +344,5 @@ pub fn summarize(ds: &Dataset) -> Vec<SummaryRow> {
         v.0 += 1;
         v.1 += e.length;
     }
-    m.into_iter()
-        .map(|((task, variant, setting, embodiment), (episodes, frames))| SummaryRow { task, variant, setting, embodiment, episodes, frames })
-        .collect()
+    m.into_iter().map(|((task, variant, setting, embodiment), (episodes, frames))| SummaryRow { task, variant, setting, embodiment, episodes, frames }).collect()
 }

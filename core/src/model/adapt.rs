@@ -112,10 +112,7 @@ pub fn adapt(
     let mut trace = Vec::new();
     for step in 0..=cfg.steps {
         // Fresh leaves for this step: the gradient is w.r.t. W_i only, nothing else is touched.
-        let vars: Vec<(Var, Option<Var>)> = w
-            .iter()
-            .map(|f| Ok((Var::from_tensor(&f.w1)?, f.w2.as_ref().map(Var::from_tensor).transpose()?)))
-            .collect::<Result<_>>()?;
+        let vars: Vec<(Var, Option<Var>)> = w.iter().map(|f| Ok((Var::from_tensor(&f.w1)?, f.w2.as_ref().map(Var::from_tensor).transpose()?))).collect::<Result<_>>()?;
         let fw: Vec<FastWeights> = vars.iter().map(|(a, b)| FastWeights { w1: a.as_tensor().clone(), w2: b.as_ref().map(|v| v.as_tensor().clone()) }).collect();
         // The same noise at every step: the trace is one objective at successive W.
         let seed = cfg.seed;

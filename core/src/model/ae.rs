@@ -195,10 +195,7 @@ pub fn images_to_tensor(images: &[&Image], resolution: usize, device: &Device) -
 pub fn tensor_to_images(x: &Tensor) -> Result<Vec<Image>> {
     let (b, h, w, _) = x.dims4()?;
     let v = x.to_dtype(DType::F32)?.flatten_all()?.to_vec1::<f32>()?;
-    Ok(v.chunks(h * w * 3)
-        .take(b)
-        .map(|px| Image { width: w as u32, height: h as u32, rgb: px.iter().map(|x| ((x + 1.0) * 127.5).round().clamp(0.0, 255.0) as u8).collect() })
-        .collect())
+    Ok(v.chunks(h * w * 3).take(b).map(|px| Image { width: w as u32, height: h as u32, rgb: px.iter().map(|x| ((x + 1.0) * 127.5).round().clamp(0.0, 255.0) as u8).collect() }).collect())
 }
 
 /// A trained autoencoder with its weights and latent statistics.
@@ -239,11 +236,7 @@ impl TrainedAe {
     /// The same weights as plain tensors (see [`super::stages::TrainedWam::frozen`]): encoding
     /// and decoding at test time record no graph.
     pub fn frozen(mut self, device: &Device) -> Result<TrainedAe> {
-        let t: HashMap<String, Tensor> = checkpoint::varmap_tensors(&self.varmap)
-            .map_err(|e| candle_core::Error::Msg(e.to_string()))?
-            .into_iter()
-            .map(|(k, v)| (k, v.detach()))
-            .collect();
+        let t: HashMap<String, Tensor> = checkpoint::varmap_tensors(&self.varmap).map_err(|e| candle_core::Error::Msg(e.to_string()))?.into_iter().map(|(k, v)| (k, v.detach())).collect();
         self.ae = Autoencoder::new(self.ae.cfg, VarBuilder::from_tensors(t, DType::F32, device))?;
         Ok(self)
     }

@@ -82,11 +82,7 @@ pub fn encode(path: &Path, kind: &str, config: &str, tensors: &HashMap<String, T
     }
     let views: Vec<(String, safetensors::tensor::TensorView)> = owned
         .iter()
-        .map(|(n, b, s)| {
-            safetensors::tensor::TensorView::new(safetensors::Dtype::F32, s.clone(), b)
-                .map(|v| (n.clone(), v))
-                .map_err(|e| CheckpointError::Corrupt(path.into(), e.to_string()))
-        })
+        .map(|(n, b, s)| safetensors::tensor::TensorView::new(safetensors::Dtype::F32, s.clone(), b).map(|v| (n.clone(), v)).map_err(|e| CheckpointError::Corrupt(path.into(), e.to_string())))
         .collect::<Result<_, _>>()?;
     let bytes = safetensors::serialize(views, Some(meta)).map_err(|e| CheckpointError::Corrupt(path.into(), e.to_string()))?;
     Ok((bytes, fp))
@@ -169,21 +165,13 @@ pub fn read_header(path: &Path) -> Result<Header, CheckpointError> {
     let mut head = vec![0u8; n as usize];
     f.read_exact(&mut head).map_err(|e| corrupt(e.to_string()))?;
     let v: serde_json::Value = serde_json::from_slice(&head).map_err(|e| corrupt(e.to_string()))?;
-    let m: BTreeMap<String, String> = v
-        .get("__metadata__")
-        .and_then(|m| m.as_object())
-        .map(|o| o.iter().filter_map(|(k, v)| v.as_str().map(|s| (k.clone(), s.to_string()))).collect())
-        .unwrap_or_default();
+    let m: BTreeMap<String, String> =
+        v.get("__metadata__").and_then(|m| m.as_object()).map(|o| o.iter().filter_map(|(k, v)| v.as_str().map(|s| (k.clone(), s.to_string()))).collect()).unwrap_or_default();
     Ok(header_of(m))
 }
 
 fn header_of(mut m: BTreeMap<String, String>) -> Header {
-    Header {
-        kind: m.remove("kind").unwrap_or_default(),
-        config: m.remove("config").unwrap_or_default(),
-        fingerprint: m.remove("fingerprint").unwrap_or_default(),
-        extra: m,
-    }
+    Header { kind: m.remove("kind").unwrap_or_default(), config: m.remove("config").unwrap_or_default(), fingerprint: m.remove("fingerprint").unwrap_or_default(), extra: m }
 }
 
 /// Reads a checkpoint of `kind`: its header and tensors (on `device`, as `dtype`).

@@ -86,9 +86,7 @@ impl CustomOp1 for GeluOp {
     }
 
     fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
-        let Some((start, end)) = layout.contiguous_offsets() else {
-            candle_core::bail!("{}: the input must be contiguous", self.name())
-        };
+        let Some((start, end)) = layout.contiguous_offsets() else { candle_core::bail!("{}: the input must be contiguous", self.name()) };
         let out = match storage {
             CpuStorage::F32(v) => CpuStorage::F32(map_f32(&v[start..end], self.0)),
             CpuStorage::F64(v) => CpuStorage::F64(map_f64(&v[start..end], self.0)),

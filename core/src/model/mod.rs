@@ -13,8 +13,8 @@
 
 pub mod adapt;
 pub mod ae;
-pub mod kernels;
 pub mod checkpoint;
+pub mod kernels;
 pub mod meta;
 pub mod openloop;
 pub mod optim;

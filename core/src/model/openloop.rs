@@ -71,7 +71,9 @@ pub fn open_loop_with(
                     .map(|l| {
                         let w1 = candle_core::Tensor::cat(&mems.iter().map(|m| m[l].w1.clone()).collect::<Vec<_>>(), 0)?;
                         let w2 = match mems[0][l].w2 {
-                            Some(_) => Some(candle_core::Tensor::cat(&mems.iter().map(|m| m[l].w2.clone().ok_or_else(|| candle_core::Error::Msg("mixed memories".into()))).collect::<Result<Vec<_>>>()?, 0)?),
+                            Some(_) => {
+                                Some(candle_core::Tensor::cat(&mems.iter().map(|m| m[l].w2.clone().ok_or_else(|| candle_core::Error::Msg("mixed memories".into()))).collect::<Result<Vec<_>>>()?, 0)?)
+                            }
                             None => None,
                         };
                         Ok(FastWeights { w1, w2 })

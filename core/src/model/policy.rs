@@ -75,9 +75,7 @@ impl Policy<'_> {
     fn context(&self, history: &[Tensor]) -> Result<Tensor> {
         let c = self.wam.cfg.context_frames;
         let last = history.len().saturating_sub(1);
-        let frames: Vec<Tensor> = (0..c)
-            .map(|k| history[last.saturating_sub((c - 1 - k) * self.stride)].clone())
-            .collect();
+        let frames: Vec<Tensor> = (0..c).map(|k| history[last.saturating_sub((c - 1 - k) * self.stride)].clone()).collect();
         patchify(&Tensor::stack(&frames, 0)?.unsqueeze(0)?, self.wam.cfg.patch)
     }
 
@@ -91,7 +89,13 @@ impl Policy<'_> {
         let dev = Device::Cpu;
         let k = self.samples.max(1);
         // K copies along the batch axis; a memory of batch 1 is read by all of them.
-        let rep = |t: &Tensor| -> Result<Tensor> { if k == 1 { Ok(t.clone()) } else { Tensor::cat(&vec![t; k], 0) } };
+        let rep = |t: &Tensor| -> Result<Tensor> {
+            if k == 1 {
+                Ok(t.clone())
+            } else {
+                Tensor::cat(&vec![t; k], 0)
+            }
+        };
         let ctx = rep(&self.context(history)?)?;
         let st = rep(&Tensor::from_vec(cfg.normalize_state(state, table_h), (1, cfg.state_dim), &dev)?)?;
         let goal = Tensor::new(vec![self.goal; k].as_slice(), &dev)?;

@@ -4,11 +4,11 @@
 
 use super::checkpoint::{self, CheckpointError};
 use super::meta::{meta_loss, MetaConfig};
+use super::optim::{Adam, AdamParams};
 use super::samples::{draw_batch, EncodedEpisode, EncodedPairs, HumanClips, SampleSpec};
 use super::train::{clip_grad_norm, cosine_lr, TrainOptions};
 use super::wam::{flow_loss, FlowBatch, Mode, Wam, WamConfig};
 use candle_core::{DType, Device, Result};
-use super::optim::{Adam, AdamParams};
 use candle_nn::{VarBuilder, VarMap};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -97,11 +97,8 @@ impl TrainedWam {
     /// and a forward pass keeps no graph. The variable map stays as it was (for saving and
     /// counting), but training the frozen model does nothing.
     pub fn frozen(mut self) -> Result<TrainedWam> {
-        let t: std::collections::HashMap<String, candle_core::Tensor> = checkpoint::varmap_tensors(&self.varmap)
-            .map_err(|e| candle_core::Error::Msg(e.to_string()))?
-            .into_iter()
-            .map(|(k, v)| (k, v.detach()))
-            .collect();
+        let t: std::collections::HashMap<String, candle_core::Tensor> =
+            checkpoint::varmap_tensors(&self.varmap).map_err(|e| candle_core::Error::Msg(e.to_string()))?.into_iter().map(|(k, v)| (k, v.detach())).collect();
         let dev = self.wam.video_pos_device();
         self.wam = Wam::new(self.wam.cfg.clone(), VarBuilder::from_tensors(t, DType::F32, &dev))?;
         Ok(self)

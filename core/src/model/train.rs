@@ -2,8 +2,8 @@
 //! global-norm gradient clipping, JSONL loss logs, and the autoencoder's training loop.
 
 use super::ae::{self, AeConfig, TrainedAe};
-use crate::data::paired::PairedDataset;
 use crate::data::lerobot::IMAGE_KEY;
+use crate::data::paired::PairedDataset;
 use crate::data::DataError;
 use crate::sim::world::Image;
 use candle_core::backprop::GradStore;
@@ -127,14 +127,7 @@ pub fn dataset_frames(root: &Path, stride: usize) -> std::result::Result<Vec<Ima
 
 /// Trains an autoencoder on frames. `on_step` sees every step's log; `cancel` stops early (the
 /// model trained so far is returned).
-pub fn train_ae(
-    cfg: AeConfig,
-    frames: &[Image],
-    opts: &TrainOptions,
-    device: &Device,
-    on_step: &mut dyn FnMut(&StepLog),
-    cancel: &AtomicBool,
-) -> Result<TrainedAe> {
+pub fn train_ae(cfg: AeConfig, frames: &[Image], opts: &TrainOptions, device: &Device, on_step: &mut dyn FnMut(&StepLog), cancel: &AtomicBool) -> Result<TrainedAe> {
     if let Err(e) = cfg.validate() {
         candle_core::bail!("{e}");
     }
@@ -199,4 +192,3 @@ pub fn reconstruct(model: &TrainedAe, frames: &[Image], device: &Device) -> Resu
     let x = ae::images_to_tensor(&refs, model.ae.cfg.resolution, device)?;
     ae::tensor_to_images(&model.ae.decode(&model.ae.encode(&x)?)?)
 }
-

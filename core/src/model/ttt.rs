@@ -263,7 +263,7 @@ impl TttLayer {
                 let a = gelu(&z)?;
                 let (n, inv) = head_norm(&a.matmul(w2)?)?;
                 let g = (((k + &n)? - v)? * scale)?; // ∂L/∂LN(y)
-                // Through the LayerNorm: ∂L/∂y = (g − mean(g) − n · mean(g ⊙ n)) / σ.
+                                                     // Through the LayerNorm: ∂L/∂y = (g − mean(g) − n · mean(g ⊙ n)) / σ.
                 let gn = (&g * &n)?.mean_keepdim(D::Minus1)?;
                 let gy = g.broadcast_sub(&g.mean_keepdim(D::Minus1)?)?.sub(&n.broadcast_mul(&gn)?)?.broadcast_mul(&inv)?;
                 let gw2 = a.transpose(2, 3)?.contiguous()?.matmul(&gy)?;

@@ -276,9 +276,7 @@ impl Block {
             let qkv = e.qkv.forward(h)?;
             let (b, l, d3) = qkv.dims3()?;
             let d = d3 / 3;
-            let split = |i: usize| -> Result<Tensor> {
-                qkv.narrow(2, i * d, d)?.reshape((b, l, self.heads, d / self.heads))?.transpose(1, 2)?.contiguous()
-            };
+            let split = |i: usize| -> Result<Tensor> { qkv.narrow(2, i * d, d)?.reshape((b, l, self.heads, d / self.heads))?.transpose(1, 2)?.contiguous() };
             qs.push(split(0)?);
             ks.push(split(1)?);
             vs.push(split(2)?);
@@ -307,13 +305,16 @@ impl Block {
     fn forward_base(&self, z: &Tensor, x: Option<&Tensor>, c: &Tensor) -> Result<(Tensor, Option<Tensor>)> {
         let mv = self.video.modulation(c)?;
         let hv = modulate(z, &mv[0], &mv[1])?;
-        let (mut parts, ma) = (vec![(hv, &self.video)], match x {
-            Some(x) => {
-                let ma = self.action.modulation(c)?;
-                Some((modulate(x, &ma[0], &ma[1])?, ma))
-            }
-            None => None,
-        });
+        let (mut parts, ma) = (
+            vec![(hv, &self.video)],
+            match x {
+                Some(x) => {
+                    let ma = self.action.modulation(c)?;
+                    Some((modulate(x, &ma[0], &ma[1])?, ma))
+                }
+                None => None,
+            },
+        );
         if let Some((ha, _)) = &ma {
             parts.push((ha.clone(), &self.action));
         }
@@ -463,9 +464,7 @@ impl Wam {
         let mut z = self.video_in.forward(inp.video)?.broadcast_add(&self.video_pos)?;
         let mut x = match inp.mode {
             Mode::Policy => {
-                let (Some(s), Some(a)) = (inp.state, inp.actions) else {
-                    candle_core::bail!("policy mode needs the state and the noised action chunk")
-                };
+                let (Some(s), Some(a)) = (inp.state, inp.actions) else { candle_core::bail!("policy mode needs the state and the noised action chunk") };
                 let tokens = Tensor::cat(&[self.state_in.forward(s)?.unsqueeze(1)?, self.action_in.forward(a)?], 1)?;
                 Some(tokens.broadcast_add(&self.action_pos)?)
             }

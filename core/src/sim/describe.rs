@@ -102,12 +102,7 @@ fn kind_of(t: i32) -> GeomKind {
 pub fn describe(world: &World) -> SceneDescription {
     let m = world.model();
     let nbody = m.ffi().nbody as usize;
-    let bodies = (0..nbody)
-        .map(|b| BodyDesc {
-            name: m.id_to_name(MjtObjBase::mjOBJ_BODY, b).unwrap_or("").to_string(),
-            parent: m.body_parentid()[b].max(0) as usize,
-        })
-        .collect();
+    let bodies = (0..nbody).map(|b| BodyDesc { name: m.id_to_name(MjtObjBase::mjOBJ_BODY, b).unwrap_or("").to_string(), parent: m.body_parentid()[b].max(0) as usize }).collect();
     let ngeom = m.ffi().ngeom as usize;
     let table_rgb = world.layout().look.table_rgb[0];
     let geoms = (0..ngeom)
@@ -115,14 +110,7 @@ pub fn describe(world: &World) -> SceneDescription {
             let mat = m.geom_matid()[g];
             // The only material is the table's checker texture: show its first colour.
             let rgba = if mat >= 0 { [table_rgb[0], table_rgb[1], table_rgb[2], 1.0] } else { m.geom_rgba()[g] };
-            GeomDesc {
-                body: m.geom_bodyid()[g].max(0) as usize,
-                kind: kind_of(m.geom_type()[g] as i32),
-                size: m.geom_size()[g],
-                pos: m.geom_pos()[g],
-                quat: m.geom_quat()[g],
-                rgba,
-            }
+            GeomDesc { body: m.geom_bodyid()[g].max(0) as usize, kind: kind_of(m.geom_type()[g] as i32), size: m.geom_size()[g], pos: m.geom_pos()[g], quat: m.geom_quat()[g], rgba }
         })
         .collect();
     let d = world.data();

@@ -76,12 +76,7 @@ fn resolve(world: &World, t: Target) -> V3 {
 }
 
 fn record(world: &mut World, image: bool, action: Option<[f32; ACTION_DIM]>) -> Result<EpisodeStep, SimError> {
-    Ok(EpisodeStep {
-        state: world.proprio(),
-        action,
-        frame: world.frame(),
-        image: if image { Some(world.render()?) } else { None },
-    })
+    Ok(EpisodeStep { state: world.proprio(), action, frame: world.frame(), image: if image { Some(world.render()?) } else { None } })
 }
 
 fn finish(world: &mut World, variant: usize, steps: Vec<EpisodeStep>) -> Episode {

@@ -63,8 +63,7 @@ pub enum Task {
 
 impl Task {
     /// Every task, in the paper's order.
-    pub const ALL: [Task; 5] =
-        [Task::TransferBottle, Task::TableBussing, Task::DeliverDrink, Task::SwapPlace, Task::StampPaper];
+    pub const ALL: [Task; 5] = [Task::TransferBottle, Task::TableBussing, Task::DeliverDrink, Task::SwapPlace, Task::StampPaper];
 
     /// The command-line name (`transfer-bottle`).
     pub fn name(self) -> &'static str {
@@ -80,14 +79,10 @@ impl Task {
     /// The paper's instruction for the task (appendix C); the variant is *not* in it.
     pub fn instruction(self) -> &'static str {
         match self {
-            Task::TransferBottle => {
-                "Hand the bottle from the left arm to the right arm and place it into the receiving box."
-            }
+            Task::TransferBottle => "Hand the bottle from the left arm to the right arm and place it into the receiving box.",
             Task::TableBussing => "Clear the tableware items from the table into the bin.",
             Task::DeliverDrink => "Pick up the drink and hand it to a designated location.",
-            Task::SwapPlace => {
-                "Pass the object from the left hand to the right hand, then place it at a designated location."
-            }
+            Task::SwapPlace => "Pass the object from the left hand to the right hand, then place it at a designated location.",
             Task::StampPaper => "Stamp the paper at the marked location after applying the ink paste.",
         }
     }
@@ -120,13 +115,7 @@ impl Task {
                 return Ok(i);
             }
         }
-        vs.iter().position(|v| *v == name).ok_or_else(|| {
-            SimError::Unknown(format!(
-                "task {} has no variant {name:?}; its variants are {}",
-                self.name(),
-                vs.join(", ")
-            ))
-        })
+        vs.iter().position(|v| *v == name).ok_or_else(|| SimError::Unknown(format!("task {} has no variant {name:?}; its variants are {}", self.name(), vs.join(", "))))
     }
 }
 
@@ -139,12 +128,7 @@ impl fmt::Display for Task {
 impl FromStr for Task {
     type Err = SimError;
     fn from_str(s: &str) -> Result<Self, SimError> {
-        Task::ALL.into_iter().find(|t| t.name() == s).ok_or_else(|| {
-            SimError::Unknown(format!(
-                "unknown task {s:?}; the tasks are {}",
-                Task::ALL.map(|t| t.name()).join(", ")
-            ))
-        })
+        Task::ALL.into_iter().find(|t| t.name() == s).ok_or_else(|| SimError::Unknown(format!("unknown task {s:?}; the tasks are {}", Task::ALL.map(|t| t.name()).join(", "))))
     }
 }
 

@@ -98,9 +98,7 @@ impl Ctx<'_> {
     pub fn rests_on(&self, f: &Frame, obj: usize, fix: usize, margin: f64, max_dz: f64) -> bool {
         let fx = &self.layout.fixtures[fix];
         let p = f.objects[obj].pos;
-        !self.held(f, obj)
-            && fx.contains_xy(p, margin)
-            && p[2] < fx.top() + self.layout.objects[obj].shape.rest_height() + max_dz
+        !self.held(f, obj) && fx.contains_xy(p, margin) && p[2] < fx.top() + self.layout.objects[obj].shape.rest_height() + max_dz
     }
     /// Horizontal distance of an object from a point.
     pub fn xy_to(&self, f: &Frame, obj: usize, p: V3) -> f64 {
@@ -175,12 +173,7 @@ impl Tracker {
 
     /// The score so far.
     pub fn score(&self) -> Score {
-        let milestones: Vec<Milestone> = self
-            .rules
-            .iter()
-            .zip(&self.reached)
-            .map(|(r, t)| Milestone { name: r.name.to_string(), weight: r.weight, reached_at: *t })
-            .collect();
+        let milestones: Vec<Milestone> = self.rules.iter().zip(&self.reached).map(|(r, t)| Milestone { name: r.name.to_string(), weight: r.weight, reached_at: *t }).collect();
         // `+ 0.0` turns the empty sum's −0.0 into 0.0.
         let progress = milestones.iter().filter(|m| m.reached_at.is_some()).map(|m| m.weight).sum::<f64>() + 0.0;
         // Weights are decimals: round so that a complete trial is exactly 1.

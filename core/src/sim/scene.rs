@@ -6,7 +6,7 @@
 //! objects are written here because the setting changes their numbers.
 
 use super::math::{self, V3};
-use super::{Embodiment, Hand, SimError, Setting, Task};
+use super::{Embodiment, Hand, Setting, SimError, Task};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -260,9 +260,7 @@ fn sample_distractors(rng: &mut ChaCha8Rng, table_h: f64, objects: &[Object], fi
         }
         let s = spots[rng.gen_range(0..spots.len())];
         let p = [s[0] + rng.gen_range(-0.02..0.02), s[1] + rng.gen_range(-0.02..0.02), 0.0];
-        let free = objects.iter().all(|o| math::dist_xy(o.pos, p) > 0.1)
-            && fixtures.iter().all(|f| !f.contains_xy(p, 0.06))
-            && out.iter().all(|d: &Distractor| math::dist_xy(d.pos, p) > 0.08);
+        let free = objects.iter().all(|o| math::dist_xy(o.pos, p) > 0.1) && fixtures.iter().all(|f| !f.contains_xy(p, 0.06)) && out.iter().all(|d: &Distractor| math::dist_xy(d.pos, p) > 0.08);
         if !free {
             continue;
         }
@@ -315,21 +313,11 @@ fn shape_geoms(out: &mut String, shape: &Shape, color: &str, class: &str) {
         }
         Shape::Bottle { r, len } => {
             let _ = writeln!(out, r#"<geom class="{class}" type="capsule" size="{r:.4} {:.4}" euler="0 90 0" rgba="{color}"/>"#, len / 2.0);
-            let _ = writeln!(
-                out,
-                r#"<geom class="{class}" type="cylinder" size="{:.4} {:.4}" pos="{:.4} 0 0" euler="0 90 0" rgba="{color}"/>"#,
-                r * 0.45,
-                0.02,
-                len / 2.0 + r + 0.01
-            );
+            let _ = writeln!(out, r#"<geom class="{class}" type="cylinder" size="{:.4} {:.4}" pos="{:.4} 0 0" euler="0 90 0" rgba="{color}"/>"#, r * 0.45, 0.02, len / 2.0 + r + 0.01);
         }
         Shape::Stamp { r, h } => {
             let _ = writeln!(out, r#"<geom class="{class}" type="cylinder" size="{r:.4} {:.4}" rgba="{color}"/>"#, h / 2.0);
-            let _ = writeln!(
-                out,
-                r#"<geom class="{class}" type="cylinder" size="0.009 0.025" pos="0 0 {:.4}" rgba="0.35 0.2 0.1 1"/>"#,
-                h / 2.0 + 0.025
-            );
+            let _ = writeln!(out, r#"<geom class="{class}" type="cylinder" size="0.009 0.025" pos="0 0 {:.4}" rgba="0.35 0.2 0.1 1"/>"#, h / 2.0 + 0.025);
             let _ = writeln!(out, r#"<geom class="{class}" type="sphere" size="0.014" pos="0 0 {:.4}" rgba="0.35 0.2 0.1 1"/>"#, h / 2.0 + 0.052);
         }
     }
@@ -399,21 +387,11 @@ pub fn mjcf(layout: &Layout, spec: &SceneSpec) -> String {
                 let (hx, hy, hh, t) = (f.half[0], f.half[1], f.height / 2.0, 0.006);
                 let _ = writeln!(s, r#"      <geom class="fixture" type="box" size="{:.4} {:.4} 0.003" pos="0 0 0.003" rgba="{c}"/>"#, hx + t, hy + t);
                 for (px, py, sx, sy) in [(hx + t, 0.0, t, hy + t), (-hx - t, 0.0, t, hy + t), (0.0, hy + t, hx + t, t), (0.0, -hy - t, hx + t, t)] {
-                    let _ = writeln!(
-                        s,
-                        r#"      <geom class="fixture" type="box" size="{sx:.4} {sy:.4} {hh:.4}" pos="{px:.4} {py:.4} {hh:.4}" rgba="{c}"/>"#
-                    );
+                    let _ = writeln!(s, r#"      <geom class="fixture" type="box" size="{sx:.4} {sy:.4} {hh:.4}" pos="{px:.4} {py:.4} {hh:.4}" rgba="{c}"/>"#);
                 }
             }
             FixtureKind::Pad | FixtureKind::Mark => {
-                let _ = writeln!(
-                    s,
-                    r#"      <geom class="fixture" type="box" size="{:.4} {:.4} {:.4}" pos="0 0 {:.4}" rgba="{c}"/>"#,
-                    f.half[0],
-                    f.half[1],
-                    f.height / 2.0,
-                    f.height / 2.0
-                );
+                let _ = writeln!(s, r#"      <geom class="fixture" type="box" size="{:.4} {:.4} {:.4}" pos="0 0 {:.4}" rgba="{c}"/>"#, f.half[0], f.half[1], f.height / 2.0, f.height / 2.0);
             }
         }
         s.push_str("    </body>\n");
@@ -434,9 +412,7 @@ pub fn mjcf(layout: &Layout, spec: &SceneSpec) -> String {
         Embodiment::Robot => {
             for (hand, p) in [(Hand::Left, "l_"), (Hand::Right, "r_")] {
                 let b = ARM_BASES[hand.idx()];
-                let frag = ROBOT_ARM_XML
-                    .replace("{P}", p)
-                    .replace("{BASE}", &v3([b[0], b[1], h]));
+                let frag = ROBOT_ARM_XML.replace("{P}", p).replace("{BASE}", &v3([b[0], b[1], h]));
                 let (body, act) = split_fragment(&frag);
                 s.push_str(body);
                 actuators.push_str(act);
@@ -444,11 +420,7 @@ pub fn mjcf(layout: &Layout, spec: &SceneSpec) -> String {
         }
         Embodiment::Human => {
             for (hand, p, side, opp) in [(Hand::Left, "l_", "-", ""), (Hand::Right, "r_", "", "-")] {
-                let frag = HUMAN_HAND_XML
-                    .replace("{P}", p)
-                    .replace("{S}", side)
-                    .replace("{N}", opp)
-                    .replace("{BASE}", &v3(human_rest(hand, h)));
+                let frag = HUMAN_HAND_XML.replace("{P}", p).replace("{S}", side).replace("{N}", opp).replace("{BASE}", &v3(human_rest(hand, h)));
                 let (body, act) = split_fragment(&frag);
                 s.push_str(body);
                 actuators.push_str(act);

@@ -285,30 +285,21 @@ pub fn rubric(task: Task, variant: usize) -> Vec<Rule> {
                 Rule::new("right hand reaches to receive the bottle", 0.05, |c, f| c.holds(f, Left, 0) && c.reaches(f, Right, 0)).after(1),
                 Rule::new("right hand successfully grasps the bottle", 0.15, |c, f| c.holds(f, Right, 0)).after(2),
                 Rule::new("left hand releases the bottle", 0.10, |c, f| c.holds(f, Right, 0) && !c.holds(f, Left, 0)).after(3),
-                Rule::new("right hand reaches to place the bottle", 0.05, move |c, f| {
-                    c.holds(f, Right, 0) && c.layout.fixtures[bx].contains_xy(f.objects[0].pos, 0.05)
-                })
-                .after(4),
+                Rule::new("right hand reaches to place the bottle", 0.05, move |c, f| c.holds(f, Right, 0) && c.layout.fixtures[bx].contains_xy(f.objects[0].pos, 0.05)).after(4),
                 Rule::new("right hand successfully places the bottle into the box", 0.50, move |c, f| c.rests_on(f, 0, bx, 0.0, 0.03)).after(4),
             ]
         }
         Task::TableBussing => {
             // Objects: [cup, bowl, plate]; the variant names the item (N = 1); fixture 0 is the bin.
             let it = variant;
-            vec![
-                Rule::new("item grasped from the table", 0.5, move |c, f| c.lifted(f, it)),
-                Rule::new("item released into the bin", 0.5, move |c, f| c.rests_on(f, it, 0, 0.0, 0.03)).after(0),
-            ]
+            vec![Rule::new("item grasped from the table", 0.5, move |c, f| c.lifted(f, it)), Rule::new("item released into the bin", 0.5, move |c, f| c.rests_on(f, it, 0, 0.0, 0.03)).after(0)]
         }
         Task::DeliverDrink => {
             // Objects: [drink]; fixtures: [left, center, right]; the variant names the recipient.
             let to = variant;
             vec![
                 Rule::new("drink grasped", 0.30, |c, f| c.lifted(f, 0)),
-                Rule::new("drink transported toward the recipient", 0.30, move |c, f| {
-                    c.held(f, 0) && c.xy_to(f, 0, c.layout.fixtures[to].pos) < 0.1
-                })
-                .after(0),
+                Rule::new("drink transported toward the recipient", 0.30, move |c, f| c.held(f, 0) && c.xy_to(f, 0, c.layout.fixtures[to].pos) < 0.1).after(0),
                 Rule::new("drink placed or released at the recipient", 0.40, move |c, f| c.rests_on(f, 0, to, 0.01, 0.015)).after(1),
             ]
         }
@@ -322,10 +313,8 @@ pub fn rubric(task: Task, variant: usize) -> Vec<Rule> {
                     !c.held(f, b) && c.xy_to(f, b, c.layout.objects[a].pos) < 0.035 && bottom(c, f, b) < c.layout.table_h + 0.015
                 })
                 .after(1),
-                Rule::new("object A placed at B's original position", 0.20, move |c, f| {
-                    !c.held(f, a) && c.xy_to(f, a, c.layout.objects[b].pos) < 0.035 && bottom(c, f, a) < c.layout.table_h + 0.015
-                })
-                .after(2),
+                Rule::new("object A placed at B's original position", 0.20, move |c, f| !c.held(f, a) && c.xy_to(f, a, c.layout.objects[b].pos) < 0.035 && bottom(c, f, a) < c.layout.table_h + 0.015)
+                    .after(2),
             ]
         }
         Task::StampPaper => {

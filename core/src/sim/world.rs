@@ -138,11 +138,7 @@ impl World {
                     if mocap < 0 {
                         return Err(SimError::Missing(format!("mocap body {p}hand")));
                     }
-                    hands.push(HumanHand {
-                        mocap: mocap as usize,
-                        site: id(m, MjtObjBase::mjOBJ_SITE, &format!("{p}pinch"))?,
-                        fingers: [act(&format!("{p}ath"))?, act(&format!("{p}aix"))?],
-                    });
+                    hands.push(HumanHand { mocap: mocap as usize, site: id(m, MjtObjBase::mjOBJ_SITE, &format!("{p}pinch"))?, fingers: [act(&format!("{p}ath"))?, act(&format!("{p}aix"))?] });
                 }
             }
         }
@@ -256,11 +252,7 @@ impl World {
 
     /// What the rubric sees now.
     pub fn frame(&self) -> Frame {
-        Frame {
-            ee: [self.ee(Hand::Left).0, self.ee(Hand::Right).0],
-            grip: [self.cmd[0].grip, self.cmd[1].grip],
-            objects: (0..self.obj_body.len()).map(|i| self.object_pose(i)).collect(),
-        }
+        Frame { ee: [self.ee(Hand::Left).0, self.ee(Hand::Right).0], grip: [self.cmd[0].grip, self.cmd[1].grip], objects: (0..self.obj_body.len()).map(|i| self.object_pose(i)).collect() }
     }
 
     /// Proprioception: per hand, end-effector x, y, z, yaw, gripper command.
@@ -362,10 +354,7 @@ impl World {
                 continue;
             }
             let (p, r) = self.ee_frame(hand);
-            let best = (0..self.obj_body.len())
-                .map(|i| (i, rubric::grasp_distance(&self.layout, &self.object_pose(i), i, p)))
-                .filter(|(_, d)| *d < GRASP_RADIUS)
-                .min_by(|a, b| a.1.total_cmp(&b.1));
+            let best = (0..self.obj_body.len()).map(|i| (i, rubric::grasp_distance(&self.layout, &self.object_pose(i), i, p))).filter(|(_, d)| *d < GRASP_RADIUS).min_by(|a, b| a.1.total_cmp(&b.1));
             if let Some((obj, _)) = best {
                 let op = self.object_pose(obj);
                 let rel_pos = math::mat_t_vec(&r, math::sub(op.pos, p));
@@ -419,14 +408,7 @@ impl World {
     pub fn render(&mut self) -> Result<Image, SimError> {
         let res = self.spec.resolution;
         if self.renderer.is_none() {
-            let r = MjRenderer::builder()
-                .width(res)
-                .height(res)
-                .rgb(true)
-                .depth(false)
-                .camera(MjvCamera::new_fixed(self.camera))
-                .build(&self.model)
-                .map_err(|e| SimError::Render(e.to_string()))?;
+            let r = MjRenderer::builder().width(res).height(res).rgb(true).depth(false).camera(MjvCamera::new_fixed(self.camera)).build(&self.model).map_err(|e| SimError::Render(e.to_string()))?;
             self.renderer = Some(r);
         }
         let Some(r) = self.renderer.as_mut() else { return Err(SimError::Render("no renderer".into())) };

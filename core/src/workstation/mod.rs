@@ -620,9 +620,15 @@ impl Workstation {
             let videos = Tensor::cat(&clips, 0)?;
             let goal = Tensor::new(vec![goal_of(req.task.name()); videos.dim(0)?].as_slice(), &Device::Cpu)?;
             let steps = req.cfg.steps;
-            let (fast, trace) = adapt(wam, &videos, &goal, &req.cfg, start.as_ref().map(|m| m.fast.as_slice()), &mut |s| {
-                sh.emit(Event::AdaptProgress { step: s.step, steps, loss_vg: s.loss_vg, loss_kvm: s.loss_kvm, total: s.total, elapsed: t0.elapsed() })
-            }, cancel)?;
+            let (fast, trace) = adapt(
+                wam,
+                &videos,
+                &goal,
+                &req.cfg,
+                start.as_ref().map(|m| m.fast.as_slice()),
+                &mut |s| sh.emit(Event::AdaptProgress { step: s.step, steps, loss_vg: s.loss_vg, loss_kvm: s.loss_kvm, total: s.total, elapsed: t0.elapsed() }),
+                cancel,
+            )?;
             if cancel.load(Ordering::Relaxed) {
                 return Ok(());
             }
@@ -669,11 +675,18 @@ impl Workstation {
         self.spawn(Job::Preview, move |sh, cancel, _| {
             let pol = sh.policy(req.task, memory.as_ref());
             let mut frames = Vec::new();
-            policy::imagine(&pol, sh.spec(req.task, req.setting, req.seed), req.chunks, req.seed, &mut |i, f| {
-                let f = Arc::new(f.clone());
-                frames.push(f.clone());
-                sh.emit(Event::PreviewFrame { index: i, frame: f });
-            }, cancel)
+            policy::imagine(
+                &pol,
+                sh.spec(req.task, req.setting, req.seed),
+                req.chunks,
+                req.seed,
+                &mut |i, f| {
+                    let f = Arc::new(f.clone());
+                    frames.push(f.clone());
+                    sh.emit(Event::PreviewFrame { index: i, frame: f });
+                },
+                cancel,
+            )
             .map_err(|e| WorkstationError::Compute(e.to_string()))?;
             if !cancel.load(Ordering::Relaxed) {
                 sh.session().preview = Some(frames);
@@ -725,17 +738,27 @@ impl Workstation {
             sh.emit(Event::Scene { task: req.task, variant: live, setting: req.setting, seed: req.seed, description: scene.clone(), checklist });
             let mut all_poses = Vec::new();
             let mut frames = Vec::new();
-            let r = policy::rollout(&pol, spec, live, req.max_steps, req.execute, req.seed, false, &mut |e| match e {
-                RolloutEvent::Step { step, world, frame, progress, action } => {
-                    let p = Arc::new(poses(world));
-                    let f = Arc::new(frame.clone());
-                    all_poses.push(p.clone());
-                    frames.push(f.clone());
-                    sh.emit(Event::SimState { poses: p, progress, state: world.proprio().to_vec(), action: action.to_vec() });
-                    sh.emit(Event::CameraFrame { step, frame: f });
-                }
-                RolloutEvent::Milestone { step, name, progress } => sh.emit(Event::Milestone { step, name: name.into(), progress }),
-            }, cancel)
+            let r = policy::rollout(
+                &pol,
+                spec,
+                live,
+                req.max_steps,
+                req.execute,
+                req.seed,
+                false,
+                &mut |e| match e {
+                    RolloutEvent::Step { step, world, frame, progress, action } => {
+                        let p = Arc::new(poses(world));
+                        let f = Arc::new(frame.clone());
+                        all_poses.push(p.clone());
+                        frames.push(f.clone());
+                        sh.emit(Event::SimState { poses: p, progress, state: world.proprio().to_vec(), action: action.to_vec() });
+                        sh.emit(Event::CameraFrame { step, frame: f });
+                    }
+                    RolloutEvent::Milestone { step, name, progress } => sh.emit(Event::Milestone { step, name: name.into(), progress }),
+                },
+                cancel,
+            )
             .map_err(|e| WorkstationError::Compute(e.to_string()))?;
             let performed = crate::eval::performed_variant(&layout, &r.rubric_frames);
             let (judged, score) = match variant {
