@@ -592,7 +592,8 @@ pub struct OpenLoopArgs {
     /// The memory each example reads: `none`; `paired`: adapted on its episode's paired human
     /// video (same task and variant); `other`: adapted on a human video of the same task and
     /// setting showing another variant. paired < other means the memory decides the variant.
-    /// `paired` also prints a variant probe per task: whether the variant each demo shows can
+    /// `contrast`: both on the same examples and sampler noise, and how far the swap moves the
+    /// actions (0: the memory changes nothing). `paired` and `contrast` also print a variant probe per task: whether the variant each demo shows can
     /// be told from the demo video, from its memory W_N − W_init and from the memory's read-out
     /// on a robot clip (scenes centred), and how large a share of the TTT blocks' outputs the
     /// part that differs between variants is.
@@ -677,7 +678,7 @@ fn print_variant_probe(
 pub fn open_loop(a: OpenLoopArgs) -> Result<()> {
     use wam_core::model::adapt::{adapt, AdaptConfig};
     use wam_core::model::candle_core::Tensor;
-    use wam_core::model::openloop::{open_loop_with, DIMS};
+    use wam_core::model::openloop::{open_loop_contrast, open_loop_with, DIMS};
     use wam_core::model::samples::video_clips;
     use wam_core::model::ttt::FastWeights;
     let dev = Device::Cpu;
@@ -688,14 +689,14 @@ pub fn open_loop(a: OpenLoopArgs) -> Result<()> {
     }
     let spec = SampleSpec { before: a.before, ..SampleSpec::uniform(a.frame_stride) };
     let keep = |e: &wam_core::model::samples::EncodedEpisode| a.setting.as_ref().is_none_or(|s| &e.setting == s) && a.task.as_ref().is_none_or(|t| &e.task == t);
-    let (eps, memories): (Vec<_>, Vec<Option<Vec<FastWeights>>>) = match a.memory.as_str() {
+    let (eps, memories): (Vec<_>, Vec<Vec<Option<Vec<FastWeights>>>>) = match a.memory.as_str() {
         "none" => {
             let ds = Dataset::open(&a.data.join("robot")).or_else(|_| Dataset::open(&a.data)).with_context(|| format!("reading {}", a.data.display()))?;
             let eps: Vec<_> = encode_dataset(&ds, &ae, &dev)?.into_iter().filter(keep).collect();
             let n = eps.len();
-            (eps, vec![None; n])
+            (eps, vec![vec![None; n]])
         }
-        which @ ("paired" | "other") => {
+        which @ ("paired" | "other" | "contrast") => {
             if model.wam.ttt_blocks().is_empty() {
                 anyhow::bail!("{} has no TTT memory to adapt", a.model.display());
             }
@@ -703,29 +704,39 @@ pub fn open_loop(a: OpenLoopArgs) -> Result<()> {
             let pairs = encode_pairs(&p, &ae, &dev)?;
             let (eta, lambda) = model.adapt_defaults();
             let cfg = AdaptConfig { steps: a.steps, eta: a.eta.unwrap_or(eta), lambda: a.lambda.unwrap_or(lambda), seed: a.seed };
+            let kinds: &[&str] = if which == "contrast" { &["paired", "other"] } else { &[which] };
             let mut cache: BTreeMap<usize, Vec<FastWeights>> = BTreeMap::new();
-            let (mut eps, mut mems) = (Vec::new(), Vec::new());
+            let mut paired_demos = BTreeMap::new();
+            let (mut eps, mut mems) = (Vec::new(), vec![Vec::new(); kinds.len()]);
             for (ri, r) in pairs.robot.iter().enumerate().filter(|(_, r)| keep(r)) {
-                let hi = if which == "paired" { pairs.pairs[ri].first().copied() } else { pairs.human.iter().position(|h| h.task == r.task && h.setting == r.setting && h.variant != r.variant) };
-                let Some(hi) = hi else { continue };
-                if let std::collections::btree_map::Entry::Vacant(slot) = cache.entry(hi) {
-                    let h = &pairs.human[hi];
-                    let clips = video_clips(&h.latents, &model.wam.cfg, a.frame_stride, 16)?;
-                    let goal = Tensor::new(vec![h.goal; clips.dim(0)?].as_slice(), &dev)?;
-                    slot.insert(adapt(&model.wam, &clips, &goal, &cfg, None, &mut |_| {}, &AtomicBool::new(false))?.0);
+                let his: Option<Vec<usize>> = kinds
+                    .iter()
+                    .map(|k| if *k == "paired" { pairs.pairs[ri].first().copied() } else { pairs.human.iter().position(|h| h.task == r.task && h.setting == r.setting && h.variant != r.variant) })
+                    .collect();
+                let Some(his) = his else { continue };
+                for (k, &hi) in his.iter().enumerate() {
+                    if let std::collections::btree_map::Entry::Vacant(slot) = cache.entry(hi) {
+                        let h = &pairs.human[hi];
+                        let clips = video_clips(&h.latents, &model.wam.cfg, a.frame_stride, 16)?;
+                        let goal = Tensor::new(vec![h.goal; clips.dim(0)?].as_slice(), &dev)?;
+                        slot.insert(adapt(&model.wam, &clips, &goal, &cfg, None, &mut |_| {}, &AtomicBool::new(false))?.0);
+                    }
+                    mems[k].push(cache.get(&hi).cloned());
+                    if kinds[k] == "paired" {
+                        paired_demos.insert(hi, cache[&hi].clone());
+                    }
                 }
                 eps.push(r.clone());
-                mems.push(cache.get(&hi).cloned());
             }
             if !a.json {
-                println!("adapted {} memories (N = {}, η = {}, λ = {}) on {which} human videos", cache.len(), cfg.steps, cfg.eta, cfg.lambda);
-            }
-            if which == "paired" && !a.json {
-                print_variant_probe(&model.wam, &pairs, &p.human, &cache, &eps, a.frame_stride)?;
+                println!("adapted {} memories (N = {}, η = {}, λ = {}) on {} human videos", cache.len(), cfg.steps, cfg.eta, cfg.lambda, kinds.join(" and "));
+                if !paired_demos.is_empty() {
+                    print_variant_probe(&model.wam, &pairs, &p.human, &paired_demos, &eps, a.frame_stride)?;
+                }
             }
             (eps, mems)
         }
-        m => anyhow::bail!("unknown --memory {m:?}: use none, paired or other"),
+        m => anyhow::bail!("unknown --memory {m:?}: use none, paired, other or contrast"),
     };
     if eps.is_empty() {
         anyhow::bail!("no robot episodes to score in {}", a.data.display());
@@ -742,15 +753,36 @@ pub fn open_loop(a: OpenLoopArgs) -> Result<()> {
             }
         }
     }
-    let r = open_loop_with(&model.wam, &eps, &spec, a.examples, a.ode_steps, a.average, &|e| memories[e].clone(), a.seed)?;
+    let row = |name: &str, v: &[f64; 5]| println!("  {name:<27}{}", v.iter().map(|v| format!(" {v:>6.3}")).collect::<String>());
+    let header = || println!("  nMSE (1 = the mean action) {}", DIMS.iter().map(|d| format!(" {d:>6}")).collect::<String>());
+    if let [ma, mb] = memories.as_slice() {
+        if a.average > 1 {
+            anyhow::bail!("--memory contrast scores one sample per example (the same noise under both memories); leave --average at 1");
+        }
+        let c = open_loop_contrast(&model.wam, &eps, &spec, a.examples, a.ode_steps, &|e| ma[e].clone(), &|e| mb[e].clone(), a.seed)?;
+        if a.json {
+            println!("{}", serde_json::to_string_pretty(&c)?);
+            return Ok(());
+        }
+        println!("open loop: {} examples from {} episodes of {}, each with the same sampler noise under both memories", c.a.examples, eps.len(), a.data.display());
+        header();
+        row("paired memory, whole chunk", &c.a.chunk);
+        row("other memory, whole chunk", &c.b.chunk);
+        row("paired, first action", &c.a.first);
+        row("other, first action", &c.b.first);
+        println!("  {:<27}{}", "actions moved by the swap", c.moved.iter().map(|v| format!(" {v:>6.1e}")).collect::<String>());
+        println!("  (moved: Σ (chunk_paired − chunk_other)² on the same scale; 0 = the memory changes nothing)");
+        return Ok(());
+    }
+    let r = open_loop_with(&model.wam, &eps, &spec, a.examples, a.ode_steps, a.average, &|e| memories[0][e].clone(), a.seed)?;
     if a.json {
         println!("{}", serde_json::to_string_pretty(&r)?);
         return Ok(());
     }
     println!("open loop: {} examples from {} episodes of {}", r.examples, eps.len(), a.data.display());
-    println!("  nMSE (1 = the mean action)  {}", DIMS.iter().map(|d| format!("{d:>6}")).collect::<String>());
-    println!("  whole chunk                 {}", r.chunk.iter().map(|v| format!("{v:>6.3}")).collect::<String>());
-    println!("  first action                {}", r.first.iter().map(|v| format!("{v:>6.3}")).collect::<String>());
+    header();
+    row("whole chunk", &r.chunk);
+    row("first action", &r.first);
     println!("  gripper sign wrong: {:.1} %", r.grip_sign_error * 100.0);
     Ok(())
 }

@@ -305,6 +305,21 @@ fn open_loop_scores_an_untrained_policy_as_worse_than_the_mean_action() {
     // whose error is the noise plus the actions' own spread — worse than the mean everywhere.
     assert!(o.chunk.iter().chain(&o.first).all(|v| *v > 1.0), "{o:?}");
     assert!((0.0..=1.0).contains(&o.grip_sign_error));
+
+    // Two memories on the same examples and noise: the same memory twice moves nothing and
+    // scores as open_loop does; memories that differ move the actions (all weights random, so
+    // the TTT branch and the action head are live).
+    use wam_core::model::openloop::{open_loop_contrast, open_loop_with};
+    wam_core::model::seeded_init(&vm, 1, |_, _| 0.2).unwrap();
+    let w0 = w.init_fast(1).unwrap();
+    let other: Vec<FastWeights> = w0.iter().map(|f| FastWeights { w1: (&f.w1 * 3.0).unwrap(), w2: f.w2.clone() }).collect();
+    let same = open_loop_contrast(&w, &eps, &SampleSpec::uniform(2), 12, 2, &|_| Some(w0.clone()), &|_| Some(w0.clone()), 5).unwrap();
+    assert_eq!(same.moved, [0.0; 5]);
+    assert_eq!(same.a, same.b);
+    assert_eq!(same.a, open_loop_with(&w, &eps, &SampleSpec::uniform(2), 12, 2, 1, &|_| Some(w0.clone()), 5).unwrap());
+    let apart = open_loop_contrast(&w, &eps, &SampleSpec::uniform(2), 12, 2, &|_| Some(w0.clone()), &|e| Some(if e == 0 { w0.clone() } else { other.clone() }), 5).unwrap();
+    assert!(apart.moved.iter().all(|m| *m > 0.0), "{apart:?}");
+    assert_eq!(apart.a, same.a);
 }
 
 #[test]
