@@ -64,9 +64,30 @@ fn main() -> std::process::ExitCode {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e:#}");
+            if let Some(hint) = flag_hint(&e) {
+                eprintln!("hint: {hint}");
+            }
             std::process::ExitCode::FAILURE
         }
     }
+}
+
+/// The command-line way out of an error that core words for any front end.
+fn flag_hint(e: &anyhow::Error) -> Option<&'static str> {
+    use wam_core::memory::MemoryError;
+    use wam_core::workstation::WorkstationError;
+    let exists = |m: &MemoryError| matches!(m, MemoryError::Exists(_) | MemoryError::FileExists(_));
+    e.chain().find_map(|c| {
+        if c.downcast_ref::<MemoryError>().is_some_and(exists) || matches!(c.downcast_ref::<WorkstationError>(), Some(WorkstationError::Memory(m)) if exists(m)) {
+            Some("pass --force to replace it")
+        } else if matches!(c.downcast_ref::<wam_core::data::DataError>(), Some(wam_core::data::DataError::Exists(_))) {
+            Some("choose another --out")
+        } else if matches!(c.downcast_ref::<WorkstationError>(), Some(WorkstationError::Model(m)) if m.contains("trained on autoencoder")) {
+            Some("pass the matching autoencoder with --ae")
+        } else {
+            None
+        }
+    })
 }
 
 fn run(cli: Cli) -> Result<()> {

@@ -21,7 +21,7 @@ pub enum DataError {
     #[error("episode {0} does not exist (the dataset has {1})")]
     NoEpisode(usize, usize),
     /// Writing refused (the folder exists and is not empty).
-    #[error("{0}: already exists and is not empty; choose another --out or remove it")]
+    #[error("{0}: already exists and is not empty; write to another folder or remove it")]
     Exists(PathBuf),
     /// File system.
     #[error("{0}: {1}")]

@@ -170,7 +170,7 @@ fn combos(cfg: &DatagenConfig) -> Result<Vec<(Task, usize)>, DataError> {
         }
     }
     if let Some(k) = used.iter().position(|u| !u) {
-        return Err(DataError::Invalid(PathBuf::from("--variants"), format!("variant {:?} belongs to none of the chosen tasks (see `wam tasks`)", cfg.variants[k])));
+        return Err(DataError::Invalid(PathBuf::from("variants"), format!("variant {:?} belongs to none of the chosen tasks (`wam tasks` lists them)", cfg.variants[k])));
     }
     Ok(out)
 }

@@ -44,10 +44,10 @@ pub enum MemoryError {
     #[error("{0:?} is not a valid memory name: {1}")]
     BadName(String, String),
     /// Saving would replace another memory.
-    #[error("a memory named {0:?} already exists; choose another name or pass --force to replace it")]
+    #[error("a memory named {0:?} already exists; choose another name, or replace it")]
     Exists(String),
     /// Writing a memory file would replace a file that is already there.
-    #[error("{0}: a file is already there; choose another path or pass --force to replace it")]
+    #[error("{0}: a file is already there; choose another path, or replace it")]
     FileExists(PathBuf),
     /// No memory of that name.
     #[error("no memory named {0:?} in {1} (see `wam memory list`)")]

@@ -104,7 +104,7 @@ impl Model {
         let afp = ae_m.fingerprint.clone().unwrap_or_default();
         if wam.ae_fingerprint != afp {
             return Err(WorkstationError::Model(format!(
-                "{} was trained on autoencoder {}, but {} is {afp}; pass the autoencoder it was trained with (--ae)",
+                "{} was trained on autoencoder {}, but {} is {afp}; use the autoencoder it was trained with",
                 model.display(),
                 wam.ae_fingerprint,
                 ae.display()
