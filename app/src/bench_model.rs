@@ -198,7 +198,7 @@ fn measure(o: &ModelBench) -> Result<Value> {
     };
     let clips = vids.dim(0)?;
     let g = Tensor::new(vec![2u32; clips].as_slice(), &dev)?;
-    let acfg = AdaptConfig { steps: 1, eta: 0.01, lambda: 0.04, seed: 0 };
+    let acfg = AdaptConfig::PAPER;
     let mut mem = w.init_fast(1)?;
     if has_ttt {
         let t = time(o.reps, &mut || {

@@ -24,6 +24,12 @@ pub struct AdaptConfig {
     pub seed: u64,
 }
 
+impl AdaptConfig {
+    /// The paper's test-time inner loop: N = 1, η = 0.01, λ = 0.04 (a model meta-trained with
+    /// other values carries its own, [`super::stages::TrainedWam::adapt_defaults`]).
+    pub const PAPER: AdaptConfig = AdaptConfig { steps: 1, eta: 0.01, lambda: 0.04, seed: 0 };
+}
+
 /// Losses of one adaptation step, before the update.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct AdaptStep {

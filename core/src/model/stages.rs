@@ -43,7 +43,7 @@ impl TrainedWam {
     /// Test-time step size η and KVM weight λ: those of meta-training, else the paper's
     /// test-time values (η = 0.01, λ = 0.04).
     pub fn adapt_defaults(&self) -> (f64, f64) {
-        self.inner.map(|m| (m.eta, m.lambda)).unwrap_or((0.01, 0.04))
+        self.inner.map(|m| (m.eta, m.lambda)).unwrap_or((super::adapt::AdaptConfig::PAPER.eta, super::adapt::AdaptConfig::PAPER.lambda))
     }
 
     /// Fresh weights from a seed.

@@ -265,7 +265,7 @@ pub struct AdaptRequest {
 impl AdaptRequest {
     /// The paper's test-time settings (N = 1, η = 0.01, λ = 0.04) on every demo.
     pub fn new(task: Task) -> AdaptRequest {
-        AdaptRequest { demos: vec![], task, variant: None, cfg: AdaptConfig { steps: 1, eta: 0.01, lambda: 0.04, seed: 0 }, continue_current: false }
+        AdaptRequest { demos: vec![], task, variant: None, cfg: AdaptConfig::PAPER, continue_current: false }
     }
 }
 
