@@ -540,6 +540,20 @@ pub fn meta_train(a: MetaTrainArgs) -> Result<()> {
         anyhow::bail!("this model has no TTT blocks to meta-train");
     }
     let meta = MetaConfig { steps: a.inner_steps, eta: a.eta, lambda: a.lambda, vg, human_clips: a.human_clips };
+    // A resumed run is the interrupted run: it may not change its inner loop on the way.
+    if let (Some(from), Some(saved)) = (&a.stage.resume, model.inner) {
+        if saved != meta {
+            let vg = serde_json::to_value(saved.vg).ok().and_then(|v| v.as_str().map(str::to_string)).unwrap_or_default();
+            anyhow::bail!(
+                "{} was meta-trained with --inner-steps {} --eta {} --lambda {} --vg {vg} --human-clips {}; a resumed run continues with the same inner loop, so pass those (or start a new run with --init)",
+                from.display(),
+                saved.steps,
+                saved.eta,
+                saved.lambda,
+                saved.human_clips
+            );
+        }
+    }
     model.inner = Some(meta);
     let context = if meta.human_clips == 0 { "the phase-synchronised human clip".to_string() } else { format!("{} human clips spread over the paired video", meta.human_clips) };
     println!("meta-train: {} robot / {} human episodes; inner N={} η={} λ={} ({:?}) on {context}", pairs.robot.len(), pairs.human.len(), meta.steps, meta.eta, meta.lambda, meta.vg);

@@ -141,6 +141,9 @@ fn datagen_then_inspect() {
     // A resumed run keeps its own layers.
     let (ok, _, err) = wam(&["meta-train", "--qk-norm", "--resume", ln.to_str().unwrap(), "--steps", "2", "--out", ln.to_str().unwrap(), "--data", common[1], "--ae", common[3]]);
     assert!(!ok && err.contains("--qk-norm"), "{err}");
+    // Nor its inner loop: the error says what the run was trained with.
+    let (ok, _, err) = wam(&["meta-train", "--resume", ln.to_str().unwrap(), "--steps", "2", "--out", ln.to_str().unwrap(), "--data", common[1], "--ae", common[3]]);
+    assert!(!ok && err.contains("--vg off --human-clips 2"), "{err}");
     let m = wam_core::model::stages::TrainedWam::load(&meta, &wam_core::model::candle_core::Device::Cpu).unwrap();
     assert_eq!((m.stage.as_str(), m.step), ("meta-train", 2));
     // The three baselines train from the pretrained model with their own architectures.

@@ -246,6 +246,7 @@ fn center_by(features: &[Vec<f32>], groups: &[usize]) -> Vec<Vec<f32>> {
     }
     out
 }
+
 /// Memories correctly labelled by the leave-one-out nearest-centroid rule (Euclidean): each
 /// feature vector is given the label whose centroid over the *other* vectors is nearest. A
 /// label with no other member cannot be predicted for its only vector.
