@@ -607,10 +607,10 @@ pub struct OpenLoopArgs {
     /// video (same task and variant); `other`: adapted on a human video of the same task and
     /// setting showing another variant. paired < other means the memory decides the variant.
     /// `contrast`: both on the same examples and sampler noise, and how far the swap moves the
-    /// actions (0: the memory changes nothing). `paired` and `contrast` also print a variant probe per task: whether the variant each demo shows can
-    /// be told from the demo video, from its memory W_N − W_init and from the memory's read-out
-    /// on a robot clip (scenes centred), and how large a share of the TTT blocks' outputs the
-    /// part that differs between variants is.
+    /// actions (0: the memory changes nothing). `paired` and `contrast` also print a variant
+    /// probe per task: whether the variant each demo shows can be told from the demo video, from
+    /// its memory W_N − W_init and from the memory's read-out on a robot clip (scenes centred),
+    /// and how large a share of the TTT blocks' outputs the part that differs between variants is.
     #[arg(long, default_value = "none")]
     memory: String,
     /// Test-time adaptation: inner steps N.
