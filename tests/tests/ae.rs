@@ -38,7 +38,8 @@ fn shapes_and_pixel_shuffles() {
     let sv = flat(&s);
     assert_eq!(sv[3], xv[3]); // pixel (0, 1), channel 0
     assert_eq!(sv[12], xv[16 * 3]); // pixel (1, 0), channel 0
-                                    // Image ↔ tensor is exact on the pixel grid.
+
+    // Image ↔ tensor is exact on the pixel grid.
     let imgs = frames(2, 16);
     let back = ae::tensor_to_images(&ae::images_to_tensor(&imgs.iter().collect::<Vec<_>>(), 16, &dev).unwrap()).unwrap();
     assert_eq!(back, imgs);

@@ -120,7 +120,8 @@ fn stamp_paper_needs_ink_before_the_shown_mark() {
     to_left.push(held(on(left))); // stamped 0.50
     close(score(&l, 0, &to_left).progress, 1.0);
     close(score(&l, 1, &to_left).progress, 0.45); // the right mark was shown
-                                                  // Stamping without ink earns only the reach and the grasp.
+
+    // Stamping without ink earns only the reach and the grasp.
     let dry = vec![seq_ink[0].clone(), seq_ink[1].clone(), held(off(on(right), 0.0, 0.0, 0.05)), held(on(right))];
     close(score(&l, 1, &dry).progress, 0.2);
 }

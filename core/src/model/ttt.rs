@@ -262,8 +262,8 @@ impl TttLayer {
                 let z = k.matmul(&fast.w1)?;
                 let a = gelu(&z)?;
                 let (n, inv) = head_norm(&a.matmul(w2)?)?;
-                let g = (((k + &n)? - v)? * scale)?; // ∂L/∂LN(y)
-                                                     // Through the LayerNorm: ∂L/∂y = (g − mean(g) − n · mean(g ⊙ n)) / σ.
+                // ∂L/∂LN(y), then through the LayerNorm: ∂L/∂y = (g − mean(g) − n · mean(g ⊙ n)) / σ.
+                let g = (((k + &n)? - v)? * scale)?;
                 let gn = (&g * &n)?.mean_keepdim(D::Minus1)?;
                 let gy = g.broadcast_sub(&g.mean_keepdim(D::Minus1)?)?.sub(&n.broadcast_mul(&gn)?)?.broadcast_mul(&inv)?;
                 let gw2 = a.transpose(2, 3)?.contiguous()?.matmul(&gy)?;
@@ -292,13 +292,9 @@ impl TttLayer {
         let read = if self.cfg.read_gain == 1.0 {
             fast
         } else {
+            // W_init + α (W − W_init), as two SGD-shaped updates: (W − W_init), then W_init − (−α)·it.
             let init = self.init_fast(fast.w1.dim(0)?)?;
-            let amp = |w: &Tensor, w0: &Tensor| -> Result<Tensor> { w0 + ((w - w0)? * self.cfg.read_gain)? };
-            let w2 = match (&fast.w2, &init.w2) {
-                (Some(w), Some(w0)) => Some(amp(w, w0)?),
-                _ => None,
-            };
-            gained = FastWeights { w1: amp(&fast.w1, &init.w1)?, w2 };
+            gained = init.sgd(&fast.sgd(&init, 1.0)?, -self.cfg.read_gain)?;
             &gained
         };
         let mut y = self.apply(read, &q)?;
