@@ -19,7 +19,6 @@ use wam_core::model::ae::{AeConfig, TrainedAe};
 use wam_core::model::candle_core::{Device, Tensor};
 use wam_core::model::meta::{meta_loss, second_order_enabled, MetaConfig, VgGrad};
 use wam_core::model::policy::{imagine, Policy};
-use wam_core::model::samples::video_clips;
 use wam_core::model::stages::TrainedWam;
 use wam_core::model::wam::{flow_loss, randn, sample, FlowBatch, Mode, WamConfig};
 use wam_core::sim::expert::{human_episode, RecordOptions};
@@ -192,7 +191,7 @@ fn measure(o: &ModelBench) -> Result<Value> {
             let ep = human_episode(spec, 0, 7, RecordOptions::default()).map_err(|e| anyhow::anyhow!("{e}"))?;
             let frames: Vec<_> = ep.steps.into_iter().filter_map(|s| s.image).take(100).collect();
             let pol = Policy { wam: w, ae, fast: None, context: None, stride: 4, ode_steps: 8, goal: 0, samples: 1 };
-            video_clips(&pol.encode_all(&frames)?, &c, 4, clips)?
+            pol.demo_clips(&frames, 4, clips)?
         }
         _ => randn(&[clips, lv, c.token_dim()], &mut r, &dev)?,
     };

@@ -143,7 +143,17 @@ pub fn adapt(a: AdaptArgs) -> Result<()> {
     let ws = session(&a.model, &a.library, |o| o.max_clips = a.max_clips)?;
     let log = a.rerun.start(&ws)?;
     for v in &a.videos {
-        let id = ws.load_video(v)?;
+        let bar = indicatif::ProgressBar::new(0);
+        bar.set_style(
+            indicatif::ProgressStyle::with_template("decoding {msg} [{bar:30}] {pos}/{len} frames, ETA {eta}").unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()).progress_chars("=> "),
+        );
+        bar.set_message(v.display().to_string());
+        let id = ws.load_video_with_progress(v, &mut |read, total| {
+            bar.set_length(total as u64);
+            bar.set_position(read as u64);
+        });
+        bar.finish_and_clear();
+        let id = id?;
         let s = ws.session();
         let d = s.demos.iter().find(|d| d.id == id).context("demo just loaded")?;
         println!("{}: {} frames at {:.0} fps (source {:.0} fps)", v.display(), d.len(), d.fps, d.source_fps);

@@ -7,7 +7,7 @@
 use crate::model::adapt::{adapt, AdaptConfig};
 use crate::model::ae::TrainedAe;
 use crate::model::policy::{rollout, Policy};
-use crate::model::samples::{goal_index, goal_of, video_clips};
+use crate::model::samples::{goal_index, goal_of};
 use crate::model::stages::TrainedWam;
 use crate::sim::expert::{human_episode, RecordOptions};
 use crate::sim::rubric::{score, Frame};
@@ -247,8 +247,7 @@ pub fn run_trial(model: &Loaded, cfg: &EvalConfig, key: TrialKey) -> Result<Tria
             let spec = SceneSpec { task: key.task, setting: key.setting, embodiment: Embodiment::Human, seed, resolution: res };
             let ep = human_episode(spec, shown, hseed, RecordOptions::default()).map_err(|e| err(&e))?;
             let frames: Vec<_> = ep.steps.into_iter().filter_map(|s| s.image).collect();
-            let lat = pol.encode_all(&frames).map_err(|e| err(&e))?;
-            clips.push(video_clips(&lat, wcfg, cfg.frame_stride, per_video).map_err(|e| err(&e))?);
+            clips.push(pol.demo_clips(&frames, cfg.frame_stride, per_video).map_err(|e| err(&e))?);
         }
         let videos = Tensor::cat(&clips, 0).map_err(|e| err(&e))?;
         match uses {

@@ -74,6 +74,13 @@ const IMAGE_EXTS: [&str; 4] = ["png", "jpg", "jpeg", "bmp"];
 
 /// Decodes a video file or a folder of images.
 pub fn decode(path: &Path, opts: &DecodeOptions) -> Result<Video, VideoError> {
+    decode_with_progress(path, opts, &mut |_, _| {})
+}
+
+/// [`decode`], calling `progress(read, total)` as source frames are read (`total`: the
+/// container's frame count, 0 where it does not say; at most about 100 calls). Only the frames
+/// kept are converted and resized: the others are demuxed and decoded, never copied out.
+pub fn decode_with_progress(path: &Path, opts: &DecodeOptions, progress: &mut dyn FnMut(usize, usize)) -> Result<Video, VideoError> {
     if !path.exists() {
         return Err(VideoError::Missing(path.into()));
     }
@@ -93,25 +100,31 @@ pub fn decode(path: &Path, opts: &DecodeOptions) -> Result<Video, VideoError> {
         source_fps = 30.0;
     }
     let (keep, fps) = subsampler(source_fps, opts.fps);
+    let total = cap.get(videoio::CAP_PROP_FRAME_COUNT).ok().filter(|n| n.is_finite() && *n > 0.0).map_or(0, |n| n as usize);
+    let every = (total / 100).max(10);
     let mut frames = Vec::new();
     let mut mat = Mat::default();
     let mut i = 0usize;
-    while cap.read(&mut mat)? {
-        if mat.empty() {
-            break;
+    // grab() decodes a frame; only the kept ones are retrieved (colour-converted and copied),
+    // which is most of the cost of a 1080p frame that is then shrunk to 64×64.
+    while cap.grab()? {
+        let kept = i >= opts.skip && keep(i - opts.skip);
+        i += 1;
+        if i % every == 0 {
+            progress(i, total);
         }
-        if i < opts.skip {
-            i += 1;
+        if !kept {
             continue;
         }
-        if keep(i - opts.skip) {
-            frames.push(to_image(&mat, opts.size)?);
-            if opts.max_frames.is_some_and(|m| frames.len() >= m) {
-                break;
-            }
+        if !cap.retrieve(&mut mat, 0)? || mat.empty() {
+            break;
         }
-        i += 1;
+        frames.push(to_image(&mat, opts.size)?);
+        if opts.max_frames.is_some_and(|m| frames.len() >= m) {
+            break;
+        }
     }
+    progress(i, total.max(i));
     if frames.is_empty() {
         return Err(VideoError::NoFrames(path.into()));
     }

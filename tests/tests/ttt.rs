@@ -279,4 +279,8 @@ fn the_read_gain_amplifies_what_the_memory_wrote_and_nothing_else() {
     // The inner step itself is the paper's.
     let wp = adapt_kvm(&paper, &w0, &k, &v, 1, 0.5, 1.0).unwrap();
     flat(&w.w1).iter().zip(flat(&wp.w1)).for_each(|(a, b)| close(*a, b, 0.0, "the write"));
+    // With one inner step (N = 1) the gain is the inner step size in disguise: W_init − α η ∇,
+    // so reading at gain 7 after a step of η is the paper's read-out after a step of 7 η.
+    let big = adapt_kvm(&paper, &w0, &k, &v, 1, 7.0 * 0.5, 1.0).unwrap();
+    flat(&paper.readout(&big, &z).unwrap()).iter().zip(&got).for_each(|(a, b)| close(*a, *b, 1e-9, "gain α after η = paper after α η"));
 }

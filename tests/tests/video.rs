@@ -111,3 +111,22 @@ fn bad_inputs_give_clear_errors() {
     assert!(matches!(video::encode(&dir.path().join("x.gif"), &frames(2, 8, 8), 10.0), Err(VideoError::Invalid(_))));
     assert!(matches!(video::encode(&dir.path().join("x.mp4"), &[], 10.0), Err(VideoError::Invalid(_))));
 }
+
+#[test]
+fn subsampling_keeps_the_right_frames_and_reports_progress() {
+    // Frame i is one flat grey of level 8·i: which source frame was kept is readable after the codec.
+    let dir = tempfile::tempdir().unwrap();
+    let src: Vec<Image> = (0..30u32).map(|i| Image { width: 32, height: 32, rgb: vec![(8 * i) as u8; 32 * 32 * 3] }).collect();
+    let p = dir.path().join("grey.avi");
+    video::encode(&p, &src, 30.0).unwrap();
+    let mut calls = Vec::new();
+    let v = video::decode_with_progress(&p, &DecodeOptions { size: Some((8, 8)), fps: Some(10.0), ..Default::default() }, &mut |read, total| calls.push((read, total))).unwrap();
+    assert_eq!(v.frames.len(), 10);
+    for (k, f) in v.frames.iter().enumerate() {
+        let mean = f.rgb.iter().map(|&x| x as f64).sum::<f64>() / f.rgb.len() as f64;
+        assert!((mean - 24.0 * k as f64).abs() < 6.0, "output frame {k} should be source frame {}: grey {mean}", 3 * k);
+    }
+    // Progress reaches every source frame, and the container's count is passed on.
+    assert_eq!(calls.last(), Some(&(30, 30)), "{calls:?}");
+    assert!(calls.windows(2).all(|w| w[0].0 <= w[1].0));
+}

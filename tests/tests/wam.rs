@@ -376,3 +376,40 @@ fn the_variant_probe_finds_what_memories_hold_and_nothing_in_copies_of_w_init() 
     assert_eq!((p.from_video, p.from_weights, p.from_readout), (4, 4, 4), "{p:?}");
     assert!(p.variant_share > 0.0 && p.variant_share <= p.demo_share * (1.0 + 1e-6) && p.demo_share <= p.readout_share * (1.0 + 1e-6), "{p:?}");
 }
+
+#[test]
+fn a_demo_is_encoded_only_where_its_clips_read_it_and_the_clips_are_the_same() {
+    use wam_core::model::ae::{AeConfig, TrainedAe};
+    use wam_core::model::policy::Policy;
+    use wam_core::model::samples::{clip_frames, frame_indices, video_clips};
+    use wam_core::model::stages::TrainedWam;
+    use wam_core::sim::world::Image;
+    let dev = Device::Cpu;
+    let ae = TrainedAe::new(AeConfig { resolution: 16, latent: 4, channels: 2, width: 8 }, &dev, 5).unwrap().frozen(&dev).unwrap();
+    let cfg = WamConfig { context_frames: 2, future_frames: 2, ..WamConfig::tiny() };
+    let wam = TrainedWam::new(cfg.clone(), &dev, 6, "").unwrap();
+    let frames: Vec<Image> = (0..300u32).map(|k| Image { width: 16, height: 16, rgb: (0..16 * 16 * 3).map(|i| ((i * 7 + k * 13) % 256) as u8).collect() }).collect();
+    let (stride, clips) = (4, 16);
+    let used = clip_frames(frames.len(), &cfg, stride, clips);
+    // 16 clips of 4 frames read at most 64 of the 300 frames, sorted, each once.
+    assert!(!used.is_empty() && used.len() <= clips * 4, "{} frames used", used.len());
+    assert!(used.windows(2).all(|w| w[0] < w[1]));
+    let pol = Policy { wam: &wam.wam, ae: &ae, fast: None, context: None, stride, ode_steps: 2, goal: 0, samples: 1 };
+    let all = pol.encode_all(&frames).unwrap();
+    let want = video_clips(&all, &cfg, stride, clips).unwrap();
+    let got = pol.demo_clips(&frames, stride, clips).unwrap();
+    assert_eq!(got.dims(), want.dims());
+    assert_eq!(got.dim(0).unwrap(), clips);
+    let d = (&got - &want).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
+    assert!(d < 1e-5, "clips from the used frames differ from clips of every frame by {d}");
+    // Each clip is the (context + future) window of its start, as defined by frame_indices: the
+    // first clip starts where a full context fits.
+    let first = frame_indices((cfg.context_frames - 1) * stride, frames.len(), &cfg, stride);
+    let ids = Tensor::new(first.iter().map(|&i| i as u32).collect::<Vec<_>>().as_slice(), &dev).unwrap();
+    let direct = patchify(&all.index_select(&ids, 0).unwrap().unsqueeze(0).unwrap(), cfg.patch).unwrap();
+    let d0 = (&got.narrow(0, 0, 1).unwrap() - &direct).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
+    assert!(d0 < 1e-5, "first clip differs from its window by {d0}");
+    // Too short a video for a single clip still gives its one clamped clip; an empty one an error.
+    assert_eq!(pol.demo_clips(&frames[..3], stride, clips).unwrap().dim(0).unwrap(), 1);
+    assert!(pol.demo_clips(&[], stride, clips).is_err());
+}

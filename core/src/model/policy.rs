@@ -4,7 +4,7 @@
 //! future frames jointly (the paper's eq. 9 with the memory W_N fixed).
 
 use super::ae::{images_to_tensor, tensor_to_images, TrainedAe};
-use super::samples::denormalize_action;
+use super::samples::{clip_frames, clips_from_used, denormalize_action};
 use super::ttt::FastWeights;
 use super::wam::{patchify, sample, unpatchify, Mode, Wam};
 use crate::sim::rubric::{Score, Tracker};
@@ -63,6 +63,14 @@ impl Policy<'_> {
             out.push(z.broadcast_sub(&m)?.broadcast_div(&s)?);
         }
         Tensor::cat(&out, 0)
+    }
+
+    /// A demo's clips for adaptation `[M, Lv, token_dim]` ([`super::samples::video_clips`]),
+    /// encoding only the frames they read.
+    pub fn demo_clips(&self, frames: &[Image], stride: usize, max_clips: usize) -> Result<Tensor> {
+        let cfg = &self.wam.cfg;
+        let used: Vec<Image> = clip_frames(frames.len(), cfg, stride, max_clips).into_iter().map(|i| frames[i].clone()).collect();
+        clips_from_used(&self.encode_all(&used)?, frames.len(), cfg, stride, max_clips)
     }
 
     /// Normalised latents `[F, g, g, c]` → frames.

@@ -252,17 +252,56 @@ pub fn action_chunk(ep: &EncodedEpisode, t: usize, cfg: &WamConfig) -> Vec<f32> 
     out
 }
 
-/// Clips of a video for adaptation: every `stride`-th step a (context + future) window of
-/// frames `stride` apart, as tokens `[M, Lv, token_dim]` (at most `max_clips`, evenly spread).
-pub fn video_clips(latents: &Tensor, cfg: &WamConfig, stride: usize, max_clips: usize) -> candle_core::Result<Tensor> {
-    let t = latents.dim(0)?;
-    let ep = EncodedEpisode { latents: latents.clone(), states: vec![Vec::new(); t], actions: None, goal: 0, task: String::new(), variant: String::new(), setting: String::new(), table_h: 0.0 };
+/// Where the clips of a video of `len` frames start: every `stride`-th step a (context + future)
+/// window fits, at most `max_clips` of them, evenly spread.
+fn clip_starts(len: usize, cfg: &WamConfig, stride: usize, max_clips: usize) -> Vec<usize> {
     let first = (cfg.context_frames - 1) * stride;
-    let last = t.saturating_sub(1 + cfg.future_frames * stride).max(first);
+    let last = len.saturating_sub(1 + cfg.future_frames * stride).max(first);
     let starts: Vec<usize> = (first..=last).step_by(stride.max(1)).collect();
     let pick = max_clips.max(1).min(starts.len());
-    let clips = (0..pick).map(|i| video_tokens(&ep, starts[i * starts.len() / pick], cfg, stride)).collect::<candle_core::Result<Vec<_>>>()?;
+    (0..pick).map(|i| starts[i * starts.len() / pick]).collect()
+}
+
+/// The frames the clips of a video of `len` frames read ([`video_clips`]), sorted and without
+/// repeats: a long video need only be encoded there (16 clips of a 5-minute video read about
+/// 130 of its 3 000 frames).
+pub fn clip_frames(len: usize, cfg: &WamConfig, stride: usize, max_clips: usize) -> Vec<usize> {
+    if len == 0 {
+        return Vec::new();
+    }
+    let mut used: Vec<usize> = clip_starts(len, cfg, stride, max_clips).into_iter().flat_map(|t| frame_indices(t, len, cfg, stride)).collect();
+    used.sort_unstable();
+    used.dedup();
+    used
+}
+
+/// Clips of a video of `len` frames for adaptation, as tokens `[M, Lv, token_dim]`, from the
+/// latents `[U, g, g, c]` of the frames [`clip_frames`] names, in its order.
+pub fn clips_from_used(used_latents: &Tensor, len: usize, cfg: &WamConfig, stride: usize, max_clips: usize) -> candle_core::Result<Tensor> {
+    let used = clip_frames(len, cfg, stride, max_clips);
+    if used.is_empty() || used_latents.dim(0)? != used.len() {
+        candle_core::bail!("clips of a {len}-frame video read {} frames, got latents of {}", used.len(), used_latents.dim(0)?);
+    }
+    let clips = clip_starts(len, cfg, stride, max_clips)
+        .into_iter()
+        .map(|t| {
+            // Positions in `used` (sorted) of this clip's frames.
+            let idx: Vec<u32> = frame_indices(t, len, cfg, stride).into_iter().map(|i| used.partition_point(|&u| u < i) as u32).collect();
+            let lat = used_latents.index_select(&Tensor::new(idx.as_slice(), used_latents.device())?, 0)?.unsqueeze(0)?;
+            patchify(&lat, cfg.patch)
+        })
+        .collect::<candle_core::Result<Vec<_>>>()?;
     Tensor::cat(&clips, 0)
+}
+
+/// Clips of a video for adaptation from the latents of all its frames `[T, g, g, c]`: every
+/// `stride`-th step a (context + future) window of frames `stride` apart, as tokens
+/// `[M, Lv, token_dim]` (at most `max_clips`, evenly spread).
+pub fn video_clips(latents: &Tensor, cfg: &WamConfig, stride: usize, max_clips: usize) -> candle_core::Result<Tensor> {
+    let t = latents.dim(0)?;
+    let used: Vec<u32> = clip_frames(t, cfg, stride, max_clips).into_iter().map(|i| i as u32).collect();
+    let used = latents.index_select(&Tensor::new(used.as_slice(), latents.device())?, 0)?;
+    clips_from_used(&used, t, cfg, stride, max_clips)
 }
 
 /// A batch of examples.

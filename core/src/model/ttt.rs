@@ -65,7 +65,9 @@ pub struct TttConfig {
     /// its KVM fit are the same), only how strongly what it wrote reaches the video stream:
     /// L_KVM is a mean over the context's L_h·d entries, so one step writes each human token
     /// with weight ∝ η λ / (L_h d), and what differs between demos reaches the stream at
-    /// 1e-4–1e-3 of a block's output. Not written when 1.
+    /// 1e-4–1e-3 of a block's output. With one inner step (N = 1) it is the same as an
+    /// α times larger η (W_init − α η ∇ either way; tested): only the logged KVM loss after
+    /// the step and the saved W_N differ. Not written when 1.
     #[serde(default = "unit", skip_serializing_if = "is_unit")]
     pub read_gain: f64,
 }

@@ -18,7 +18,7 @@ use crate::model::adapt::{adapt, memory_stats, AdaptConfig};
 use crate::model::ae::TrainedAe;
 use crate::model::checkpoint::CheckpointError;
 use crate::model::policy::{self, Policy, RolloutEvent};
-use crate::model::samples::{goal_of, video_clips};
+use crate::model::samples::goal_of;
 use crate::model::stages::TrainedWam;
 use crate::sim::describe::{describe, poses, PoseFrame, SceneDescription};
 use crate::sim::rubric::Score;
@@ -484,8 +484,15 @@ impl Workstation {
 
     /// Loads a human video (file or image folder) as a demo; returns its id.
     pub fn load_video(&self, path: &Path) -> Res<u64> {
+        self.load_video_with_progress(path, &mut |_, _| {})
+    }
+
+    /// [`Workstation::load_video`], reporting `(source frames read, total)` while it decodes
+    /// (see [`video::decode_with_progress`]): a phone video takes seconds to a minute.
+    pub fn load_video_with_progress(&self, path: &Path, progress: &mut dyn FnMut(usize, usize)) -> Res<u64> {
         let res = self.shared.model.resolution();
-        let v = video::decode(path, &DecodeOptions { size: Some((res, res)), fps: Some(CONTROL_HZ as f64), folder_fps: Some(CONTROL_HZ as f64), ..Default::default() })?;
+        let opts = DecodeOptions { size: Some((res, res)), fps: Some(CONTROL_HZ as f64), folder_fps: Some(CONTROL_HZ as f64), ..Default::default() };
+        let v = video::decode_with_progress(path, &opts, progress)?;
         let id = self.add_demo(path.display().to_string(), memory::file_hash(path), v);
         Ok(id)
     }
@@ -608,11 +615,10 @@ impl Workstation {
             let mut clips = Vec::new();
             for (i, d) in demos.iter().enumerate() {
                 sh.emit(Event::AdaptEncoding { demo: i, demos: demos.len() });
-                let lat = pol.encode_all(&d.frames())?;
-                if lat.dim(0)? < wam.cfg.context_frames.max(1) {
+                if d.len() < wam.cfg.context_frames.max(1) {
                     return Err(WorkstationError::Invalid(format!("demo {} has too few frames ({}) to adapt from", d.source, d.len())));
                 }
-                clips.push(video_clips(&lat, &wam.cfg, sh.options.frame_stride, sh.options.max_clips)?);
+                clips.push(pol.demo_clips(&d.frames(), sh.options.frame_stride, sh.options.max_clips)?);
                 if cancel.load(Ordering::Relaxed) {
                     return Ok(());
                 }
