@@ -117,7 +117,7 @@ pub fn eval(mut a: EvalArgs) -> Result<()> {
                 let fp = l.wam.fingerprint.clone().unwrap_or_default();
                 loaded.push((*m, Arc::new(l), fp));
             }
-            Err(why) => missing.push((*m, why)),
+            Err(why) => missing.push((*m, why.to_string())),
         }
     }
     if loaded.is_empty() {

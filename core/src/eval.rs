@@ -91,10 +91,41 @@ pub enum Uses {
 }
 
 impl std::str::FromStr for Method {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Method, String> {
-        Method::ALL.into_iter().find(|m| m.name() == s).ok_or_else(|| format!("unknown method {s:?}; the methods are {}", Method::ALL.map(|m| m.name()).join(", ")))
+    type Err = EvalError;
+    fn from_str(s: &str) -> Result<Method, EvalError> {
+        Method::ALL.into_iter().find(|m| m.name() == s).ok_or_else(|| EvalError::UnknownMethod(s.into()))
     }
+}
+
+/// Why a method cannot be loaded or a trial cannot run.
+#[derive(Debug, thiserror::Error)]
+pub enum EvalError {
+    /// Not one of [`Method::ALL`].
+    #[error("unknown method {0:?}; the methods are {all}", all = Method::ALL.map(|m| m.name()).join(", "))]
+    UnknownMethod(String),
+    /// The method's checkpoint is not in the model folder.
+    #[error("{method} needs {} (not trained yet: scripts/train-default.sh makes it)", path.display())]
+    NotTrained {
+        /// The method's name.
+        method: &'static str,
+        /// The checkpoint it needs.
+        path: PathBuf,
+    },
+    /// A checkpoint could not be read.
+    #[error(transparent)]
+    Checkpoint(#[from] crate::model::checkpoint::CheckpointError),
+    /// An in-context method's checkpoint has no context clips.
+    #[error("{0} is not an in-context model")]
+    NotInContext(&'static str),
+    /// The human demo could not be recorded.
+    #[error("recording the human demo: {0}")]
+    Sim(#[from] crate::sim::SimError),
+    /// A tensor operation failed (adaptation, encoding).
+    #[error(transparent)]
+    Model(#[from] candle_core::Error),
+    /// The rollout failed.
+    #[error("rollout: {0}")]
+    Rollout(Box<dyn std::error::Error + Send + Sync>),
 }
 
 /// Which variant a rollout performed: the one whose rubric it satisfies strictly best, or
@@ -200,22 +231,21 @@ pub struct Loaded {
 }
 
 /// Loads the checkpoint a method runs from a model folder; a missing one says how to make it.
-pub fn load_method(dir: &Path, m: Method) -> Result<Loaded, String> {
+pub fn load_method(dir: &Path, m: Method) -> Result<Loaded, EvalError> {
     let (file, _) = m.recipe();
     let p: PathBuf = dir.join(file);
     if !p.exists() {
-        return Err(format!("{} needs {} (not trained yet: scripts/train-default.sh makes it)", m.name(), p.display()));
+        return Err(EvalError::NotTrained { method: m.name(), path: p });
     }
     let dev = Device::Cpu;
     // Frozen: at test time only the fast weights ever carry a gradient.
-    let wam = TrainedWam::load(&p, &dev).map_err(|e| e.to_string())?.frozen().map_err(|e| e.to_string())?;
-    let ae = TrainedAe::load(&dir.join("ae.safetensors"), &dev).map_err(|e| e.to_string())?.frozen(&dev).map_err(|e| e.to_string())?;
+    let wam = TrainedWam::load(&p, &dev)?.frozen()?;
+    let ae = TrainedAe::load(&dir.join("ae.safetensors"), &dev)?.frozen(&dev)?;
     Ok(Loaded { wam, ae })
 }
 
 /// Runs one trial.
-pub fn run_trial(model: &Loaded, cfg: &EvalConfig, key: TrialKey) -> Result<TrialResult, String> {
-    let err = |e: &dyn std::fmt::Display| e.to_string();
+pub fn run_trial(model: &Loaded, cfg: &EvalConfig, key: TrialKey) -> Result<TrialResult, EvalError> {
     let (seed, shown) = trial_scene(cfg, key.task, key.index);
     let shown = if key.swap { (shown + 1) % key.task.variants().len() } else { shown };
     let res = model.ae.ae.cfg.resolution as u32;
@@ -237,7 +267,7 @@ pub fn run_trial(model: &Loaded, cfg: &EvalConfig, key: TrialKey) -> Result<Tria
         // Human videos of the shown variant, recorded in the trial's own scene (the paper
         // re-records the human in the deployment scene); each video its own human motion.
         let per_video = match uses {
-            Uses::Context if wcfg.icl_clips == 0 => return Err(format!("{} is not an in-context model", key.method.name())),
+            Uses::Context if wcfg.icl_clips == 0 => return Err(EvalError::NotInContext(key.method.name())),
             Uses::Context => wcfg.icl_clips,
             _ => 16,
         };
@@ -245,34 +275,34 @@ pub fn run_trial(model: &Loaded, cfg: &EvalConfig, key: TrialKey) -> Result<Tria
         for d in 0..key.demos.max(1) {
             let hseed = seed.wrapping_mul(31).wrapping_add(1000 + d as u64);
             let spec = SceneSpec { task: key.task, setting: key.setting, embodiment: Embodiment::Human, seed, resolution: res };
-            let ep = human_episode(spec, shown, hseed, RecordOptions::default()).map_err(|e| err(&e))?;
+            let ep = human_episode(spec, shown, hseed, RecordOptions::default())?;
             let frames: Vec<_> = ep.steps.into_iter().filter_map(|s| s.image).collect();
-            clips.push(pol.demo_clips(&frames, cfg.frame_stride, per_video).map_err(|e| err(&e))?);
+            clips.push(pol.demo_clips(&frames, cfg.frame_stride, per_video)?);
         }
-        let videos = Tensor::cat(&clips, 0).map_err(|e| err(&e))?;
+        let videos = Tensor::cat(&clips, 0)?;
         match uses {
             Uses::Memory { kvm } => {
-                let goal = Tensor::new(vec![goal_of(key.task.name()); videos.dim(0).map_err(|e| err(&e))?].as_slice(), &Device::Cpu).map_err(|e| err(&e))?;
+                let goal = Tensor::new(vec![goal_of(key.task.name()); videos.dim(0)?].as_slice(), &Device::Cpu)?;
                 // The inner loop the model was meta-trained with, unless the run says otherwise.
                 let (eta, lambda) = model.wam.adapt_defaults();
                 let acfg = AdaptConfig { steps: cfg.steps, eta: cfg.eta.unwrap_or(eta), lambda: if kvm { lambda } else { 0.0 }, seed };
-                let (fast, _) = adapt(&model.wam.wam, &videos, &goal, &acfg, None, &mut |_| {}, &AtomicBool::new(false)).map_err(|e| err(&e))?;
+                let (fast, _) = adapt(&model.wam.wam, &videos, &goal, &acfg, None, &mut |_| {}, &AtomicBool::new(false))?;
                 memory_bytes = fast.iter().map(|f| f.bytes()).sum();
                 pol.fast = Some(fast);
             }
             _ => {
                 // All the videos' clips as one context; its keys and values at every block are
                 // what attention keeps, so that is what it costs.
-                let (m, lv, td) = videos.dims3().map_err(|e| err(&e))?;
+                let (m, lv, td) = videos.dims3()?;
                 memory_bytes = wcfg.context_bytes(m * lv);
-                pol.context = Some(videos.reshape((1, m * lv, td)).map_err(|e| err(&e))?);
+                pol.context = Some(videos.reshape((1, m * lv, td))?);
             }
         }
     }
     let adapt_s = t0.elapsed().as_secs_f64();
     let spec = SceneSpec { task: key.task, setting: key.setting, embodiment: Embodiment::Robot, seed, resolution: res };
     let t1 = std::time::Instant::now();
-    let r = rollout(&pol, spec, shown, cfg.max_steps.unwrap_or(key.task.horizon()), cfg.execute, seed, false, &mut |_| {}, &AtomicBool::new(false)).map_err(|e| err(&e))?;
+    let r = rollout(&pol, spec, shown, cfg.max_steps.unwrap_or(key.task.horizon()), cfg.execute, seed, false, &mut |_| {}, &AtomicBool::new(false)).map_err(EvalError::Rollout)?;
     let layout = Layout::sample(key.task, key.setting, seed);
     let performed = performed_variant(&layout, &r.rubric_frames);
     let v = key.task.variants();

@@ -50,7 +50,7 @@ fn a_trial_is_reproducible_from_its_seed() {
     assert_eq!(two(Method::Icl), 2 * icl);
     assert_eq!(two(Method::WamTtt), a.memory_bytes);
     let empty = tempfile::tempdir().unwrap();
-    assert!(load_method(empty.path(), Method::NoKvm).err().unwrap().contains("not trained yet"));
+    assert!(load_method(empty.path(), Method::NoKvm).err().unwrap().to_string().contains("not trained yet"));
 }
 
 #[test]
