@@ -143,9 +143,9 @@ pub struct StageArgs {
     /// Seed (weights, batches, noise).
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Model size: cpu-small or tiny (tests).
-    #[arg(long, default_value = "cpu-small")]
-    preset: String,
+    /// Model size (tiny: for tests).
+    #[arg(long, value_enum, default_value_t = Preset::CpuSmall)]
+    preset: Preset,
     /// Continue from this checkpoint of the same stage, with the AdamW moments saved beside
     /// it (`NAME.optim.safetensors`, written with every checkpoint).
     #[arg(long)]
@@ -222,13 +222,13 @@ pub struct MetaTrainArgs {
     lambda: f64,
     /// The L_vg gradient in the inner step: off, first-order, or exact (exact needs
     /// CANDLE_GRAD_DO_NOT_DETACH=1 in the environment).
-    #[arg(long, default_value = "first-order")]
-    vg: String,
+    #[arg(long, value_enum, default_value_t = VgArg::FirstOrder)]
+    vg: VgArg,
     /// The fast network of the TTT layers, when starting from --init: `mlp`
     /// (f_W(x) = x + gelu(x W₁) W₂, the pretrained model's) or `mlp-ln`
     /// (x + LN(gelu(x W₁) W₂), TTT-MLP with its LayerNorm). Default: the --init model's.
-    #[arg(long, value_parser = ["mlp", "mlp-ln"])]
-    fast: Option<String>,
+    #[arg(long, value_enum)]
+    fast: Option<FastArg>,
     /// The human context each robot example's memory is adapted on: 0, its phase-synchronised
     /// clip (the paper's §3.2); N ≥ 1, N clips spread over the whole paired human video, as a
     /// demo is cut at test time (the early steps, where the robot's own frames do not yet show
@@ -278,8 +278,9 @@ fn positive_gain(s: &str) -> std::result::Result<f64, String> {
 /// Example: `wam train-baseline icl --data data/paired --init assets/wam-pretrain.safetensors --steps 600 --out assets/wam-icl.safetensors`
 #[derive(Args, Debug)]
 pub struct TrainBaselineArgs {
-    /// cotrain, icl, lora or oracle.
-    method: String,
+    /// The baseline.
+    #[arg(value_enum)]
+    method: Baseline,
     #[command(flatten)]
     stage: StageArgs,
     /// The pretrained checkpoint to start from (unless --resume).
@@ -309,18 +310,18 @@ pub fn train_baseline(a: TrainBaselineArgs) -> Result<()> {
     } else {
         let base = TrainedWam::load(init, &dev).with_context(|| format!("loading {}", init.display()))?;
         let mut cfg = base.wam.cfg.clone();
-        if a.method == "oracle" && cfg.variant_goals {
+        if a.method == Baseline::Oracle && cfg.variant_goals {
             anyhow::bail!("{} already names the variant in its goal", init.display());
         }
-        match a.method.as_str() {
-            "cotrain" => {}
-            "oracle" => {
+        match a.method {
+            Baseline::Cotrain => {}
+            Baseline::Oracle => {
                 cfg.variant_goals = true;
                 cfg.goals = wam_core::model::samples::variant_goal_count();
             }
-            "icl" if a.clips == 0 => anyhow::bail!("--clips must be at least 1"),
-            "icl" => cfg.icl_clips = a.clips,
-            "lora" => {
+            Baseline::Icl if a.clips == 0 => anyhow::bail!("--clips must be at least 1"),
+            Baseline::Icl => cfg.icl_clips = a.clips,
+            Baseline::Lora => {
                 let Some((tc, _)) = cfg.ttt.as_mut() else { anyhow::bail!("{} has no TTT blocks to put the adapters in place of", init.display()) };
                 if a.rank == 0 || a.rank > tc.head_dim {
                     anyhow::bail!("--rank must be between 1 and the head dimension {}", tc.head_dim);
@@ -328,7 +329,6 @@ pub fn train_baseline(a: TrainBaselineArgs) -> Result<()> {
                 tc.kind = FastKind::LowRank;
                 tc.fast_hidden = a.rank;
             }
-            m => anyhow::bail!("unknown baseline {m:?}: use cotrain, icl, lora or oracle"),
         }
         let (m, mut fresh) = TrainedWam::adopt(init, cfg, &dev, a.stage.seed).with_context(|| format!("starting from {}", init.display()))?;
         if m.wam.cfg.variant_goals && !base.wam.cfg.variant_goals {
@@ -344,15 +344,15 @@ pub fn train_baseline(a: TrainBaselineArgs) -> Result<()> {
         same_ae(&m, &a.stage, &ae)?;
         m
     };
-    println!("train-baseline {}: {} robot / {} human episodes; model {} parameters", a.method, pairs.robot.len(), pairs.human.len(), count(&model));
-    match a.method.as_str() {
-        "cotrain" => run_stage(&a.stage, "cotrain", &mut model, StageData::Cotrain(&pairs)),
-        "oracle" => run_stage(&a.stage, "oracle", &mut model, StageData::Robot(&pairs.robot)),
-        "icl" => {
+    println!("train-baseline {}: {} robot / {} human episodes; model {} parameters", a.method.name(), pairs.robot.len(), pairs.human.len(), count(&model));
+    match a.method {
+        Baseline::Cotrain => run_stage(&a.stage, "cotrain", &mut model, StageData::Cotrain(&pairs)),
+        Baseline::Oracle => run_stage(&a.stage, "oracle", &mut model, StageData::Robot(&pairs.robot)),
+        Baseline::Icl => {
             let clips = model.wam.cfg.icl_clips;
             run_stage(&a.stage, "icl-train", &mut model, StageData::InContext(&pairs, clips))
         }
-        _ => {
+        Baseline::Lora => {
             let meta = MetaConfig { steps: 1, eta: a.eta, lambda: 0.0, vg: VgGrad::FirstOrder, human_clips: 0 };
             model.inner = Some(meta);
             run_stage(&a.stage, "meta-train", &mut model, StageData::Paired(&pairs, meta))
@@ -360,11 +360,75 @@ pub fn train_baseline(a: TrainBaselineArgs) -> Result<()> {
     }
 }
 
-fn preset(name: &str) -> Result<WamConfig> {
-    match name {
-        "cpu-small" => Ok(WamConfig::cpu_small()),
-        "tiny" => Ok(WamConfig { latent_channels: 8, latent_grid: 8, patch: 4, action_dim: 10, state_dim: 10, goals: 5, ..WamConfig::tiny() }),
-        _ => anyhow::bail!("unknown preset {name:?}: use cpu-small or tiny"),
+/// `--preset`: the model sizes.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Preset {
+    /// The shipped size (2.6 M parameters).
+    CpuSmall,
+    /// For tests.
+    Tiny,
+}
+
+impl Preset {
+    fn config(self) -> WamConfig {
+        match self {
+            Preset::CpuSmall => WamConfig::cpu_small(),
+            Preset::Tiny => WamConfig { latent_channels: 8, latent_grid: 8, patch: 4, action_dim: 10, state_dim: 10, goals: 5, ..WamConfig::tiny() },
+        }
+    }
+}
+
+/// `--vg`: the L_vg gradient in meta-training's inner step.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum VgArg {
+    /// No L_vg term (λ Σ L_KVM only).
+    Off,
+    /// ∇_W L_vg as a constant in the outer backward.
+    FirstOrder,
+    /// ∇_W L_vg differentiated through (needs CANDLE_GRAD_DO_NOT_DETACH=1).
+    Exact,
+}
+
+impl From<VgArg> for VgGrad {
+    fn from(v: VgArg) -> VgGrad {
+        match v {
+            VgArg::Off => VgGrad::Off,
+            VgArg::FirstOrder => VgGrad::FirstOrder,
+            VgArg::Exact => VgGrad::Exact,
+        }
+    }
+}
+
+/// `--fast`: the fast network of the TTT layers.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FastArg {
+    /// f_W(x) = x + gelu(x W₁) W₂.
+    Mlp,
+    /// x + LN(gelu(x W₁) W₂) (TTT-MLP with its LayerNorm).
+    MlpLn,
+}
+
+/// The baselines `train-baseline` trains.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Baseline {
+    /// Co-training on robot and human video.
+    Cotrain,
+    /// Human clips in context.
+    Icl,
+    /// A low-rank adapter adapted at test time.
+    Lora,
+    /// The variant in the goal (a diagnostic ceiling, not a baseline of the paper).
+    Oracle,
+}
+
+impl Baseline {
+    fn name(self) -> &'static str {
+        match self {
+            Baseline::Cotrain => "cotrain",
+            Baseline::Icl => "icl",
+            Baseline::Lora => "lora",
+            Baseline::Oracle => "oracle",
+        }
     }
 }
 
@@ -372,7 +436,7 @@ fn start_model(a: &StageArgs, init: Option<&PathBuf>, ae: &TrainedAe, dev: &Devi
     let ae_fp = ae.fingerprint.clone().unwrap_or_default();
     let m = match a.resume.as_ref().or(init) {
         Some(p) => TrainedWam::load(p, dev).with_context(|| format!("loading {}", p.display()))?,
-        None => TrainedWam::new(preset(&a.preset)?, dev, a.seed, &ae_fp)?,
+        None => TrainedWam::new(a.preset.config(), dev, a.seed, &ae_fp)?,
     };
     same_ae(&m, a, ae)?;
     Ok(m)
@@ -481,7 +545,7 @@ pub fn pretrain(a: PretrainArgs) -> Result<()> {
         m.step = 0;
         m
     } else if a.stage.resume.is_none() && (!a.raw_state || a.oracle) {
-        let mut cfg = preset(&a.stage.preset)?;
+        let mut cfg = a.stage.preset.config();
         if !a.raw_state {
             // Standardised proprioception: the statistics of the training episodes, heights
             // relative to each scene's table top, stored in the model's configuration.
@@ -502,12 +566,7 @@ pub fn pretrain(a: PretrainArgs) -> Result<()> {
 
 pub fn meta_train(a: MetaTrainArgs) -> Result<()> {
     let dev = Device::Cpu;
-    let vg = match a.vg.as_str() {
-        "off" => VgGrad::Off,
-        "first-order" => VgGrad::FirstOrder,
-        "exact" => VgGrad::Exact,
-        v => anyhow::bail!("unknown --vg {v:?}: use off, first-order or exact"),
-    };
+    let vg = VgGrad::from(a.vg);
     if a.stage.resume.is_none() && a.init.is_none() {
         anyhow::bail!("meta-train starts from a pretrained model: pass --init CKPT (or --resume CKPT)");
     }
@@ -520,8 +579,11 @@ pub fn meta_train(a: MetaTrainArgs) -> Result<()> {
             let base = TrainedWam::load(init, &dev).with_context(|| format!("loading {}", init.display()))?;
             let mut cfg = base.wam.cfg.clone();
             let Some((tc, _)) = cfg.ttt.as_mut() else { anyhow::bail!("{} has no TTT blocks to meta-train", init.display()) };
-            if let Some(fast) = &a.fast {
-                tc.kind = if fast == "mlp-ln" { FastKind::MlpLn } else { FastKind::Mlp };
+            if let Some(fast) = a.fast {
+                tc.kind = match fast {
+                    FastArg::Mlp => FastKind::Mlp,
+                    FastArg::MlpLn => FastKind::MlpLn,
+                };
             }
             tc.qk_norm |= a.qk_norm;
             tc.read_delta |= a.read_delta;

@@ -161,7 +161,9 @@ fn datagen_then_inspect() {
         }
     }
     let (ok, _, err) = wam(&["train-baseline", "prompting", "--data", ds, "--ae", ae, "--init", pre.to_str().unwrap(), "--out", meta.to_str().unwrap()]);
-    assert!(!ok && err.contains("unknown baseline"), "{err}");
+    assert!(!ok && err.contains("invalid value 'prompting'") && err.contains("cotrain, icl, lora, oracle"), "{err}");
+    let (ok, _, err) = wam(&["meta-train", "--vg", "second", "--data", ds, "--ae", ae, "--init", pre.to_str().unwrap(), "--out", meta.to_str().unwrap()]);
+    assert!(!ok && err.contains("possible values: off, first-order, exact"), "{err}");
     // A model is refused with an autoencoder it was not trained on.
     let other = dir.path().join("ae2.safetensors");
     let (ok, _, err) = wam(&["train-ae", "--data", ds, "--steps", "1", "--batch", "2", "--width", "8", "--seed", "9", "--out", other.to_str().unwrap()]);
