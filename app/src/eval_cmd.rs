@@ -105,7 +105,7 @@ pub fn eval(mut a: EvalArgs) -> Result<()> {
     if a.execute == 0 || a.execute > 8 || a.samples == 0 {
         anyhow::bail!("--execute wants 1 to 8 actions of each chunk and --samples at least 1 (got {} and {})", a.execute, a.samples);
     }
-    let cfg = EvalConfig { seed: a.seed, max_steps: a.max_steps, execute: a.execute, ode_steps: 8, samples: a.samples, frame_stride: 4, steps: a.steps, eta: a.eta };
+    let cfg = EvalConfig { seed: a.seed, max_steps: a.max_steps, execute: a.execute, ode_steps: 8, samples: a.samples, steps: a.steps, eta: a.eta };
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
 
     // Which methods can run here; the others are reported as missing, with why.

@@ -137,9 +137,10 @@ pub struct StageArgs {
     /// Gradient clipping (global norm).
     #[arg(long, default_value_t = 1.0)]
     clip: f64,
-    /// Control steps between the video frames of an example.
-    #[arg(long, default_value_t = 4)]
-    frame_stride: usize,
+    /// Control steps between the video frames of an example, recorded in the checkpoint
+    /// (test time reads it from there) [default: the model's; 4 for a new one].
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=64))]
+    frame_stride: Option<u64>,
     /// Seed (weights, batches, noise).
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -462,7 +463,13 @@ fn run_stage(a: &StageArgs, stage: &str, model: &mut TrainedWam, data: StageData
     if !(0.0..=1.0).contains(&a.early_frac) {
         anyhow::bail!("--early-frac wants a fraction between 0 and 1, got {}", a.early_frac);
     }
-    let spec = SampleSpec { early_frac: a.early_frac, early_steps: a.early_steps, ..SampleSpec::uniform(a.frame_stride) };
+    if let Some(s) = a.frame_stride.map(|s| s as usize) {
+        if a.resume.is_some() && s != model.wam.cfg.frame_stride {
+            anyhow::bail!("the run being resumed was trained with --frame-stride {}; a resumed run keeps it", model.wam.cfg.frame_stride);
+        }
+        model.wam.cfg.frame_stride = s;
+    }
+    let spec = SampleSpec { early_frac: a.early_frac, early_steps: a.early_steps, ..SampleSpec::uniform(model.wam.cfg.frame_stride) };
     if model.stage != stage {
         model.stage = stage.into();
         model.step = 0;
@@ -659,9 +666,6 @@ pub struct OpenLoopArgs {
     /// acts); the difference shows how much of the error is the sampler's randomness.
     #[arg(long, default_value_t = 1)]
     average: usize,
-    /// Control steps between the video frames of an example (as trained).
-    #[arg(long, default_value_t = 4)]
-    frame_stride: usize,
     /// Seed of the examples and the sampler's noise.
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -707,8 +711,8 @@ fn print_variant_probe(
     human_meta: &wam_core::data::lerobot::Dataset,
     memories: &BTreeMap<usize, Vec<wam_core::model::ttt::FastWeights>>,
     robot: &[wam_core::model::samples::EncodedEpisode],
-    frame_stride: usize,
 ) -> Result<()> {
+    let frame_stride = wam.cfg.frame_stride;
     use wam_core::model::adapt::{variant_probe, ProbeDemo};
     use wam_core::model::candle_core::Tensor;
     use wam_core::model::samples::video_clips;
@@ -763,7 +767,7 @@ pub fn open_loop(a: OpenLoopArgs) -> Result<()> {
     if model.ae_fingerprint != ae.fingerprint.clone().unwrap_or_default() {
         anyhow::bail!("{} was trained on autoencoder {}, not {}; pass the matching --ae", a.model.display(), model.ae_fingerprint, a.ae.display());
     }
-    let spec = SampleSpec { before: a.before, ..SampleSpec::uniform(a.frame_stride) };
+    let spec = SampleSpec { before: a.before, ..SampleSpec::uniform(model.wam.cfg.frame_stride) };
     let keep = |e: &wam_core::model::samples::EncodedEpisode| a.setting.as_ref().is_none_or(|s| &e.setting == s) && a.task.as_ref().is_none_or(|t| &e.task == t);
     let (eps, memories): (Vec<_>, Vec<Vec<Option<Vec<FastWeights>>>>) = match a.memory.as_str() {
         "none" => {
@@ -793,7 +797,7 @@ pub fn open_loop(a: OpenLoopArgs) -> Result<()> {
                 for (k, &hi) in his.iter().enumerate() {
                     if let std::collections::btree_map::Entry::Vacant(slot) = cache.entry(hi) {
                         let h = &pairs.human[hi];
-                        let clips = video_clips(&h.latents, &model.wam.cfg, a.frame_stride, 16)?;
+                        let clips = video_clips(&h.latents, &model.wam.cfg, model.wam.cfg.frame_stride, 16)?;
                         let goal = Tensor::new(vec![h.goal; clips.dim(0)?].as_slice(), &dev)?;
                         slot.insert(adapt(&model.wam, &clips, &goal, &cfg, None, &mut |_| {}, &AtomicBool::new(false))?.0);
                     }
@@ -807,7 +811,7 @@ pub fn open_loop(a: OpenLoopArgs) -> Result<()> {
             if !a.json {
                 println!("adapted {} memories (N = {}, η = {}, λ = {}) on {} human videos", cache.len(), cfg.steps, cfg.eta, cfg.lambda, kinds.join(" and "));
                 if !paired_demos.is_empty() {
-                    print_variant_probe(&model.wam, &pairs, &p.human, &paired_demos, &eps, a.frame_stride)?;
+                    print_variant_probe(&model.wam, &pairs, &p.human, &paired_demos, &eps)?;
                 }
             }
             (eps, mems)

@@ -20,15 +20,12 @@ pub struct ModelArgs {
     /// Its frame autoencoder [default: the shipped assets/ae.safetensors].
     #[arg(long)]
     pub ae: Option<PathBuf>,
-    /// Control steps between context frames (as in training).
-    #[arg(long, default_value_t = 4)]
-    pub frame_stride: usize,
 }
 
 impl Default for ModelArgs {
     /// What the flags default to (for `wam` without a subcommand).
     fn default() -> Self {
-        ModelArgs { model: None, ae: None, frame_stride: 4 }
+        ModelArgs { model: None, ae: None }
     }
 }
 
@@ -62,7 +59,6 @@ pub fn session(m: &ModelArgs, l: &LibraryArgs, configure: impl FnOnce(&mut Optio
     let model = Model::load(&m.model_path(), &m.ae_path())?;
     let dir = l.dir();
     let mut opts = Options::for_library(&dir);
-    opts.frame_stride = m.frame_stride;
     configure(&mut opts);
     Ok(Workstation::new(model, &dir, opts)?)
 }

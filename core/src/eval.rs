@@ -178,8 +178,6 @@ pub struct EvalConfig {
     /// Action chunks sampled and averaged per policy call.
     #[serde(default = "one")]
     pub samples: usize,
-    /// Control steps between context frames.
-    pub frame_stride: usize,
     /// TTT inner steps N and step size η.
     pub steps: usize,
     /// Step size η (`None`: each model's meta-training η).
@@ -256,7 +254,7 @@ pub fn run_trial(model: &Loaded, cfg: &EvalConfig, key: TrialKey) -> Result<Tria
         ae: &model.ae,
         fast: None,
         context: None,
-        stride: cfg.frame_stride,
+        stride: wcfg.frame_stride,
         ode_steps: cfg.ode_steps,
         goal: goal_index(wcfg, key.task.name(), shown),
         samples: cfg.samples,
@@ -277,7 +275,7 @@ pub fn run_trial(model: &Loaded, cfg: &EvalConfig, key: TrialKey) -> Result<Tria
             let spec = SceneSpec { task: key.task, setting: key.setting, embodiment: Embodiment::Human, seed, resolution: res };
             let ep = human_episode(spec, shown, hseed, RecordOptions::default())?;
             let frames: Vec<_> = ep.steps.into_iter().filter_map(|s| s.image).collect();
-            clips.push(pol.demo_clips(&frames, cfg.frame_stride, per_video)?);
+            clips.push(pol.demo_clips(&frames, wcfg.frame_stride, per_video)?);
         }
         let videos = Tensor::cat(&clips, 0)?;
         match uses {

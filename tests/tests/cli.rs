@@ -99,6 +99,10 @@ fn datagen_then_inspect() {
     assert!(ok && out.contains("step 5 of 5"), "{out}{err}");
     assert!(out.contains("resuming at step 3 with the optimiser state"), "{out}{err}");
     assert!(dir.path().join("pre.optim.safetensors").exists());
+    // The stride is the model's: a resumed run may not change it.
+    let args: Vec<&str> = ["pretrain", "--steps", "6", "--frame-stride", "3", "--resume", pre.to_str().unwrap(), "--out", pre.to_str().unwrap()].into_iter().chain(common).collect();
+    let (ok, _, err) = wam(&args);
+    assert!(!ok && err.contains("trained with --frame-stride 4"), "{err}");
     let meta = dir.path().join("meta.safetensors");
     let args: Vec<&str> = ["meta-train", "--steps", "2", "--init", pre.to_str().unwrap(), "--out", meta.to_str().unwrap()].into_iter().chain(common).collect();
     let (ok, out, err) = wam(&args);

@@ -202,6 +202,19 @@ fn a_wam_checkpoint_round_trips_with_identical_outputs() {
     assert_eq!(flat(a.actions.as_ref().unwrap()), flat(b.actions.as_ref().unwrap()));
     // An autoencoder checkpoint is not a WAM.
     assert!(wam_core::model::ae::TrainedAe::load(&p, &Device::Cpu).is_err());
+    // The frame stride it was trained with travels in the checkpoint; configurations from
+    // before it was recorded (no key: 4, which is also not written) read as 4.
+    assert_eq!(back.wam.cfg.frame_stride, 4);
+    assert!(!serde_json::to_string(&WamConfig::tiny()).unwrap().contains("frame_stride"));
+    let mut two = TrainedWam::new(WamConfig { frame_stride: 2, ..WamConfig::tiny() }, &Device::Cpu, 16, "abc").unwrap();
+    let p2 = dir.path().join("two.safetensors");
+    two.save(&p2, &Default::default()).unwrap();
+    assert_eq!(TrainedWam::load(&p2, &Device::Cpu).unwrap().wam.cfg.frame_stride, 2);
+    let mut zero = TrainedWam::new(WamConfig { frame_stride: 0, ..WamConfig::tiny() }, &Device::Cpu, 16, "abc").unwrap();
+    let p0 = dir.path().join("zero.safetensors");
+    zero.save(&p0, &Default::default()).unwrap();
+    let e = TrainedWam::load(&p0, &Device::Cpu).err().expect("a stride of 0 is refused").to_string();
+    assert!(e.contains("frame_stride 0") && e.contains("zero.safetensors"), "{e}");
 }
 
 #[test]

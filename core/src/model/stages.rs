@@ -122,6 +122,9 @@ impl TrainedWam {
     pub fn load(path: &Path, device: &Device) -> std::result::Result<TrainedWam, CheckpointError> {
         let (h, t) = checkpoint::load(path, KIND, device, DType::F32)?;
         let cfg: WamConfig = serde_json::from_str(&h.config).map_err(|e| CheckpointError::Corrupt(path.into(), format!("config: {e}")))?;
+        if !(1..=64).contains(&cfg.frame_stride) {
+            return Err(CheckpointError::Corrupt(path.into(), format!("config: frame_stride {} is not 1…64", cfg.frame_stride)));
+        }
         let mut me = TrainedWam::new(cfg, device, 0, h.extra.get("ae_fingerprint").map(|s| s.as_str()).unwrap_or(""))?;
         checkpoint::fill_varmap(path, &me.varmap, &t)?;
         me.stage = h.extra.get("stage").cloned().unwrap_or_default();

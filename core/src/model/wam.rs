@@ -61,6 +61,22 @@ pub struct WamConfig {
     /// `oracle` diagnostic, told what a human video would have to show.
     #[serde(default)]
     pub variant_goals: bool,
+    /// Control steps between the frames of a clip (context, future and human clips alike), as
+    /// the model was trained: test time must cut clips the same way, so it is read from here.
+    /// (Not written when 4, the stride of every checkpoint from before it was recorded.)
+    #[serde(default = "default_frame_stride", skip_serializing_if = "is_default_frame_stride")]
+    pub frame_stride: usize,
+}
+
+/// The frame stride of checkpoints that do not record one.
+pub const DEFAULT_FRAME_STRIDE: usize = 4;
+
+fn default_frame_stride() -> usize {
+    DEFAULT_FRAME_STRIDE
+}
+
+fn is_default_frame_stride(s: &usize) -> bool {
+    *s == DEFAULT_FRAME_STRIDE
 }
 
 /// Per-dimension mean and standard deviation of the proprioception (heights relative to the
@@ -141,6 +157,7 @@ impl WamConfig {
             icl_clips: 0,
             state_norm: None,
             variant_goals: false,
+            frame_stride: DEFAULT_FRAME_STRIDE,
         }
     }
 
@@ -164,6 +181,7 @@ impl WamConfig {
             icl_clips: 0,
             state_norm: None,
             variant_goals: false,
+            frame_stride: DEFAULT_FRAME_STRIDE,
         }
     }
 }

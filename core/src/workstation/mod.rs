@@ -131,8 +131,6 @@ impl Model {
 /// Settings of a session.
 #[derive(Debug, Clone)]
 pub struct Options {
-    /// Control steps between context frames (as in training).
-    pub frame_stride: usize,
     /// Euler steps of the sampler.
     pub ode_steps: usize,
     /// Clips per demo at most, for adaptation.
@@ -145,7 +143,7 @@ impl Options {
     /// Defaults, with recordings beside the library folder.
     pub fn for_library(library: &Path) -> Options {
         let recordings = library.parent().map(|p| p.join("recordings")).unwrap_or_else(|| PathBuf::from("recordings"));
-        Options { frame_stride: 4, ode_steps: 8, max_clips: 16, recordings }
+        Options { ode_steps: 8, max_clips: 16, recordings }
     }
 }
 
@@ -354,7 +352,7 @@ impl Shared {
             ae: &self.model.ae,
             fast: memory.map(|m| m.fast.clone()),
             context: None,
-            stride: self.options.frame_stride,
+            stride: self.model.wam.wam.cfg.frame_stride,
             ode_steps: self.options.ode_steps,
             goal: goal_of(task.name()),
             samples: 1,
@@ -618,7 +616,7 @@ impl Workstation {
                 if d.len() < wam.cfg.context_frames.max(1) {
                     return Err(WorkstationError::Invalid(format!("demo {} has too few frames ({}) to adapt from", d.source, d.len())));
                 }
-                clips.push(pol.demo_clips(&d.frames(), sh.options.frame_stride, sh.options.max_clips)?);
+                clips.push(pol.demo_clips(&d.frames(), wam.cfg.frame_stride, sh.options.max_clips)?);
                 if cancel.load(Ordering::Relaxed) {
                     return Ok(());
                 }
