@@ -125,7 +125,7 @@ pub enum EvalError {
     Model(#[from] candle_core::Error),
     /// The rollout failed.
     #[error("rollout: {0}")]
-    Rollout(Box<dyn std::error::Error + Send + Sync>),
+    Rollout(#[from] crate::model::policy::PolicyError),
 }
 
 /// Which variant a rollout performed: the one whose rubric it satisfies strictly best, or
@@ -300,7 +300,7 @@ pub fn run_trial(model: &Loaded, cfg: &EvalConfig, key: TrialKey) -> Result<Tria
     let adapt_s = t0.elapsed().as_secs_f64();
     let spec = SceneSpec { task: key.task, setting: key.setting, embodiment: Embodiment::Robot, seed, resolution: res };
     let t1 = std::time::Instant::now();
-    let r = rollout(&pol, spec, shown, cfg.max_steps.unwrap_or(key.task.horizon()), cfg.execute, seed, false, &mut |_| {}, &AtomicBool::new(false)).map_err(EvalError::Rollout)?;
+    let r = rollout(&pol, spec, shown, cfg.max_steps.unwrap_or(key.task.horizon()), cfg.execute, seed, false, &mut |_| {}, &AtomicBool::new(false))?;
     let layout = Layout::sample(key.task, key.setting, seed);
     let performed = performed_variant(&layout, &r.rubric_frames);
     let v = key.task.variants();

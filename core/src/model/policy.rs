@@ -15,6 +15,17 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::sync::atomic::{AtomicBool, Ordering};
 
+/// Why a rollout or a preview stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum PolicyError {
+    /// The simulator failed (building the scene, stepping, rendering).
+    #[error(transparent)]
+    Sim(#[from] crate::sim::SimError),
+    /// The model failed (a shape, an allocation).
+    #[error("model computation failed: {0}")]
+    Model(#[from] candle_core::Error),
+}
+
 /// A WAM, its autoencoder and (optionally) a memory, ready to act.
 pub struct Policy<'a> {
     /// The model.
@@ -182,7 +193,7 @@ pub fn rollout(
     record: bool,
     on_event: &mut dyn FnMut(RolloutEvent),
     cancel: &AtomicBool,
-) -> std::result::Result<Rollout, Box<dyn std::error::Error + Send + Sync>> {
+) -> std::result::Result<Rollout, PolicyError> {
     let mut world = World::new(spec)?;
     let mut tracker = Tracker::new(world.layout(), variant);
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -242,14 +253,7 @@ pub fn rollout(
 /// An imagined preview: from the scene's first frame, `chunks` policy calls whose imagined
 /// future frames become the next context (nothing is executed in the sim). `on_frame` sees
 /// each frame as it is made; `cancel` stops after the current chunk.
-pub fn imagine(
-    policy: &Policy,
-    spec: SceneSpec,
-    chunks: usize,
-    seed: u64,
-    on_frame: &mut dyn FnMut(usize, &Image),
-    cancel: &AtomicBool,
-) -> std::result::Result<Vec<Image>, Box<dyn std::error::Error + Send + Sync>> {
+pub fn imagine(policy: &Policy, spec: SceneSpec, chunks: usize, seed: u64, on_frame: &mut dyn FnMut(usize, &Image), cancel: &AtomicBool) -> std::result::Result<Vec<Image>, PolicyError> {
     let mut world = World::new(spec)?;
     let first = world.render()?;
     let state = world.proprio();

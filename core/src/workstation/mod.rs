@@ -59,6 +59,15 @@ pub enum WorkstationError {
     Compute(String),
 }
 
+impl From<crate::model::policy::PolicyError> for WorkstationError {
+    fn from(e: crate::model::policy::PolicyError) -> Self {
+        match e {
+            crate::model::policy::PolicyError::Sim(e) => WorkstationError::Sim(e),
+            crate::model::policy::PolicyError::Model(e) => WorkstationError::Compute(e.to_string()),
+        }
+    }
+}
+
 impl From<candle_core::Error> for WorkstationError {
     fn from(e: candle_core::Error) -> Self {
         WorkstationError::Compute(e.to_string())
@@ -690,8 +699,7 @@ impl Workstation {
                     sh.emit(Event::PreviewFrame { index: i, frame: f });
                 },
                 cancel,
-            )
-            .map_err(|e| WorkstationError::Compute(e.to_string()))?;
+            )?;
             if !cancel.load(Ordering::Relaxed) {
                 sh.session().preview = Some(frames);
             }
@@ -762,8 +770,7 @@ impl Workstation {
                     RolloutEvent::Milestone { step, name, progress } => sh.emit(Event::Milestone { step, name: name.into(), progress }),
                 },
                 cancel,
-            )
-            .map_err(|e| WorkstationError::Compute(e.to_string()))?;
+            )?;
             let performed = crate::eval::performed_variant(&layout, &r.rubric_frames);
             let (judged, score) = match variant {
                 Some(v) => (v, r.score),
