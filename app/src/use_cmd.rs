@@ -138,27 +138,30 @@ pub fn adapt(a: AdaptArgs) -> Result<()> {
     let variant = a.variant.as_deref().map(|v| a.task.variant(v)).transpose()?;
     let ws = session(&a.model, &a.library, |o| o.max_clips = a.max_clips)?;
     let log = a.rerun.start(&ws)?;
+    let rx = ws.subscribe();
     for v in &a.videos {
         let bar = indicatif::ProgressBar::new(0);
         bar.set_style(
             indicatif::ProgressStyle::with_template("decoding {msg} [{bar:30}] {pos}/{len} frames, ETA {eta}").unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()).progress_chars("=> "),
         );
         bar.set_message(v.display().to_string());
-        let id = ws.load_video_with_progress(v, &mut |read, total| {
-            bar.set_length(total as u64);
-            bar.set_position(read as u64);
+        ws.load(v)?;
+        let done = follow(&rx, &mut |e| {
+            if let Event::Decoding { read, total } = e {
+                bar.set_length(*total as u64);
+                bar.set_position(*read as u64);
+            }
         });
         bar.finish_and_clear();
-        let id = id?;
+        done?;
         let s = ws.session();
-        let d = s.demos.iter().find(|d| d.id == id).context("demo just loaded")?;
+        let d = s.demos.last().context("demo just loaded")?;
         println!("{}: {} frames at {:.0} fps (source {:.0} fps)", v.display(), d.len(), d.fps, d.source_fps);
     }
     if let Some(c) = &a.continue_from {
         ws.apply_memory(c)?;
         println!("continuing from memory {c}");
     }
-    let rx = ws.subscribe();
     let (eta, lambda) = ws.adapt_defaults();
     let (eta, lambda) = (a.eta.unwrap_or(eta), a.lambda.unwrap_or(lambda));
     let req = AdaptRequest { demos: vec![], task: a.task, variant, cfg: AdaptConfig { steps: a.steps, eta, lambda, seed: a.seed }, continue_current: a.continue_from.is_some() };

@@ -36,6 +36,9 @@ pub enum VideoError {
     /// Bad arguments (zero size, no frames to encode, mismatched frame sizes).
     #[error("{0}")]
     Invalid(String),
+    /// Decoding was stopped by its caller.
+    #[error("{0}: decoding cancelled")]
+    Cancelled(PathBuf),
     /// No camera at that index.
     #[error("no camera at index {0} (is one plugged in, and may this user open /dev/video{0}?); load a video file instead")]
     NoCamera(i32),
@@ -74,13 +77,14 @@ const IMAGE_EXTS: [&str; 4] = ["png", "jpg", "jpeg", "bmp"];
 
 /// Decodes a video file or a folder of images.
 pub fn decode(path: &Path, opts: &DecodeOptions) -> Result<Video, VideoError> {
-    decode_with_progress(path, opts, &mut |_, _| {})
+    decode_with_progress(path, opts, &mut |_, _| true)
 }
 
 /// [`decode`], calling `progress(read, total)` as source frames are read (`total`: the
-/// container's frame count, 0 where it does not say; at most about 100 calls). Only the frames
-/// kept are converted and resized: the others are demuxed and decoded, never copied out.
-pub fn decode_with_progress(path: &Path, opts: &DecodeOptions, progress: &mut dyn FnMut(usize, usize)) -> Result<Video, VideoError> {
+/// container's frame count, 0 where it does not say; about 100 calls); decoding stops with
+/// [`VideoError::Cancelled`] when it returns false. Only the frames kept are converted and
+/// resized: the others are demuxed and decoded, never copied out.
+pub fn decode_with_progress(path: &Path, opts: &DecodeOptions, progress: &mut dyn FnMut(usize, usize) -> bool) -> Result<Video, VideoError> {
     if !path.exists() {
         return Err(VideoError::Missing(path.into()));
     }
@@ -110,8 +114,8 @@ pub fn decode_with_progress(path: &Path, opts: &DecodeOptions, progress: &mut dy
     while cap.grab()? {
         let kept = i >= opts.skip && keep(i - opts.skip);
         i += 1;
-        if i % every == 0 {
-            progress(i, total);
+        if i % every == 0 && !progress(i, total) {
+            return Err(VideoError::Cancelled(path.into()));
         }
         if !kept {
             continue;
@@ -124,7 +128,9 @@ pub fn decode_with_progress(path: &Path, opts: &DecodeOptions, progress: &mut dy
             break;
         }
     }
-    progress(i, total.max(i));
+    if !progress(i, total.max(i)) {
+        return Err(VideoError::Cancelled(path.into()));
+    }
     if frames.is_empty() {
         return Err(VideoError::NoFrames(path.into()));
     }

@@ -75,6 +75,7 @@ fn every_screen_renders_in_its_main_states() {
     has(&screen(&a), "load a video file or image folder (Tab completes)");
     typ(&mut a, dir.path().join("broken.mp4").to_str().unwrap());
     key(&mut a, KeyCode::Enter);
+    a.settle();
     let s = screen(&a);
     has(&s, "broken.mp4: not a readable video");
     has(&s, "No demos yet");
@@ -84,7 +85,11 @@ fn every_screen_renders_in_its_main_states() {
     key(&mut a, KeyCode::Char('o'));
     typ(&mut a, v.to_str().unwrap());
     key(&mut a, KeyCode::Enter);
+    // Decoded as a job: the screen stays live, then the demo is there and selected.
+    has(&screen(&a), "loading");
+    a.settle();
     let s = screen(&a);
+    has(&s, "loaded ");
     has(&s, "[x] human-deliver-drink-2-1.mp4");
     has(&s, "frames ·");
     // Left out of adaptation, then back in.
@@ -135,6 +140,7 @@ fn the_whole_loop_by_keyboard_load_adapt_preview_rollout_save() {
     key(&mut a, KeyCode::Tab);
     assert_eq!(a.prompt.as_ref().unwrap().input, full, "Tab completed the one match");
     key(&mut a, KeyCode::Enter);
+    a.settle();
     has(&screen(&a), "loaded");
 
     // Adapt: the variant the demo shows, 3 steps.

@@ -120,7 +120,11 @@ fn subsampling_keeps_the_right_frames_and_reports_progress() {
     let p = dir.path().join("grey.avi");
     video::encode(&p, &src, 30.0).unwrap();
     let mut calls = Vec::new();
-    let v = video::decode_with_progress(&p, &DecodeOptions { size: Some((8, 8)), fps: Some(10.0), ..Default::default() }, &mut |read, total| calls.push((read, total))).unwrap();
+    let v = video::decode_with_progress(&p, &DecodeOptions { size: Some((8, 8)), fps: Some(10.0), ..Default::default() }, &mut |read, total| {
+        calls.push((read, total));
+        true
+    })
+    .unwrap();
     assert_eq!(v.frames.len(), 10);
     for (k, f) in v.frames.iter().enumerate() {
         let mean = f.rgb.iter().map(|&x| x as f64).sum::<f64>() / f.rgb.len() as f64;
@@ -129,4 +133,7 @@ fn subsampling_keeps_the_right_frames_and_reports_progress() {
     // Progress reaches every source frame, and the container's count is passed on.
     assert_eq!(calls.last(), Some(&(30, 30)), "{calls:?}");
     assert!(calls.windows(2).all(|w| w[0].0 <= w[1].0));
+    // A caller that says stop stops the decode, with an error that says so.
+    let e = video::decode_with_progress(&p, &DecodeOptions::default(), &mut |_, _| false).unwrap_err();
+    assert!(matches!(e, VideoError::Cancelled(_)) && e.to_string().contains("grey.avi: decoding cancelled"), "{e}");
 }

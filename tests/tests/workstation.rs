@@ -228,3 +228,43 @@ fn an_avatar_demo_adapts_and_rolls_out_judged_by_the_variant_performed() {
         assert_eq!(r.variant, p);
     }
 }
+
+#[test]
+fn a_video_loads_as_a_job_with_progress_and_a_cancelled_or_failed_load_adds_nothing() {
+    use wam_core::sim::world::Image;
+    let dir = tempfile::tempdir().unwrap();
+    let ws = open(dir.path());
+    let rx = ws.subscribe();
+    // 60 s at 30 fps of flat frames whose grey level moves: 1 800 source frames, 600 kept.
+    let long = dir.path().join("long.avi");
+    let frames: Vec<Image> = (0..1800u32).map(|i| Image { width: 32, height: 24, rgb: vec![(i % 256) as u8; 32 * 24 * 3] }).collect();
+    wam_core::video::encode(&long, &frames, 30.0).unwrap();
+    ws.load(&long).unwrap();
+    let (events, outcome) = until_finished(&rx);
+    assert_eq!(outcome, Outcome::Done);
+    let progress: Vec<(usize, usize)> = events.iter().filter_map(|e| if let Event::Decoding { read, total } = e { Some((*read, *total)) } else { None }).collect();
+    assert!(progress.len() >= 10, "{} progress events", progress.len());
+    assert_eq!(progress.last(), Some(&(1800, 1800)));
+    assert!(events.iter().any(|e| matches!(e, Event::DemosChanged)));
+    let s = ws.session();
+    assert_eq!((s.demos.len(), s.demos[0].len()), (1, 600));
+    drop(s);
+    // Cancelled at its first progress report: no demo appears, and the next job runs.
+    ws.load(&long).unwrap();
+    loop {
+        if let Event::Decoding { .. } = rx.recv_timeout(Duration::from_secs(60)).unwrap() {
+            break;
+        }
+    }
+    ws.cancel();
+    let (_, outcome) = until_finished(&rx);
+    assert_eq!(outcome, Outcome::Cancelled);
+    assert_eq!(ws.session().demos.len(), 1, "a cancelled load adds nothing");
+    // A file that is not a video fails, naming it, and loses nothing.
+    let junk = dir.path().join("junk.mp4");
+    std::fs::write(&junk, b"not a video").unwrap();
+    ws.load(&junk).unwrap();
+    let (_, outcome) = until_finished(&rx);
+    assert!(matches!(&outcome, Outcome::Failed(why) if why.contains("junk.mp4: not a readable video")), "{outcome:?}");
+    assert_eq!(ws.session().demos.len(), 1);
+}

@@ -149,6 +149,8 @@ pub struct App {
     pub trace: Vec<LossPoint>,
     /// Demo being encoded (index, count).
     pub encoding: Option<(usize, usize)>,
+    /// Video being decoded (source frames read, total; 0: unknown).
+    pub decoding: Option<(usize, usize)>,
     /// When the running job started.
     pub job_started: Option<Instant>,
     /// Preview frames (streamed).
@@ -219,6 +221,7 @@ impl App {
             continue_current: false,
             trace: Vec::new(),
             encoding: None,
+            decoding: None,
             job_started: None,
             preview: Vec::new(),
             preview_pos: 0.0,
@@ -255,6 +258,16 @@ impl App {
         match r {
             Ok(s) => self.info(s),
             Err(e) => self.error(e),
+        }
+    }
+
+    /// Selects the demo just loaded and says what it is.
+    fn loaded_message(&mut self) -> String {
+        let s = self.ws.session();
+        self.demo_sel = s.demos.len().saturating_sub(1);
+        match s.demos.last() {
+            Some(d) => format!("loaded {}: {} frames, {:.1} s at {:.0} fps", d.source, d.len(), d.seconds(), d.fps),
+            None => "loaded".into(),
         }
     }
 
@@ -306,6 +319,7 @@ impl App {
                         self.live_progress = 0.0;
                     }
                     Job::Record => self.camera = None,
+                    Job::Load => self.decoding = None,
                 }
             }
             Event::Finished { job, outcome, .. } => {
@@ -318,17 +332,22 @@ impl App {
                             Job::Preview => format!("preview ready: {} frames (space plays)", self.preview.len()),
                             Job::Rollout => format!("rollout done: progress {:.2}", self.score.as_ref().map(|s| s.progress).unwrap_or(0.0)),
                             Job::Record => "recorded a demo".to_string(),
+                            Job::Load => self.loaded_message(),
                         };
                         self.info(what);
                     }
                     Outcome::Cancelled => self.info(format!("{job} cancelled")),
+                    // A load's error names the file already, which is what the line needs room for.
+                    Outcome::Failed(why) if job == Job::Load => self.error(why),
                     Outcome::Failed(why) => self.error(format!("{job} failed: {why}")),
                 }
                 if job == Job::Record {
                     self.camera = None;
                 }
+                self.decoding = None;
             }
             Event::AdaptEncoding { demo, demos } => self.encoding = Some((demo, demos)),
+            Event::Decoding { read, total } => self.decoding = Some((read, total)),
             Event::AdaptProgress { step, loss_vg, loss_kvm, total, .. } => {
                 self.encoding = None;
                 self.trace.push(LossPoint { step, vg: loss_vg, kvm: loss_kvm, total });
@@ -709,12 +728,11 @@ impl App {
     fn answer(&mut self, ask: Ask, input: &str) -> Result<String, String> {
         match ask {
             Ask::LoadPath => {
+                // Decoded on the worker (a phone video takes seconds to a minute): the status
+                // line counts frames, and the demo is selected when the job finishes.
                 let path = expand(input);
-                let id = ok(self.ws.load_video(&path))?;
-                let s = self.ws.session();
-                self.demo_sel = s.demos.iter().position(|d| d.id == id).unwrap_or(0);
-                let d = &s.demos[self.demo_sel];
-                Ok(format!("loaded {}: {} frames, {:.1} s at {:.0} fps", path.display(), d.len(), d.seconds(), d.fps))
+                ok(self.ws.load(&path))?;
+                Ok(format!("loading {} (c cancels)", path.display()))
             }
             Ask::Avatar => {
                 let w: Vec<&str> = input.split_whitespace().collect();

@@ -65,6 +65,11 @@ fn status_line(f: &mut Frame, app: &App, area: Rect) {
         (Some(Job::Rollout), _) => format!("rollout step {}", app.live_step),
         (Some(Job::Preview), _) => format!("imagining {} frames", app.preview.len()),
         (Some(Job::Record), _) => "recording".into(),
+        (Some(Job::Load), _) => match app.decoding {
+            Some((read, total)) if total > 0 => format!("decoding {read}/{total} frames"),
+            Some((read, _)) => format!("decoding {read} frames"),
+            None => "decoding".into(),
+        },
     };
     let mut spans = vec![
         Span::styled(format!(" model {} ", &app.ws.model().fingerprint), Style::new().fg(Color::Black).bg(Color::Gray)),

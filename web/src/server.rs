@@ -253,7 +253,7 @@ impl Hub {
                         r.score = None;
                         r.checklist = None;
                     }
-                    Job::Record => {}
+                    Job::Record | Job::Load => {}
                 }
                 drop(r);
                 if job == Job::Preview {
@@ -271,7 +271,7 @@ impl Hub {
                 self.replay().job = Some(o.clone());
                 self.send(o);
             }
-            Event::AdaptEncoding { .. } => {}
+            Event::AdaptEncoding { .. } | Event::Decoding { .. } => {}
             Event::AdaptProgress { step, steps, loss_vg, loss_kvm, total, .. } => {
                 let o = Out::msg(&ServerMsg::AdaptProgress { step, steps, loss_vg, loss_kvm, total });
                 self.replay().adapt.push(o.clone());
@@ -415,6 +415,7 @@ fn job_name(j: Job) -> &'static str {
         Job::Preview => "preview",
         Job::Rollout => "rollout",
         Job::Record => "record",
+        Job::Load => "load",
     }
 }
 

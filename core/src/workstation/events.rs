@@ -18,6 +18,8 @@ pub enum Job {
     Rollout,
     /// Recording a demo from a camera.
     Record,
+    /// Decoding a video file or image folder into a demo.
+    Load,
 }
 
 impl std::fmt::Display for Job {
@@ -27,6 +29,7 @@ impl std::fmt::Display for Job {
             Job::Preview => "a preview",
             Job::Rollout => "a rollout",
             Job::Record => "a recording",
+            Job::Load => "loading a video",
         })
     }
 }
@@ -60,6 +63,14 @@ pub enum Event {
         id: u64,
         /// How.
         outcome: Outcome,
+    },
+    /// A video is being decoded: `read` of its `total` source frames (`total` 0: the container
+    /// does not say).
+    Decoding {
+        /// Source frames read.
+        read: usize,
+        /// Source frames in the file.
+        total: usize,
     },
     /// Adaptation is encoding demo `demo` of `demos` into latents.
     AdaptEncoding {

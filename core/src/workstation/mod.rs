@@ -489,19 +489,25 @@ impl Workstation {
 
     // ----- demos -----
 
-    /// Loads a human video (file or image folder) as a demo; returns its id.
+    /// Loads a human video (file or image folder) as a demo, here and now; returns its id.
+    /// (Front ends that must stay responsive run [`Workstation::load`], the same as a job.)
     pub fn load_video(&self, path: &Path) -> Res<u64> {
-        self.load_video_with_progress(path, &mut |_, _| {})
+        decode_demo(&self.shared, path, &mut |_, _| true)
     }
 
-    /// [`Workstation::load_video`], reporting `(source frames read, total)` while it decodes
-    /// (see [`video::decode_with_progress`]): a phone video takes seconds to a minute.
-    pub fn load_video_with_progress(&self, path: &Path, progress: &mut dyn FnMut(usize, usize)) -> Res<u64> {
-        let res = self.shared.model.resolution();
-        let opts = DecodeOptions { size: Some((res, res)), fps: Some(CONTROL_HZ as f64), folder_fps: Some(CONTROL_HZ as f64), ..Default::default() };
-        let v = video::decode_with_progress(path, &opts, progress)?;
-        let id = self.add_demo(path.display().to_string(), memory::file_hash(path), v);
-        Ok(id)
+    /// Loads a human video as a demo (a job): [`Event::Decoding`] while it decodes (a phone
+    /// video takes seconds to a minute), then [`Event::DemosChanged`]; cancelling stops the
+    /// decode and adds nothing.
+    pub fn load(&self, path: &Path) -> Res<u64> {
+        let path = path.to_path_buf();
+        self.spawn(Job::Load, move |sh, cancel, _| {
+            decode_demo(sh, &path, &mut |read, total| {
+                sh.emit(Event::Decoding { read, total });
+                !cancel.load(Ordering::Relaxed)
+            })
+            .map(|_| ())
+            .or_else(|e| if cancel.load(Ordering::Relaxed) { Ok(()) } else { Err(e) })
+        })
     }
 
     /// Makes a human demo with the built-in avatar: the scripted human performs `variant` of
@@ -885,6 +891,14 @@ impl Workstation {
         self.shared.emit(Event::LibraryChanged);
         Ok(m)
     }
+}
+
+/// Decodes a human video at the model's resolution and the control rate and adds it as a demo.
+fn decode_demo(sh: &Shared, path: &Path, progress: &mut dyn FnMut(usize, usize) -> bool) -> Res<u64> {
+    let res = sh.model.resolution();
+    let opts = DecodeOptions { size: Some((res, res)), fps: Some(CONTROL_HZ as f64), folder_fps: Some(CONTROL_HZ as f64), ..Default::default() };
+    let v = video::decode_with_progress(path, &opts, progress)?;
+    Ok(add_demo(sh, path.display().to_string(), memory::file_hash(path), v))
 }
 
 fn add_demo(sh: &Shared, source: String, sha256: String, v: video::Video) -> u64 {
