@@ -249,7 +249,9 @@ pub struct MetaTrainArgs {
     /// f_{W_init + α (W − W_init)}(q), the memory's change amplified α times (1: the paper's).
     /// The inner step is unchanged; one step of a mean loss over the context's tokens writes
     /// what differs between demos at 1e-4–1e-3 of a block's output (`open-loop --memory
-    /// paired` prints it), and this tests whether that size is why nothing reads it.
+    /// paired` prints it), and this tests whether that size is why nothing reads it. With one
+    /// inner step it is the same as an α times larger --eta (only the logged KVM loss after the
+    /// step and the W_N a memory file holds differ).
     #[arg(long, value_parser = positive_gain)]
     read_gain: Option<f64>,
 }
