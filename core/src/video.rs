@@ -109,8 +109,9 @@ pub fn decode_with_progress(path: &Path, opts: &DecodeOptions, progress: &mut dy
     let mut frames = Vec::new();
     let mut mat = Mat::default();
     let mut i = 0usize;
-    // grab() decodes a frame; only the kept ones are retrieved (colour-converted and copied),
-    // which is most of the cost of a 1080p frame that is then shrunk to 64×64.
+    // grab() decodes a frame; only the kept ones are retrieved (colour-converted and copied at
+    // full size before the resize): on a 720p video kept at a third of its frames that is ~10 %
+    // of the decode.
     while cap.grab()? {
         let kept = i >= opts.skip && keep(i - opts.skip);
         i += 1;

@@ -263,8 +263,8 @@ fn clip_starts(len: usize, cfg: &WamConfig, stride: usize, max_clips: usize) -> 
 }
 
 /// The frames the clips of a video of `len` frames read ([`video_clips`]), sorted and without
-/// repeats: a long video need only be encoded there (16 clips of a 5-minute video read about
-/// 130 of its 3 000 frames).
+/// repeats: a long video need only be encoded there (16 clips of 4 frames read at most 64 of
+/// a 5-minute video's 3 000).
 pub fn clip_frames(len: usize, cfg: &WamConfig, stride: usize, max_clips: usize) -> Vec<usize> {
     if len == 0 {
         return Vec::new();
