@@ -347,7 +347,7 @@ pub fn train_baseline(a: TrainBaselineArgs) -> Result<()> {
         same_ae(&m, &a.stage, &ae)?;
         m
     };
-    println!("train-baseline {}: {} robot / {} human episodes; model {} parameters", a.method.name(), pairs.robot.len(), pairs.human.len(), count(&model));
+    println!("train-baseline {}: {} robot / {} human episodes; model {} parameters", arg_name(a.method), pairs.robot.len(), pairs.human.len(), count(&model));
     match a.method {
         Baseline::Cotrain => run_stage(&a.stage, "cotrain", &mut model, StageData::Cotrain(&pairs)),
         Baseline::Oracle => run_stage(&a.stage, "oracle", &mut model, StageData::Robot(&pairs.robot)),
@@ -424,15 +424,22 @@ pub enum Baseline {
     Oracle,
 }
 
-impl Baseline {
-    fn name(self) -> &'static str {
-        match self {
-            Baseline::Cotrain => "cotrain",
-            Baseline::Icl => "icl",
-            Baseline::Lora => "lora",
-            Baseline::Oracle => "oracle",
-        }
-    }
+/// `open-loop --memory`: what each validation example's memory was adapted on.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum MemoryArg {
+    /// No memory (W_init).
+    None,
+    /// Its episode's paired human video (same task and variant).
+    Paired,
+    /// A human video of the same task and setting showing another variant.
+    Other,
+    /// Paired and other on the same examples and sampler noise.
+    Contrast,
+}
+
+/// The name clap gives a value on the command line.
+fn arg_name(v: impl clap::ValueEnum) -> String {
+    v.to_possible_value().map(|p| p.get_name().to_string()).unwrap_or_default()
 }
 
 fn start_model(a: &StageArgs, init: Option<&PathBuf>, ae: &TrainedAe, dev: &Device) -> Result<TrainedWam> {
@@ -679,8 +686,8 @@ pub struct OpenLoopArgs {
     /// probe per task: whether the variant each demo shows can be told from the demo video, from
     /// its memory W_N − W_init and from the memory's read-out on a robot clip (scenes centred),
     /// and how large a share of the TTT blocks' outputs the part that differs between variants is.
-    #[arg(long, default_value = "none")]
-    memory: String,
+    #[arg(long, value_enum, default_value_t = MemoryArg::None)]
+    memory: MemoryArg,
     /// Test-time adaptation: inner steps N.
     #[arg(long, default_value_t = 1)]
     steps: usize,
@@ -771,14 +778,14 @@ pub fn open_loop(a: OpenLoopArgs) -> Result<()> {
     }
     let spec = SampleSpec { before: a.before, ..SampleSpec::uniform(model.wam.cfg.frame_stride) };
     let keep = |e: &wam_core::model::samples::EncodedEpisode| a.setting.as_ref().is_none_or(|s| &e.setting == s) && a.task.as_ref().is_none_or(|t| &e.task == t);
-    let (eps, memories): (Vec<_>, Vec<Vec<Option<Vec<FastWeights>>>>) = match a.memory.as_str() {
-        "none" => {
+    let (eps, memories): (Vec<_>, Vec<Vec<Option<Vec<FastWeights>>>>) = match a.memory {
+        MemoryArg::None => {
             let ds = Dataset::open(&a.data.join("robot")).or_else(|_| Dataset::open(&a.data)).with_context(|| format!("reading {}", a.data.display()))?;
             let eps: Vec<_> = encode_dataset(&ds, &ae, &dev)?.into_iter().filter(keep).collect();
             let n = eps.len();
             (eps, vec![vec![None; n]])
         }
-        which @ ("paired" | "other" | "contrast") => {
+        which => {
             if model.wam.ttt_blocks().is_empty() {
                 anyhow::bail!("{} has no TTT memory to adapt", a.model.display());
             }
@@ -786,15 +793,22 @@ pub fn open_loop(a: OpenLoopArgs) -> Result<()> {
             let pairs = encode_pairs(&p, &ae, &dev)?;
             let (eta, lambda) = model.adapt_defaults();
             let cfg = AdaptConfig { steps: a.steps, eta: a.eta.unwrap_or(eta), lambda: a.lambda.unwrap_or(lambda), seed: a.seed };
-            let kinds: &[&str] = if which == "contrast" { &["paired", "other"] } else { &[which] };
+            let kinds: &[MemoryArg] = if which == MemoryArg::Contrast { &[MemoryArg::Paired, MemoryArg::Other] } else { std::slice::from_ref(&a.memory) };
             let mut cache: BTreeMap<usize, Vec<FastWeights>> = BTreeMap::new();
             let mut paired_demos = BTreeMap::new();
             let (mut eps, mut mems) = (Vec::new(), vec![Vec::new(); kinds.len()]);
             for (ri, r) in pairs.robot.iter().enumerate().filter(|(_, r)| keep(r)) {
-                let his: Option<Vec<usize>> = kinds
-                    .iter()
-                    .map(|k| if *k == "paired" { pairs.pairs[ri].first().copied() } else { pairs.human.iter().position(|h| h.task == r.task && h.setting == r.setting && h.variant != r.variant) })
-                    .collect();
+                let his: Option<Vec<usize>> =
+                    kinds
+                        .iter()
+                        .map(|k| {
+                            if *k == MemoryArg::Paired {
+                                pairs.pairs[ri].first().copied()
+                            } else {
+                                pairs.human.iter().position(|h| h.task == r.task && h.setting == r.setting && h.variant != r.variant)
+                            }
+                        })
+                        .collect();
                 let Some(his) = his else { continue };
                 for (k, &hi) in his.iter().enumerate() {
                     if let std::collections::btree_map::Entry::Vacant(slot) = cache.entry(hi) {
@@ -804,21 +818,27 @@ pub fn open_loop(a: OpenLoopArgs) -> Result<()> {
                         slot.insert(adapt(&model.wam, &clips, &goal, &cfg, None, &mut |_| {}, &AtomicBool::new(false))?.0);
                     }
                     mems[k].push(cache.get(&hi).cloned());
-                    if kinds[k] == "paired" {
+                    if kinds[k] == MemoryArg::Paired {
                         paired_demos.insert(hi, cache[&hi].clone());
                     }
                 }
                 eps.push(r.clone());
             }
             if !a.json {
-                println!("adapted {} memories (N = {}, η = {}, λ = {}) on {} human videos", cache.len(), cfg.steps, cfg.eta, cfg.lambda, kinds.join(" and "));
+                println!(
+                    "adapted {} memories (N = {}, η = {}, λ = {}) on {} human videos",
+                    cache.len(),
+                    cfg.steps,
+                    cfg.eta,
+                    cfg.lambda,
+                    kinds.iter().map(|k| arg_name(*k)).collect::<Vec<_>>().join(" and ")
+                );
                 if !paired_demos.is_empty() {
                     print_variant_probe(&model.wam, &pairs, &p.human, &paired_demos, &eps)?;
                 }
             }
             (eps, mems)
         }
-        m => anyhow::bail!("unknown --memory {m:?}: use none, paired, other or contrast"),
     };
     if eps.is_empty() {
         anyhow::bail!("no robot episodes to score in {}", a.data.display());
