@@ -27,6 +27,11 @@ fn until_finished(rx: &Receiver<Event>) -> (Vec<Event>, Outcome) {
     }
 }
 
+/// Waits for the next event that `wanted` accepts (the job's first progress report, say).
+fn until_event(rx: &Receiver<Event>, wanted: impl Fn(&Event) -> bool) {
+    while !wanted(&rx.recv_timeout(Duration::from_secs(60)).expect("the event arrives")) {}
+}
+
 fn rollout_req(seed: u64) -> RolloutRequest {
     RolloutRequest { max_steps: 24, ..RolloutRequest::new(Task::DeliverDrink, Setting::New, seed) }
 }
@@ -123,11 +128,8 @@ fn cancelling_stops_jobs_promptly_and_leaves_the_session_consistent() {
 
     // A long rollout, cancelled after its first states.
     ws.rollout(RolloutRequest { max_steps: 5000, variant: VariantChoice::Index(0), ..rollout_req(1) }).unwrap();
-    let mut states = 0;
-    while states < 3 {
-        if let Event::SimState { .. } = rx.recv_timeout(Duration::from_secs(60)).unwrap() {
-            states += 1;
-        }
+    for _ in 0..3 {
+        until_event(&rx, |e| matches!(e, Event::SimState { .. }));
     }
     // Busy: a second job is refused, naming the running one.
     let refused = ws.adapt(AdaptRequest::new(Task::DeliverDrink));
@@ -144,11 +146,7 @@ fn cancelling_stops_jobs_promptly_and_leaves_the_session_consistent() {
     let mut req = AdaptRequest::new(Task::DeliverDrink);
     req.cfg.steps = 500;
     ws.adapt(req).unwrap();
-    loop {
-        if let Event::AdaptProgress { .. } = rx.recv_timeout(Duration::from_secs(60)).unwrap() {
-            break;
-        }
-    }
+    until_event(&rx, |e| matches!(e, Event::AdaptProgress { .. }));
     ws.cancel();
     let (events, outcome) = until_finished(&rx);
     assert_eq!(outcome, Outcome::Cancelled);
@@ -251,11 +249,7 @@ fn a_video_loads_as_a_job_with_progress_and_a_cancelled_or_failed_load_adds_noth
     drop(s);
     // Cancelled at its first progress report: no demo appears, and the next job runs.
     ws.load(&long).unwrap();
-    loop {
-        if let Event::Decoding { .. } = rx.recv_timeout(Duration::from_secs(60)).unwrap() {
-            break;
-        }
-    }
+    until_event(&rx, |e| matches!(e, Event::Decoding { .. }));
     ws.cancel();
     let (_, outcome) = until_finished(&rx);
     assert_eq!(outcome, Outcome::Cancelled);
