@@ -14,11 +14,13 @@ use serde_json::{json, Map, Value};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
 use std::time::Instant;
-use wam_core::model::adapt::{adapt, memory_stats, AdaptConfig};
+use wam_core::model::adapt::{adapt, memory_stats};
 use wam_core::model::ae::{AeConfig, TrainedAe};
 use wam_core::model::candle_core::{Device, Tensor};
 use wam_core::model::meta::{meta_loss, second_order_enabled, MetaConfig, VgGrad};
+use wam_core::model::pipeline::{memory_from_videos, videos_to_clips, weights_digest, DEMO_CLIPS};
 use wam_core::model::policy::{imagine, Policy};
+use wam_core::model::samples::goal_of;
 use wam_core::model::stages::TrainedWam;
 use wam_core::model::wam::{flow_loss, randn, sample, FlowBatch, Mode, WamConfig};
 use wam_core::sim::expert::{human_episode, RecordOptions};
@@ -183,23 +185,40 @@ fn measure(o: &ModelBench) -> Result<Value> {
             None
         }
     };
-    // A real 10-second human demo (deliver-drink, right hand) when the autoencoder is there.
-    let clips = 16;
-    let vids = match &ae {
+    // A real human demo when the autoencoder is there: the built-in avatar's deliver-drink /
+    // left in the new setting, scene and motion seed 7 (about 10 s), the video the Demos
+    // screen's `h` makes for those choices; written into a memory by the test-time pipeline
+    // with the model's own inner loop, exactly as the workstation and `wam eval` do.
+    let acfg = frozen.adapt_config();
+    let mut mem = w.init_fast(1)?;
+    let (vids, g) = match &ae {
         Some(ae) if ae.ae.cfg.resolution == DEFAULT_RESOLUTION as usize && c.latent_channels == ae.ae.cfg.channels => {
             let spec = SceneSpec { task: Task::DeliverDrink, setting: Setting::New, embodiment: Embodiment::Human, seed: 7, resolution: DEFAULT_RESOLUTION };
             let ep = human_episode(spec, 0, 7, RecordOptions::default()).map_err(|e| anyhow::anyhow!("{e}"))?;
-            let frames: Vec<_> = ep.steps.into_iter().filter_map(|s| s.image).take(100).collect();
-            let pol = Policy { wam: w, ae, fast: None, context: None, stride: 4, ode_steps: 8, goal: 0, samples: 1 };
-            pol.demo_clips(&frames, 4, clips)?
+            let frames: Vec<_> = ep.steps.into_iter().filter_map(|s| s.image).collect();
+            let pol = Policy { wam: w, ae, fast: None, context: None, stride: c.frame_stride, ode_steps: 8, goal: 0, samples: 1 };
+            let videos = [frames];
+            if has_ttt {
+                let t = time(o.reps, &mut || {
+                    let a = memory_from_videos(&pol, &videos, Task::DeliverDrink, &acfg, DEMO_CLIPS, None, &mut |_| {}, &AtomicBool::new(false))?.context("adaptation stopped")?;
+                    mem = a.fast;
+                    Ok(())
+                })?;
+                put(&mut out, "demo_to_memory", t, 0.0);
+                out.insert("memory_digest".into(), json!(weights_digest(&mem)?));
+            }
+            let clips = videos_to_clips(&pol, &videos, DEMO_CLIPS, &mut |_| {}, &AtomicBool::new(false))?.context("encoding stopped")?;
+            let g = Tensor::new(vec![goal_of(Task::DeliverDrink.name()); clips.dim(0)?].as_slice(), &dev)?;
+            (clips, g)
         }
-        _ => randn(&[clips, lv, c.token_dim()], &mut r, &dev)?,
+        _ => {
+            let clips = DEMO_CLIPS;
+            (randn(&[clips, lv, c.token_dim()], &mut r, &dev)?, Tensor::new(vec![2u32; clips].as_slice(), &dev)?)
+        }
     };
     let clips = vids.dim(0)?;
-    let g = Tensor::new(vec![2u32; clips].as_slice(), &dev)?;
-    let acfg = AdaptConfig::PAPER;
-    let mut mem = w.init_fast(1)?;
     if has_ttt {
+        // The inner loop alone on the encoded clips (what the issue-12 target measures).
         let t = time(o.reps, &mut || {
             mem = adapt(w, &vids, &g, &acfg, None, &mut |_| {}, &AtomicBool::new(false))?.0;
             Ok(())
@@ -208,6 +227,7 @@ fn measure(o: &ModelBench) -> Result<Value> {
         let vg = forward_flops(&c, clips, lv, lf, 0, true);
         put(&mut out, "adapt_10s", t, 4.0 * vg);
         out.insert("adapt_clips".into(), json!(clips));
+        out.insert("adapt_config".into(), json!(acfg));
         let s = memory_stats(w, &vids, &g, &mem)?;
         out.insert("memory_change".into(), json!(s.change));
         out.insert("memory_residual_share".into(), json!(s.residual_share));
@@ -216,7 +236,7 @@ fn measure(o: &ModelBench) -> Result<Value> {
         Some(a) => a,
         None => TrainedAe::new(AeConfig::cpu_small(), &dev, 0)?.frozen(&dev)?,
     };
-    let policy = Policy { wam: w, ae: &ae, fast: has_ttt.then(|| mem.clone()), context: None, stride: 4, ode_steps: 8, goal: 0, samples: 1 };
+    let policy = Policy { wam: w, ae: &ae, fast: has_ttt.then(|| mem.clone()), context: None, stride: c.frame_stride, ode_steps: 8, goal: 0, samples: 1 };
     let frame = randn(&[c.latent_grid, c.latent_grid, c.latent_channels], &mut r, &dev)?;
     let history = vec![frame; 8];
     let st: Vec<f32> = vec![0.0; c.state_dim];

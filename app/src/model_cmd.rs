@@ -791,8 +791,8 @@ pub fn open_loop(a: OpenLoopArgs) -> Result<()> {
             }
             let p = PairedDataset::open(&a.data).with_context(|| format!("reading {} (a paired dataset)", a.data.display()))?;
             let pairs = encode_pairs(&p, &ae, &dev)?;
-            let (eta, lambda) = model.adapt_defaults();
-            let cfg = AdaptConfig { steps: a.steps, eta: a.eta.unwrap_or(eta), lambda: a.lambda.unwrap_or(lambda), seed: a.seed };
+            let own = model.adapt_config();
+            let cfg = AdaptConfig { steps: a.steps, eta: a.eta.unwrap_or(own.eta), lambda: a.lambda.unwrap_or(own.lambda), seed: a.seed };
             let kinds: &[MemoryArg] = if which == MemoryArg::Contrast { &[MemoryArg::Paired, MemoryArg::Other] } else { std::slice::from_ref(&a.memory) };
             let mut cache: BTreeMap<usize, Vec<FastWeights>> = BTreeMap::new();
             let mut paired_demos = BTreeMap::new();

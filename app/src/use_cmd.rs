@@ -162,8 +162,8 @@ pub fn adapt(a: AdaptArgs) -> Result<()> {
         ws.apply_memory(c)?;
         println!("continuing from memory {c}");
     }
-    let (eta, lambda) = ws.adapt_defaults();
-    let (eta, lambda) = (a.eta.unwrap_or(eta), a.lambda.unwrap_or(lambda));
+    let own = ws.adapt_config();
+    let (eta, lambda) = (a.eta.unwrap_or(own.eta), a.lambda.unwrap_or(own.lambda));
     let req = AdaptRequest { demos: vec![], task: a.task, variant, cfg: AdaptConfig { steps: a.steps, eta, lambda, seed: a.seed }, continue_current: a.continue_from.is_some() };
     println!("adapting (N = {}, η = {eta}, λ = {lambda})", a.steps);
     ws.adapt(req)?;

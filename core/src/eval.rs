@@ -4,16 +4,18 @@
 //! the task's rubric, and which variant the robot actually performed. Trials are independent
 //! and keyed, so a run resumes from its JSONL file and runs in parallel.
 
-use crate::model::adapt::{adapt, AdaptConfig};
+use crate::model::adapt::AdaptConfig;
 use crate::model::ae::TrainedAe;
+use crate::model::pipeline::{memory_from_videos, videos_to_clips, weights_digest, DEMO_CLIPS};
 use crate::model::policy::{rollout, Policy};
-use crate::model::samples::{goal_index, goal_of};
+use crate::model::samples::goal_index;
 use crate::model::stages::TrainedWam;
+use crate::model::ttt::FastWeights;
 use crate::sim::expert::{human_episode, RecordOptions};
 use crate::sim::rubric::{score, Frame};
 use crate::sim::scene::Layout;
 use crate::sim::{Embodiment, SceneSpec, Setting, Task};
-use candle_core::{Device, Tensor};
+use candle_core::Device;
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -123,9 +125,9 @@ pub enum EvalError {
     /// A tensor operation failed (adaptation, encoding).
     #[error(transparent)]
     Model(#[from] candle_core::Error),
-    /// The rollout failed.
-    #[error("rollout: {0}")]
-    Rollout(#[from] crate::model::policy::PolicyError),
+    /// The test-time pipeline or the rollout failed.
+    #[error(transparent)]
+    Policy(#[from] crate::model::policy::PolicyError),
 }
 
 /// Which variant a rollout performed: the one whose rubric it satisfies strictly best, or
@@ -202,6 +204,9 @@ pub struct TrialResult {
     /// Bytes of what the method keeps from the videos at test time: the fast weights, or for
     /// `icl` the keys and values of the context tokens at every block (its KV cache).
     pub memory_bytes: usize,
+    /// The memory's weights digest ([`weights_digest`]), for the methods that adapt one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub memory_digest: Option<String>,
     /// Rollout time (s).
     pub rollout_s: f64,
 }
@@ -242,6 +247,22 @@ pub fn load_method(dir: &Path, m: Method) -> Result<Loaded, EvalError> {
     Ok(Loaded { wam, ae })
 }
 
+/// The memory a trial of a memory method adapts from its human videos: the test-time pipeline
+/// with the model's own inner loop (η, λ) unless `cfg` overrides η, λ = 0 without the KVM
+/// term (`no-kvm`), and the trial's scene seed as the inner loop's noise seed.
+pub fn trial_memory(model: &Loaded, cfg: &EvalConfig, kvm: bool, task: Task, videos: &[Vec<crate::sim::world::Image>], seed: u64) -> Result<Vec<FastWeights>, EvalError> {
+    let pol = Policy { wam: &model.wam.wam, ae: &model.ae, fast: None, context: None, stride: model.wam.wam.cfg.frame_stride, ode_steps: cfg.ode_steps, goal: 0, samples: 1 };
+    let own = model.wam.adapt_config();
+    let acfg = AdaptConfig { steps: cfg.steps, eta: cfg.eta.unwrap_or(own.eta), lambda: if kvm { own.lambda } else { 0.0 }, seed };
+    let adapted = memory_from_videos(&pol, videos, task, &acfg, DEMO_CLIPS, None, &mut |_| {}, &AtomicBool::new(false))?;
+    Ok(adapted.ok_or_else(never_cancelled)?.fast)
+}
+
+// Trials are never cancelled: the pipeline's flag stays down, so its `None` cannot come back.
+fn never_cancelled() -> EvalError {
+    EvalError::Model(candle_core::Error::Msg("adaptation stopped although nothing cancelled it".into()))
+}
+
 /// Runs one trial.
 pub fn run_trial(model: &Loaded, cfg: &EvalConfig, key: TrialKey) -> Result<TrialResult, EvalError> {
     let (seed, shown) = trial_scene(cfg, key.task, key.index);
@@ -261,39 +282,36 @@ pub fn run_trial(model: &Loaded, cfg: &EvalConfig, key: TrialKey) -> Result<Tria
     };
     let t0 = std::time::Instant::now();
     let mut memory_bytes = 0;
+    let mut memory_digest = None;
     if uses != Uses::Nothing {
         // Human videos of the shown variant, recorded in the trial's own scene (the paper
         // re-records the human in the deployment scene); each video its own human motion.
         let per_video = match uses {
             Uses::Context if wcfg.icl_clips == 0 => return Err(EvalError::NotInContext(key.method.name())),
             Uses::Context => wcfg.icl_clips,
-            _ => 16,
+            _ => DEMO_CLIPS,
         };
-        let mut clips = Vec::new();
+        let mut videos = Vec::new();
         for d in 0..key.demos.max(1) {
             let hseed = seed.wrapping_mul(31).wrapping_add(1000 + d as u64);
             let spec = SceneSpec { task: key.task, setting: key.setting, embodiment: Embodiment::Human, seed, resolution: res };
             let ep = human_episode(spec, shown, hseed, RecordOptions::default())?;
-            let frames: Vec<_> = ep.steps.into_iter().filter_map(|s| s.image).collect();
-            clips.push(pol.demo_clips(&frames, wcfg.frame_stride, per_video)?);
+            videos.push(ep.steps.into_iter().filter_map(|s| s.image).collect::<Vec<_>>());
         }
-        let videos = Tensor::cat(&clips, 0)?;
         match uses {
             Uses::Memory { kvm } => {
-                let goal = Tensor::new(vec![goal_of(key.task.name()); videos.dim(0)?].as_slice(), &Device::Cpu)?;
-                // The inner loop the model was meta-trained with, unless the run says otherwise.
-                let (eta, lambda) = model.wam.adapt_defaults();
-                let acfg = AdaptConfig { steps: cfg.steps, eta: cfg.eta.unwrap_or(eta), lambda: if kvm { lambda } else { 0.0 }, seed };
-                let (fast, _) = adapt(&model.wam.wam, &videos, &goal, &acfg, None, &mut |_| {}, &AtomicBool::new(false))?;
+                let fast = trial_memory(model, cfg, kvm, key.task, &videos, seed)?;
                 memory_bytes = fast.iter().map(|f| f.bytes()).sum();
+                memory_digest = Some(weights_digest(&fast)?);
                 pol.fast = Some(fast);
             }
             _ => {
                 // All the videos' clips as one context; its keys and values at every block are
                 // what attention keeps, so that is what it costs.
-                let (m, lv, td) = videos.dims3()?;
+                let clips = videos_to_clips(&pol, &videos, per_video, &mut |_| {}, &AtomicBool::new(false))?.ok_or_else(never_cancelled)?;
+                let (m, lv, td) = clips.dims3()?;
                 memory_bytes = wcfg.context_bytes(m * lv);
-                pol.context = Some(videos.reshape((1, m * lv, td))?);
+                pol.context = Some(clips.reshape((1, m * lv, td))?);
             }
         }
     }
@@ -304,7 +322,17 @@ pub fn run_trial(model: &Loaded, cfg: &EvalConfig, key: TrialKey) -> Result<Tria
     let layout = Layout::sample(key.task, key.setting, seed);
     let performed = performed_variant(&layout, &r.rubric_frames);
     let v = key.task.variants();
-    Ok(TrialResult { key, seed, shown: v[shown].into(), performed: performed.map(|p| v[p].to_string()), progress: r.score.progress, adapt_s, memory_bytes, rollout_s: t1.elapsed().as_secs_f64() })
+    Ok(TrialResult {
+        key,
+        seed,
+        shown: v[shown].into(),
+        performed: performed.map(|p| v[p].to_string()),
+        progress: r.score.progress,
+        adapt_s,
+        memory_bytes,
+        memory_digest,
+        rollout_s: t1.elapsed().as_secs_f64(),
+    })
 }
 
 /// Mean and 95 % bootstrap interval (2 000 resamples, seeded) of values.

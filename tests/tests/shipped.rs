@@ -28,7 +28,7 @@ fn shipped_models_load_and_fit_together() {
     assert_eq!((no_kvm.ae_fingerprint.as_str(), no_kvm.stage.as_str(), &no_kvm.wam.cfg), (afp.as_str(), "meta-train", &same_but_raw_state));
     assert!(wam.wam.cfg.state_norm.is_some(), "the shipped WAM standardises its proprioception");
     // The shipped WAM records the inner loop it was meta-trained with; test time uses it.
-    assert_eq!(wam.adapt_defaults(), (1.0, 10.0));
+    assert_eq!((wam.adapt_config().eta, wam.adapt_config().lambda), (1.0, 10.0));
     assert_ne!(no_kvm.fingerprint, wam.fingerprint);
     assert_eq!((pre.stage.as_str(), wam.stage.as_str()), ("pretrain", "meta-train"));
     assert_eq!(pre.wam.cfg, wam.wam.cfg);

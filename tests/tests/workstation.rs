@@ -262,3 +262,42 @@ fn a_video_loads_as_a_job_with_progress_and_a_cancelled_or_failed_load_adds_noth
     assert!(matches!(&outcome, Outcome::Failed(why) if why.contains("junk.mp4: not a readable video")), "{outcome:?}");
     assert_eq!(ws.session().demos.len(), 1);
 }
+
+/// One test-time pipeline (issue 14): the workstation, `wam eval` and `wam bench model` write
+/// the same memory, to the bit, from the same video, model and settings — the avatar's
+/// deliver-drink / left demo in the new setting, seed 7, which is `bench model`'s demo.
+#[test]
+fn the_workstation_eval_and_bench_write_the_same_memory_from_one_video() {
+    use wam_core::eval::{load_method, trial_memory, EvalConfig, Method};
+    use wam_core::model::pipeline::weights_digest;
+    let dir = tempfile::tempdir().unwrap();
+    let ws = open(dir.path());
+    let rx = ws.subscribe();
+    ws.avatar_demo(Task::DeliverDrink, 0, Setting::New, 7).unwrap();
+    let cfg = ws.adapt_config();
+    assert_eq!((cfg.steps, cfg.seed), (1, 0));
+    ws.adapt(AdaptRequest { cfg, ..AdaptRequest::new(Task::DeliverDrink) }).unwrap();
+    assert!(matches!(until_finished(&rx).1, Outcome::Done), "adaptation finished");
+    let from_ws = weights_digest(&ws.session().memory.expect("a memory").fast).unwrap();
+
+    // `wam eval`'s memory for a trial shown this video (seed 0 is the inner loop's noise seed
+    // the workstation uses).
+    let assets = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../assets");
+    let loaded = load_method(&assets, Method::WamTtt).unwrap();
+    let frames = ws.session().demos[0].frames();
+    let ecfg = EvalConfig { seed: 0, max_steps: None, execute: 4, ode_steps: 8, samples: 1, steps: 1, eta: None };
+    let from_eval = weights_digest(&trial_memory(&loaded, &ecfg, true, Task::DeliverDrink, &[frames.clone()], 0).unwrap()).unwrap();
+    assert_eq!(from_eval, from_ws, "eval and the workstation wrote different memories");
+    // Another video writes another memory (the digest is not constant).
+    let other = trial_memory(&loaded, &ecfg, true, Task::DeliverDrink, &[frames[10..].to_vec()], 0).unwrap();
+    assert_ne!(weights_digest(&other).unwrap(), from_ws);
+
+    // `wam bench model` reports the digest of the memory it timed.
+    let out = std::process::Command::new(wam_tests::wam_bin())
+        .args(["bench", "model", "--model", assets.join("wam.safetensors").to_str().unwrap(), "--ae", assets.join("ae.safetensors").to_str().unwrap(), "--batch", "2", "--reps", "1", "--json"])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["memory_digest"].as_str(), Some(from_ws.as_str()), "bench model timed another memory");
+}

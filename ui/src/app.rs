@@ -198,8 +198,8 @@ impl App {
     /// The workstation on a session.
     pub fn new(ws: Arc<Workstation>) -> App {
         let events = ws.subscribe();
-        // Adapt as the model was meta-trained (η, λ), unless the user changes them.
-        let (eta, lambda) = ws.adapt_defaults();
+        // Adapt as the model was meta-trained (N, η, λ), unless the user changes them.
+        let cfg = ws.adapt_config();
         let mut app = App {
             ws,
             events,
@@ -217,7 +217,7 @@ impl App {
             countdown: None,
             task: Task::DeliverDrink,
             shown: None,
-            cfg: AdaptConfig { steps: 1, eta, lambda, seed: 0 },
+            cfg,
             continue_current: false,
             trace: Vec::new(),
             encoding: None,

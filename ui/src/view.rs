@@ -148,12 +148,12 @@ fn adapt(f: &mut Frame, app: &App, area: Rect) {
     let (n_demos, frames) = app.ws.with_session(|s| (s.demos.len(), s.demos.iter().filter(|d| used.contains(&d.id)).map(|d| d.len()).sum::<usize>()));
     let shown = app.shown.map(|v| app.task.variants()[v]).unwrap_or("not said");
     // What the model was meta-trained with (the starting values; the paper's N = 1, η = 0.01, λ = 0.04 for older models).
-    let own = app.ws.adapt_defaults();
+    let own = app.ws.adapt_config();
     let lines = vec![
         Line::from(vec![Span::raw("task      "), Span::styled(app.task.name(), Style::new().bold()), Span::raw("  (t)")]),
         Line::from(format!("          {}", app.task.instruction())).dim(),
         Line::from(format!("shown     {shown}  (v)")),
-        Line::from(format!("TTT       N = {} (n/N)   η = {} (e/E)   λ = {} (l/L)   the model's N = 1, η = {}, λ = {}", app.cfg.steps, app.cfg.eta, app.cfg.lambda, own.0, own.1)),
+        Line::from(format!("TTT       N = {} (n/N)   η = {} (e/E)   λ = {} (l/L)   the model's N = {}, η = {}, λ = {}", app.cfg.steps, app.cfg.eta, app.cfg.lambda, own.steps, own.eta, own.lambda)),
         Line::from(format!(
             "demos     {} of {n_demos} ({frames} frames; u on 1 Demos includes/excludes)   start from {}  (m)",
             used.len(),

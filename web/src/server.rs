@@ -356,7 +356,7 @@ impl Hub {
             ClientMsg::Adapt { task: t } => {
                 // The inner loop the model was meta-trained with.
                 let mut req = AdaptRequest::new(task(&t)?);
-                (req.cfg.eta, req.cfg.lambda) = self.ws.adapt_defaults();
+                req.cfg = self.ws.adapt_config();
                 self.ws.adapt(req).map(|_| ()).map_err(|e| e.to_string())
             }
             ClientMsg::Stop {} => {

@@ -8,7 +8,8 @@
 //!   clipping, logs), [`optim`] (AdamW with saved state), [`stages`] (pretrain, meta-train, the
 //!   baselines, and the checkpoint they write), [`meta`] (the inner loop of meta-training),
 //!   [`checkpoint`] (files and fingerprints), [`ae`] (the frozen frame autoencoder).
-//! - Use: [`adapt`] (test-time adaptation and the memory diagnostics), [`policy`] (the
+//! - Use: [`adapt`] (test-time adaptation and the memory diagnostics), [`pipeline`] (human
+//!   videos → memory, the one path every front end adapts through), [`policy`] (the
 //!   closed-loop policy and imagined previews), [`openloop`] (open-loop accuracy).
 
 pub mod adapt;
@@ -18,6 +19,7 @@ pub mod kernels;
 pub mod meta;
 pub mod openloop;
 pub mod optim;
+pub mod pipeline;
 pub mod policy;
 pub mod samples;
 pub mod stages;

@@ -24,6 +24,19 @@ pub enum PolicyError {
     /// The model failed (a shape, an allocation).
     #[error("model computation failed: {0}")]
     Model(#[from] candle_core::Error),
+    /// Adaptation was asked for with no video.
+    #[error("no human video to adapt from")]
+    NoVideo,
+    /// A video is shorter than the model's context.
+    #[error("video {} has {frames} frames, fewer than the {need} the model's context needs", video + 1)]
+    TooShort {
+        /// Which video (from 0).
+        video: usize,
+        /// Its frames.
+        frames: usize,
+        /// The context's frames.
+        need: usize,
+    },
 }
 
 /// A WAM, its autoencoder and (optionally) a memory, ready to act.

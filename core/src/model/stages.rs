@@ -40,10 +40,12 @@ pub struct TrainedWam {
 }
 
 impl TrainedWam {
-    /// Test-time step size η and KVM weight λ: those of meta-training, else the paper's
-    /// test-time values (η = 0.01, λ = 0.04).
-    pub fn adapt_defaults(&self) -> (f64, f64) {
-        self.inner.map(|m| (m.eta, m.lambda)).unwrap_or((super::adapt::AdaptConfig::PAPER.eta, super::adapt::AdaptConfig::PAPER.lambda))
+    /// The test-time inner loop by default: meta-training's steps N, step size η and KVM
+    /// weight λ, so a memory is written the way the model learned to read it; else the
+    /// paper's test-time values ([`super::adapt::AdaptConfig::PAPER`]). Seed 0.
+    pub fn adapt_config(&self) -> super::adapt::AdaptConfig {
+        let paper = super::adapt::AdaptConfig::PAPER;
+        self.inner.map(|m| super::adapt::AdaptConfig { steps: m.steps, eta: m.eta, lambda: m.lambda, seed: 0 }).unwrap_or(paper)
     }
 
     /// Fresh weights from a seed.

@@ -14,9 +14,10 @@ pub use events::{Event, Job, Outcome};
 
 use crate::memory::library::Trashed;
 use crate::memory::{self, Library, Memory, MemoryError, MemoryMeta, SourceVideo};
-use crate::model::adapt::{adapt, memory_stats, AdaptConfig};
+use crate::model::adapt::{memory_stats, AdaptConfig};
 use crate::model::ae::TrainedAe;
 use crate::model::checkpoint::CheckpointError;
+use crate::model::pipeline::{self, PipelineEvent};
 use crate::model::policy::{self, Policy, RolloutEvent};
 use crate::model::samples::goal_of;
 use crate::model::stages::TrainedWam;
@@ -25,7 +26,7 @@ use crate::sim::rubric::Score;
 use crate::sim::world::Image;
 use crate::sim::{Embodiment, SceneSpec, Setting, SimError, Task, World, CONTROL_HZ};
 use crate::video::{self, DecodeOptions, VideoError};
-use candle_core::{Device, Tensor};
+use candle_core::Device;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{channel, Receiver, Sender};
@@ -64,6 +65,7 @@ impl From<crate::model::policy::PolicyError> for WorkstationError {
         match e {
             crate::model::policy::PolicyError::Sim(e) => WorkstationError::Sim(e),
             crate::model::policy::PolicyError::Model(e) => WorkstationError::Compute(e.to_string()),
+            e @ (crate::model::policy::PolicyError::NoVideo | crate::model::policy::PolicyError::TooShort { .. }) => WorkstationError::Invalid(e.to_string()),
         }
     }
 }
@@ -152,7 +154,7 @@ impl Options {
     /// Defaults, with recordings beside the library folder.
     pub fn for_library(library: &Path) -> Options {
         let recordings = library.parent().map(|p| p.join("recordings")).unwrap_or_else(|| PathBuf::from("recordings"));
-        Options { ode_steps: 8, max_clips: 16, recordings }
+        Options { ode_steps: 8, max_clips: pipeline::DEMO_CLIPS, recordings }
     }
 }
 
@@ -592,9 +594,9 @@ impl Workstation {
 
     // ----- model work -----
 
-    /// Test-time η and λ of the loaded model ([`TrainedWam::adapt_defaults`]).
-    pub fn adapt_defaults(&self) -> (f64, f64) {
-        self.shared.model.wam.adapt_defaults()
+    /// The loaded model's test-time inner loop ([`TrainedWam::adapt_config`]).
+    pub fn adapt_config(&self) -> AdaptConfig {
+        self.shared.model.wam.adapt_config()
     }
 
     /// Adapts a memory from demos (a job). The result becomes the current memory, unsaved;
@@ -625,32 +627,26 @@ impl Workstation {
         self.spawn(Job::Adapt, move |sh, cancel, t0| {
             let wam = &sh.model.wam.wam;
             let pol = sh.policy(req.task, None);
-            let mut clips = Vec::new();
-            for (i, d) in demos.iter().enumerate() {
-                sh.emit(Event::AdaptEncoding { demo: i, demos: demos.len() });
-                if d.len() < wam.cfg.context_frames.max(1) {
-                    return Err(WorkstationError::Invalid(format!("demo {} has too few frames ({}) to adapt from", d.source, d.len())));
-                }
-                clips.push(pol.demo_clips(&d.frames(), wam.cfg.frame_stride, sh.options.max_clips)?);
-                if cancel.load(Ordering::Relaxed) {
-                    return Ok(());
-                }
+            let need = wam.cfg.context_frames.max(1);
+            if let Some(d) = demos.iter().find(|d| d.len() < need) {
+                return Err(WorkstationError::Invalid(format!("demo {} has too few frames ({}) to adapt from", d.source, d.len())));
             }
-            let videos = Tensor::cat(&clips, 0)?;
-            let goal = Tensor::new(vec![goal_of(req.task.name()); videos.dim(0)?].as_slice(), &Device::Cpu)?;
+            let videos: Vec<Vec<Image>> = demos.iter().map(|d| d.frames()).collect();
             let steps = req.cfg.steps;
-            let (fast, trace) = adapt(
-                wam,
+            let adapted = pipeline::memory_from_videos(
+                &pol,
                 &videos,
-                &goal,
+                req.task,
                 &req.cfg,
+                sh.options.max_clips,
                 start.as_ref().map(|m| m.fast.as_slice()),
-                &mut |s| sh.emit(Event::AdaptProgress { step: s.step, steps, loss_vg: s.loss_vg, loss_kvm: s.loss_kvm, total: s.total, elapsed: t0.elapsed() }),
+                &mut |e| match e {
+                    PipelineEvent::Encoding { video, videos } => sh.emit(Event::AdaptEncoding { demo: video, demos: videos }),
+                    PipelineEvent::Step(s) => sh.emit(Event::AdaptProgress { step: s.step, steps, loss_vg: s.loss_vg, loss_kvm: s.loss_kvm, total: s.total, elapsed: t0.elapsed() }),
+                },
                 cancel,
             )?;
-            if cancel.load(Ordering::Relaxed) {
-                return Ok(());
-            }
+            let Some(pipeline::Adapted { fast, trace, clips: videos, goal }) = adapted else { return Ok(()) };
             let (before, after) = (trace[0].total, trace[trace.len() - 1].total);
             let stats = memory_stats(wam, &videos, &goal, &fast)?;
             let mut meta = MemoryMeta {
