@@ -140,7 +140,8 @@ mod imp {
             match e {
                 Event::Scene { description, task, variant, setting, seed, .. } => {
                     log_scene(&rec, &description)?;
-                    rec.log("rubric", &rerun::TextLog::new(format!("rollout: {task} / {} / {setting} / seed {seed}", task.variants()[variant])))?;
+                    let variant = variant.map(|v| task.variants()[v]).unwrap_or("any variant");
+                    rec.log("rubric", &rerun::TextLog::new(format!("scene: {task} / {variant} / {setting} / seed {seed}")))?;
                 }
                 Event::SimState { poses, progress, state, action } => {
                     rec.set_time_sequence("frame_index", poses.step as i64);

@@ -135,8 +135,7 @@ pub fn serve(a: ServeArgs) -> Result<()> {
     let log = a.session.rerun.start(&ws)?;
     let viewer = a.session.viewer.start(ws)?;
     if let Some(r) = replayed {
-        let title = format!("replay of {} episode {}", a.dataset.as_ref().map(|d| d.display().to_string()).unwrap_or_default(), a.episode);
-        viewer.play_episode(r, title).map_err(anyhow::Error::msg)?;
+        viewer.play_episode(r).map_err(anyhow::Error::msg)?;
     }
     // Whoever started us may stop reading stdout (a script that only wanted the URL): a
     // closed pipe is no reason to stop serving.

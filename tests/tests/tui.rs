@@ -302,3 +302,42 @@ fn a_newcomer_shows_an_avatar_demo_adapts_and_rolls_out_without_naming_the_varia
     assert!(!s.contains("does not record which variant"), "{s}");
     t.quit();
 }
+
+/// The key bindings are data (`wam_ui::keys`): the help overlay and every footer are generated
+/// from the table, every listed key dispatches to its action, and no key is bound twice where
+/// one would hide the other.
+#[test]
+fn the_help_overlay_and_footers_list_exactly_the_bound_keys() {
+    use wam_ui::app::Screen;
+    use wam_ui::keys::{footer, keys_label, lookup, BINDINGS};
+    let dir = tempfile::tempdir().unwrap();
+    let mut a = app(dir.path());
+    key(&mut a, KeyCode::Char('?'));
+    // As wide as the overlay, so that no screen shows beside it.
+    let mut t = Terminal::new(TestBackend::new(112, 60)).unwrap();
+    t.draw(|f| view::draw(f, &a)).unwrap();
+    // The overlay's text with its border and wrapping undone.
+    let text = view::buffer_text(t.backend().buffer());
+    let flat = text.lines().map(|l| l.trim().trim_start_matches('│').trim_end_matches('│').trim()).collect::<Vec<_>>().join(" ");
+    let flat = flat.split_whitespace().collect::<Vec<_>>().join(" ");
+    for b in BINDINGS {
+        let entry = format!("{} {}", keys_label(b), b.help).split_whitespace().collect::<Vec<_>>().join(" ");
+        assert!(flat.contains(&entry), "the help overlay lacks {entry:?}:\n{text}");
+        let screens: Vec<Screen> = b.screen.map(|s| vec![s]).unwrap_or(Screen::ALL.to_vec());
+        for s in screens {
+            for k in b.keys {
+                assert_eq!(lookup(s, *k), Some(b.action), "{k:?} on {s:?} does not do what the table lists ({})", b.help);
+            }
+            if b.screen.is_some() {
+                assert!(footer(s).contains(&format!("{} {}", keys_label(b), b.short)), "the {s:?} footer lacks {}", keys_label(b));
+            }
+        }
+    }
+    // A key bound twice in one scope, or on a screen and everywhere, would shadow a binding.
+    for (i, x) in BINDINGS.iter().enumerate() {
+        for y in &BINDINGS[i + 1..] {
+            let overlap = x.screen.is_none() || y.screen.is_none() || x.screen == y.screen;
+            assert!(!overlap || !x.keys.iter().any(|k| y.keys.contains(k)), "{:?} is bound to both {:?} and {:?}", x.keys, x.action, y.action);
+        }
+    }
+}

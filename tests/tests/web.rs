@@ -227,8 +227,19 @@ async fn a_recorded_episode_replays_in_the_viewer() {
     let (_ws, v) = start(dir.path());
     let mut s = connect(&v).await;
     read_until(&mut s, |m| pose_step(m).is_some()).await;
-    v.play_episode(r, "replay".into()).unwrap();
+    let again = wam_core::data::replay::replay_episode(&ds.robot, 0).unwrap();
+    v.play_episode(r).unwrap();
+    // The replay is a workstation job: a page's rollout or scene, or a second replay, cannot
+    // interleave with it.
+    s.send(Message::Text(r#"{"type":"rollout","task":"deliver-drink","variant":"left","setting":"new","seed":4,"max_steps":12}"#.into())).await.unwrap();
+    s.send(Message::Text(r#"{"type":"show_scene","task":"stamp-paper","setting":"orig","seed":3}"#.into())).await.unwrap();
+    let e = v.play_episode(again).unwrap_err();
+    assert!(e.contains("busy with a replay"), "{e}");
     let msgs = read_until(&mut s, |m| json(m).is_some_and(|j| j["type"] == "job" && j["state"] == "done")).await;
+    let refused: Vec<String> = msgs.iter().filter_map(json).filter(|j| j["type"] == "error").map(|j| j["message"].as_str().unwrap().to_string()).collect();
+    assert_eq!(refused.len(), 2, "{refused:?}");
+    assert!(refused.iter().all(|e| e.contains("busy with a replay")), "{refused:?}");
+    assert!(msgs.iter().any(|m| json(m).is_some_and(|j| j["type"] == "job" && j["job"] == "replay" && j["state"] == "started")));
     let reset = msgs.iter().find_map(|m| json(m).filter(|j| j["type"] == "scene_reset")).expect("the episode's scene");
     assert!(reset["name"].as_str().unwrap().contains("stamp-paper"));
     assert_eq!(msgs.iter().filter_map(pose_step).count(), steps);

@@ -78,7 +78,7 @@ fn a_scripted_session_adapts_previews_rolls_out_saves_and_replays_identically() 
     ws.rollout(rollout_req(7)).unwrap();
     let (events, outcome) = until_finished(&rx);
     assert_eq!(outcome, Outcome::Done);
-    assert!(matches!(events[1], Event::Scene { variant: 2, .. }), "{:?}", events[1]);
+    assert!(matches!(events[1], Event::Scene { variant: Some(2), .. }), "{:?}", events[1]);
     let states: Vec<_> = events.iter().filter_map(|e| if let Event::SimState { poses, .. } = e { Some(poses.clone()) } else { None }).collect();
     assert_eq!(states.len(), 24);
     assert!(states.windows(2).all(|w| w[1].step == w[0].step + 1), "a state per control step");
@@ -300,4 +300,49 @@ fn the_workstation_eval_and_bench_write_the_same_memory_from_one_video() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["memory_digest"].as_str(), Some(from_ws.as_str()), "bench model timed another memory");
+}
+
+/// Replaying a recorded episode and showing a scene are jobs like any other (issue 14): they
+/// stream through the session's events, refuse to interleave with a rollout, and cancel.
+#[test]
+fn a_replay_and_a_shown_scene_are_jobs_that_nothing_interleaves_with() {
+    use wam_core::data::paired::{generate, DatagenConfig, PairedDataset};
+    use wam_core::data::replay::replay_episode;
+    use wam_core::workstation::Job;
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = DatagenConfig { tasks: vec![Task::StampPaper], variants: vec!["left-mark".into()], settings: vec![Setting::New], episodes: 1, seed: 11, resolution: 64, action_noise: 0.0, workers: 1 };
+    generate(&cfg, &dir.path().join("d"), &mut |_| {}, &std::sync::atomic::AtomicBool::new(false)).unwrap();
+    let ds = PairedDataset::open(&dir.path().join("d")).unwrap();
+    let ws = open(dir.path());
+    let rx = ws.subscribe();
+
+    let r = replay_episode(&ds.robot, 0).unwrap();
+    let steps = r.poses.len();
+    ws.replay(r).unwrap();
+    let busy = ws.rollout(RolloutRequest { variant: VariantChoice::Index(0), ..rollout_req(3) });
+    assert!(matches!(busy, Err(WorkstationError::Busy(Job::Replay))), "{busy:?}");
+    assert!(matches!(ws.show_scene(Task::DeliverDrink, Setting::New, 1), Err(WorkstationError::Busy(Job::Replay))));
+    let (events, outcome) = until_finished(&rx);
+    assert_eq!(outcome, Outcome::Done);
+    assert!(matches!(events[0], Event::Started { job: Job::Replay, .. }));
+    assert!(matches!(events[1], Event::Scene { task: Task::StampPaper, variant: Some(_), .. }), "{:?}", events[1]);
+    assert_eq!(events.iter().filter(|e| matches!(e, Event::SimState { .. })).count(), steps);
+    let score = events.iter().find_map(|e| if let Event::RolloutScore { score, .. } = e { Some(score.progress) } else { None }).expect("the replay's score");
+    assert!((score - 1.0).abs() < 1e-9, "the expert's episode scores 1, got {score}");
+
+    // Cancelled at its first state: it stops there, and the workstation is free again.
+    ws.replay(replay_episode(&ds.robot, 0).unwrap()).unwrap();
+    until_event(&rx, |e| matches!(e, Event::SimState { .. }));
+    assert!(ws.cancel());
+    let (events, outcome) = until_finished(&rx);
+    assert_eq!(outcome, Outcome::Cancelled);
+    assert!(events.iter().filter(|e| matches!(e, Event::SimState { .. })).count() < steps / 2);
+
+    // A shown scene: its description (no variant), its first poses, nothing run.
+    ws.show_scene(Task::TableBussing, Setting::Orig, 5).unwrap();
+    let (events, outcome) = until_finished(&rx);
+    assert_eq!(outcome, Outcome::Done);
+    assert!(matches!(&events[1], Event::Scene { task: Task::TableBussing, variant: None, seed: 5, .. }), "{:?}", events[1]);
+    assert!(matches!(&events[2], Event::SimState { poses, .. } if poses.step == 0));
+    assert_eq!(events.len(), 4, "started, scene, first poses, finished");
 }

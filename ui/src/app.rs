@@ -1,6 +1,7 @@
 //! The terminal workstation's state and what every key does. It talks to the core only
 //! through the [`Workstation`] API and its events; drawing is in [`crate::view`].
 
+use crate::keys::{self, Action};
 use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
 use std::path::{Path, PathBuf};
 use std::sync::mpsc::Receiver;
@@ -311,7 +312,8 @@ impl App {
                         self.preview_pos = 0.0;
                         self.preview_playing = true;
                     }
-                    Job::Rollout => {
+                    // A replay (started from the viewer's side) plays on the Rollout screen.
+                    Job::Rollout | Job::Replay => {
                         self.live = None;
                         self.score = None;
                         self.replay = None;
@@ -320,6 +322,7 @@ impl App {
                     }
                     Job::Record => self.camera = None,
                     Job::Load => self.decoding = None,
+                    Job::Scene => {}
                 }
             }
             Event::Finished { job, outcome, .. } => {
@@ -333,6 +336,8 @@ impl App {
                             Job::Rollout => format!("rollout done: progress {:.2}", self.score.as_ref().map(|s| s.progress).unwrap_or(0.0)),
                             Job::Record => "recorded a demo".to_string(),
                             Job::Load => self.loaded_message(),
+                            Job::Replay => format!("replay done: progress {:.2}", self.score.as_ref().map(|s| s.progress).unwrap_or(0.0)),
+                            Job::Scene => "scene shown in the viewer".to_string(),
                         };
                         self.info(what);
                     }
@@ -421,7 +426,8 @@ impl App {
         self.countdown.map(|t| t.saturating_duration_since(Instant::now()).as_secs() + 1)
     }
 
-    /// Handles one key press.
+    /// Handles one key press: the prompt's, the help's, then the binding table's
+    /// ([`crate::keys`]).
     pub fn on_key(&mut self, k: KeyEvent) {
         if k.modifiers.contains(KeyModifiers::CONTROL) && k.code == KeyCode::Char('c') {
             self.quit = true;
@@ -435,24 +441,31 @@ impl App {
             self.help = false;
             return;
         }
-        match k.code {
-            KeyCode::Char('?') => self.help = true,
-            KeyCode::Char('q') => self.quit = true,
-            KeyCode::Tab => self.screen = Screen::ALL[(self.index() + 1) % 5],
-            KeyCode::BackTab => self.screen = Screen::ALL[(self.index() + 4) % 5],
-            KeyCode::Char(c @ '1'..='5') => self.screen = Screen::ALL[c as usize - '1' as usize],
-            KeyCode::Char('c') | KeyCode::Esc if self.ws.busy().is_some() || self.countdown.is_some() => {
-                self.countdown = None;
-                if self.ws.cancel() {
-                    self.info("cancelling…");
+        let Some(action) = keys::lookup(self.screen, k.code) else { return };
+        match action {
+            Action::Help => self.help = true,
+            Action::Quit => self.quit = true,
+            Action::NextScreen => self.screen = Screen::ALL[(self.index() + 1) % 5],
+            Action::PrevScreen => self.screen = Screen::ALL[(self.index() + 4) % 5],
+            Action::GoTo => {
+                if let KeyCode::Char(c @ '1'..='5') = k.code {
+                    self.screen = Screen::ALL[c as usize - '1' as usize];
                 }
             }
-            _ => match self.screen {
-                Screen::Demos => self.demos_key(k),
-                Screen::Adapt => self.adapt_key(k),
-                Screen::Preview => self.preview_key(k),
-                Screen::Rollout => self.rollout_key(k),
-                Screen::Library => self.library_key(k),
+            Action::Cancel => {
+                if self.ws.busy().is_some() || self.countdown.is_some() {
+                    self.countdown = None;
+                    if self.ws.cancel() {
+                        self.info("cancelling…");
+                    }
+                }
+            }
+            a => match self.screen {
+                Screen::Demos => self.demos_key(a),
+                Screen::Adapt => self.adapt_key(a),
+                Screen::Preview => self.preview_key(a),
+                Screen::Rollout => self.rollout_key(a),
+                Screen::Library => self.library_key(a),
             },
         }
     }
@@ -476,44 +489,44 @@ impl App {
         }
     }
 
-    fn demos_key(&mut self, k: KeyEvent) {
+    fn demos_key(&mut self, a: Action) {
         let n = self.ws.with_session(|s| s.demos.len());
-        match k.code {
-            KeyCode::Char('o') => self.ask(Ask::LoadPath, "load a video file or image folder (Tab completes)", ""),
-            KeyCode::Char('h') => {
+        match a {
+            Action::Load => self.ask(Ask::LoadPath, "load a video file or image folder (Tab completes)", ""),
+            Action::Avatar => {
                 let default = format!("{} {} {} {}", self.task, self.task.variants()[0], self.setting, self.seed);
                 self.ask(Ask::Avatar, "human avatar demo: TASK VARIANT SETTING SEED (`wam tasks` lists them)", &default);
             }
-            KeyCode::Char('r') => {
+            Action::Record => {
                 self.countdown = Some(Instant::now() + Duration::from_secs(3));
                 self.info("recording from camera 0 in 3 s — get ready (c cancels)");
             }
-            KeyCode::Up | KeyCode::Char('k') => {
+            Action::Up => {
                 self.demo_sel = self.demo_sel.saturating_sub(1);
                 self.demo_play = None;
             }
-            KeyCode::Down | KeyCode::Char('j') => {
+            Action::Down => {
                 self.demo_sel = (self.demo_sel + 1).min(n.saturating_sub(1));
                 self.demo_play = None;
             }
-            KeyCode::Char(' ') | KeyCode::Char('p') if n > 0 => self.demo_play = if self.demo_play.is_some() { None } else { Some(0.0) },
-            KeyCode::Char('d') | KeyCode::Delete => {
+            Action::PlayDemo if n > 0 => self.demo_play = if self.demo_play.is_some() { None } else { Some(0.0) },
+            Action::RemoveDemo => {
                 if let Some(id) = self.selected_demo() {
                     let r = ok(self.ws.remove_demo(id)).map(|_| "demo removed".to_string());
                     self.report(r);
                 }
             }
-            KeyCode::Char('t') => {
+            Action::Trim => {
                 if let Some((id, len)) = self.ws.with_session(|s| s.demos.get(self.demo_sel).map(|d| (d.id, d.decoded.len()))) {
                     self.ask(Ask::Trim(id), &format!("keep frames START END of 0..{len}"), &format!("0 {len}"));
                 }
             }
-            KeyCode::Char('s') => {
+            Action::Subsample => {
                 if let Some(id) = self.selected_demo() {
                     self.ask(Ask::Subsample(id), "keep every k-th frame (2 plays a slow demo twice as fast)", "2");
                 }
             }
-            KeyCode::Char('u') => {
+            Action::ToggleUse => {
                 if let Some(id) = self.selected_demo() {
                     if !self.excluded.remove(&id) {
                         self.excluded.insert(id);
@@ -524,10 +537,10 @@ impl App {
         }
     }
 
-    fn adapt_key(&mut self, k: KeyEvent) {
-        match k.code {
-            KeyCode::Char('t') => self.cycle_task(),
-            KeyCode::Char('v') => {
+    fn adapt_key(&mut self, a: Action) {
+        match a {
+            Action::CycleTask => self.cycle_task(),
+            Action::CycleShown => {
                 let n = self.task.variants().len();
                 self.shown = match self.shown {
                     None => Some(0),
@@ -535,14 +548,14 @@ impl App {
                     Some(_) => None,
                 };
             }
-            KeyCode::Char('n') => self.cfg.steps = (self.cfg.steps + 1).min(100),
-            KeyCode::Char('N') => self.cfg.steps = self.cfg.steps.saturating_sub(1).max(1),
-            KeyCode::Char('e') => self.cfg.eta *= 2.0,
-            KeyCode::Char('E') => self.cfg.eta /= 2.0,
-            KeyCode::Char('l') => self.cfg.lambda *= 2.0,
-            KeyCode::Char('L') => self.cfg.lambda /= 2.0,
-            KeyCode::Char('m') => self.continue_current = !self.continue_current,
-            KeyCode::Enter | KeyCode::Char('a') => {
+            Action::StepsUp => self.cfg.steps = (self.cfg.steps + 1).min(100),
+            Action::StepsDown => self.cfg.steps = self.cfg.steps.saturating_sub(1).max(1),
+            Action::EtaUp => self.cfg.eta *= 2.0,
+            Action::EtaDown => self.cfg.eta /= 2.0,
+            Action::LambdaUp => self.cfg.lambda *= 2.0,
+            Action::LambdaDown => self.cfg.lambda /= 2.0,
+            Action::ToggleContinue => self.continue_current = !self.continue_current,
+            Action::Adapt => {
                 let demos = self.adapt_demos();
                 if demos.is_empty() {
                     self.error("no demo is selected for adaptation: load one (1 Demos, o) or include one (u)");
@@ -569,34 +582,34 @@ impl App {
         self.roll_variant = VariantChoice::AsShown;
     }
 
-    fn preview_key(&mut self, k: KeyEvent) {
+    fn preview_key(&mut self, a: Action) {
         let n = self.preview.len();
-        match k.code {
-            KeyCode::Enter | KeyCode::Char('i') => {
+        match a {
+            Action::Imagine => {
                 let req = PreviewRequest { task: self.task, setting: self.setting, seed: self.seed, chunks: 6, use_memory: true };
                 let r = ok(self.ws.preview(req)).map(|_| "imagining the robot video…".to_string());
                 self.report(r);
             }
-            KeyCode::Char(' ') if n > 0 => {
+            Action::PlayPause if n > 0 => {
                 if !self.preview_playing && self.preview_pos as usize + 1 >= n {
                     self.preview_pos = 0.0;
                 }
                 self.preview_playing = !self.preview_playing;
             }
-            KeyCode::Char('r') if n > 0 => {
+            Action::Restart if n > 0 => {
                 self.preview_pos = 0.0;
                 self.preview_playing = true;
             }
-            KeyCode::Left if n > 0 => {
+            Action::Back if n > 0 => {
                 self.preview_playing = false;
                 self.preview_pos = (self.preview_pos.floor() - 1.0).max(0.0);
             }
-            KeyCode::Right if n > 0 => {
+            Action::Forward if n > 0 => {
                 self.preview_playing = false;
                 self.preview_pos = (self.preview_pos.floor() + 1.0).min((n - 1) as f64);
             }
-            KeyCode::Char('t') => self.cycle_task(),
-            KeyCode::Char('s') => self.toggle_setting(),
+            Action::CycleTask => self.cycle_task(),
+            Action::ToggleSetting => self.toggle_setting(),
             _ => {}
         }
     }
@@ -605,15 +618,15 @@ impl App {
         self.setting = if self.setting == Setting::New { Setting::Orig } else { Setting::New };
     }
 
-    fn rollout_key(&mut self, k: KeyEvent) {
-        match k.code {
-            KeyCode::Enter | KeyCode::Char('g') => {
+    fn rollout_key(&mut self, a: Action) {
+        match a {
+            Action::Rollout => {
                 let req = RolloutRequest { variant: self.roll_variant, max_steps: self.max_steps.unwrap_or(self.task.horizon()), ..RolloutRequest::new(self.task, self.setting, self.seed) };
                 let r = ok(self.ws.rollout(req)).map(|_| "rolling out (c stops)".to_string());
                 self.report(r);
             }
-            KeyCode::Char('t') => self.cycle_task(),
-            KeyCode::Char('v') => {
+            Action::CycleTask => self.cycle_task(),
+            Action::CycleVariant => {
                 let n = self.task.variants().len();
                 self.roll_variant = match self.roll_variant {
                     VariantChoice::AsShown => VariantChoice::Index(0),
@@ -621,28 +634,28 @@ impl App {
                     VariantChoice::Index(_) => VariantChoice::AsShown,
                 };
             }
-            KeyCode::Char('s') => self.toggle_setting(),
-            KeyCode::Char('+') => self.seed += 1,
-            KeyCode::Char('-') => self.seed = self.seed.saturating_sub(1),
-            KeyCode::Char('w') if self.ws.with_session(|s| s.rollout.is_some()) => self.ask(Ask::SaveVideo, "save the rollout video to", "rollout.mp4"),
-            KeyCode::Left | KeyCode::Right => {
+            Action::ToggleSetting => self.toggle_setting(),
+            Action::SeedUp => self.seed += 1,
+            Action::SeedDown => self.seed = self.seed.saturating_sub(1),
+            Action::SaveVideo if self.ws.with_session(|s| s.rollout.is_some()) => self.ask(Ask::SaveVideo, "save the rollout video to", "rollout.mp4"),
+            Action::Back | Action::Forward => {
                 let n = self.ws.with_session(|s| s.rollout.as_ref().map(|r| r.frames.len()).unwrap_or(0));
                 if n > 0 && self.ws.busy() != Some(Job::Rollout) {
                     let cur = self.replay.unwrap_or(n - 1);
-                    self.replay = Some(if k.code == KeyCode::Left { cur.saturating_sub(5) } else { (cur + 5).min(n - 1) });
+                    self.replay = Some(if a == Action::Back { cur.saturating_sub(5) } else { (cur + 5).min(n - 1) });
                 }
             }
             _ => {}
         }
     }
 
-    fn library_key(&mut self, k: KeyEvent) {
+    fn library_key(&mut self, a: Action) {
         let n = self.library.len();
         let sel = self.selected_memory();
-        match k.code {
-            KeyCode::Up | KeyCode::Char('k') => self.lib_sel = self.lib_sel.saturating_sub(1),
-            KeyCode::Down | KeyCode::Char('j') => self.lib_sel = (self.lib_sel + 1).min(n.saturating_sub(1)),
-            KeyCode::Enter | KeyCode::Char('a') => {
+        match a {
+            Action::Up => self.lib_sel = self.lib_sel.saturating_sub(1),
+            Action::Down => self.lib_sel = (self.lib_sel + 1).min(n.saturating_sub(1)),
+            Action::Apply => {
                 if let Some(name) = sel {
                     let r = ok(self.ws.apply_memory(&name)).map(|m| {
                         if let Ok(t) = m.task.parse::<Task>() {
@@ -654,43 +667,43 @@ impl App {
                     self.report(r);
                 }
             }
-            KeyCode::Char('S') => self.ask(Ask::SaveMemory, "save the current memory as", ""),
-            KeyCode::Char('x') => {
+            Action::SaveMemory => self.ask(Ask::SaveMemory, "save the current memory as", ""),
+            Action::NoMemory => {
                 self.ws.clear_memory();
                 self.info("no memory: the WAM acts alone");
             }
-            KeyCode::Char('R') => {
+            Action::Rename => {
                 if let Some(name) = sel {
                     self.ask(Ask::Rename(name.clone()), &format!("rename {name} to"), &name);
                 }
             }
-            KeyCode::Char('T') => {
+            Action::Tag => {
                 if let Some(name) = sel {
                     self.ask(Ask::Tag(name.clone()), &format!("tags for {name}: +add -remove"), "+");
                 }
             }
-            KeyCode::Char('b') => {
+            Action::Blend => {
                 if let Some(name) = sel {
                     self.ask(Ask::Blend(name.clone()), &format!("blend {name} with: OTHER WEIGHT NAME"), "");
                 }
             }
-            KeyCode::Char('e') => {
+            Action::Export => {
                 if let Some(name) = sel {
                     self.ask(Ask::Export(name.clone()), &format!("export {name} to"), &format!("{name}.safetensors"));
                 }
             }
-            KeyCode::Char('d') | KeyCode::Delete => {
+            Action::Delete => {
                 if let Some(name) = sel {
                     let r = ok(self.ws.delete_memory(&name)).map(|_| format!("{name} moved to the trash (u restores)"));
                     self.report(r);
                 }
             }
-            KeyCode::Char('u') => {
+            Action::Restore => {
                 let last = self.ws.library().trash().first().map(|t| t.name.clone()).unwrap_or_default();
                 self.ask(Ask::Restore, "restore which deleted memory", &last);
             }
-            KeyCode::Char('/') => self.ask(Ask::Filter, "show memories containing", &self.filter.text.clone().unwrap_or_default()),
-            KeyCode::Char('o') => {
+            Action::Filter => self.ask(Ask::Filter, "show memories containing", &self.filter.text.clone().unwrap_or_default()),
+            Action::Sort => {
                 self.sort = match self.sort {
                     SortBy::Created => SortBy::Name,
                     SortBy::Name => SortBy::Task,

@@ -65,6 +65,8 @@ fn status_line(f: &mut Frame, app: &App, area: Rect) {
         (Some(Job::Rollout), _) => format!("rollout step {}", app.live_step),
         (Some(Job::Preview), _) => format!("imagining {} frames", app.preview.len()),
         (Some(Job::Record), _) => "recording".into(),
+        (Some(Job::Replay), _) => format!("replaying step {}", app.live_step),
+        (Some(Job::Scene), _) => "building a scene".into(),
         (Some(Job::Load), _) => match app.decoding {
             Some((read, total)) if total > 0 => format!("decoding {read}/{total} frames"),
             Some((read, _)) => format!("decoding {read} frames"),
@@ -139,7 +141,7 @@ fn demos(f: &mut Frame, app: &App, area: Rect) {
     } else {
         f.render_widget(pic_block, pic_a);
     }
-    keys(f, hint, "o load · r record · ↑↓ select · space play · u use for adaptation [x] or not · t trim · s subsample · d remove");
+    keys(f, hint, &crate::keys::footer(Screen::Demos));
 }
 
 fn adapt(f: &mut Frame, app: &App, area: Rect) {
@@ -178,7 +180,7 @@ fn adapt(f: &mut Frame, app: &App, area: Rect) {
     };
     f.render_widget(Gauge::default().block(Block::bordered().title(" Progress ")).gauge_style(Style::new().fg(ACCENT)).ratio(ratio.clamp(0.0, 1.0)).label(label), gauge);
     loss_chart(f, app, chart);
-    keys(f, hint, "Enter adapt · t task · v shown variant · n/N steps · e/E η · l/L λ · m continue from memory · c cancel");
+    keys(f, hint, &crate::keys::footer(Screen::Adapt));
 }
 
 fn loss_chart(f: &mut Frame, app: &App, area: Rect) {
@@ -238,7 +240,7 @@ fn preview(f: &mut Frame, app: &App, area: Rect) {
     }
     let state = if app.preview_playing { "▶" } else { "⏸" };
     f.render_widget(Paragraph::new(format!(" {state} frame {}/{n}   {} · {} · seed {}", if n == 0 { 0 } else { i + 1 }, app.task, app.setting, app.seed)), bar);
-    keys(f, hint, "Enter imagine · space play/pause · ←→ step · r replay · t task · s setting");
+    keys(f, hint, &crate::keys::footer(Screen::Preview));
 }
 
 fn rollout(f: &mut Frame, app: &App, area: Rect) {
@@ -298,7 +300,7 @@ fn rollout(f: &mut Frame, app: &App, area: Rect) {
             .label(format!("{:.2}", app.live_progress)),
         gauge,
     );
-    keys(f, hint, "Enter start · c stop · t task · v variant · s setting · +/- seed · ←→ replay · w save video");
+    keys(f, hint, &crate::keys::footer(Screen::Rollout));
 }
 
 fn library(f: &mut Frame, app: &App, area: Rect) {
@@ -361,29 +363,18 @@ fn library(f: &mut Frame, app: &App, area: Rect) {
         Some(Entry::Corrupt { name, error }) => f.render_widget(Paragraph::new(format!("{name}\n\n{error}")).fg(Color::Red).wrap(Wrap { trim: true }), di),
         None => {}
     }
-    keys(f, hint, "Enter apply · S save current · x no memory · R rename · T tag · b blend · e export · d delete · u restore · / filter · o sort");
+    keys(f, hint, &crate::keys::footer(Screen::Library));
 }
 
 fn help(f: &mut Frame, area: Rect) {
     let w = area.width.clamp(20, 112);
-    let h = area.height.clamp(8, 30);
+    let h = area.height.clamp(8, 40);
     let pop = Rect::new(area.x + (area.width - w) / 2, area.y + (area.height - h) / 2, w, h);
-    let text = "\
-Everywhere   1-5 or Tab/Shift-Tab switch screens · ? this help · c/Esc cancel the running job · q or Ctrl-C quit
-
-1 Demos      o load a video file or image folder (Tab completes paths) · h a human avatar demo · r record 5 s from camera 0
-             ↑↓ select · space play · u use it for adaptation or not · t trim (START END) · s keep every k-th · d remove
-2 Adapt      Enter adapt on the demos marked [x] · t task · v the variant the demos show
-             n/N inner steps · e/E step size η ×2 ÷2 · l/L KVM weight λ ×2 ÷2 · m continue from the current memory
-3 Preview    Enter imagine the robot video with the current memory · space play/pause · ←→ step · r replay
-             t task · s setting — the human demo is shown phase-aligned beside it
-4 Rollout    Enter roll out in the simulator · c stop · t task · v variant (as shown / each) · s setting
-             +/- scene seed · ←→ replay the last rollout · w save its video
-5 Library    ↑↓ select · Enter apply · S save the current memory · x use no memory · R rename · T tags (+a -b)
-             b blend (OTHER WEIGHT NAME) · e export · d delete (to the trash) · u restore · / filter · o sort
-
-The loop: load a demo (1), adapt (2), preview (3), roll out (4), save the memory (5, S).
-Press any key to close.";
+    let mut lines = crate::keys::help_lines();
+    lines.push(String::new());
+    lines.push("The loop: load a demo (1), adapt (2), preview (3), roll out (4), save the memory (5, S).".into());
+    lines.push("Press any key to close.".into());
+    let text = lines.join("\n");
     f.render_widget(Clear, pop);
     f.render_widget(Paragraph::new(text).wrap(Wrap { trim: false }).block(Block::bordered().title(" Keys ").border_style(Style::new().fg(ACCENT))), pop);
 }

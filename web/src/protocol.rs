@@ -8,6 +8,55 @@ use wam_core::sim::describe::{GeomKind, PoseFrame, SceneDescription};
 use wam_core::sim::rubric::Milestone;
 use wam_core::sim::world::Image;
 
+/// A workstation job, as the page names it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum JobKind {
+    /// Test-time adaptation.
+    Adapt,
+    /// An imagined preview.
+    Preview,
+    /// A closed-loop rollout.
+    Rollout,
+    /// Recording a demo from a camera.
+    Record,
+    /// Decoding a video into a demo.
+    Load,
+    /// Playing a recorded episode.
+    Replay,
+    /// Building a scene to show.
+    Scene,
+}
+
+impl From<wam_core::workstation::Job> for JobKind {
+    fn from(j: wam_core::workstation::Job) -> Self {
+        use wam_core::workstation::Job;
+        match j {
+            Job::Adapt => JobKind::Adapt,
+            Job::Preview => JobKind::Preview,
+            Job::Rollout => JobKind::Rollout,
+            Job::Record => JobKind::Record,
+            Job::Load => JobKind::Load,
+            Job::Replay => JobKind::Replay,
+            Job::Scene => JobKind::Scene,
+        }
+    }
+}
+
+/// Where a job is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum JobState {
+    /// It started.
+    Started,
+    /// It finished.
+    Done,
+    /// It was cancelled.
+    Cancelled,
+    /// It failed (`error` says why).
+    Failed,
+}
+
 /// Protocol version, sent in `hello`; a page of another version refuses to run.
 pub const VERSION: u32 = 1;
 
@@ -113,12 +162,12 @@ pub enum ServerMsg {
         #[serde(default, skip_serializing_if = "Option::is_none")]
         options: Option<Vec<String>>,
     },
-    /// A job's state: `started`, `done`, `cancelled`, `failed`.
+    /// A workstation job's state.
     Job {
-        /// `adapt`, `preview`, `rollout`, `record`.
-        job: String,
-        /// State.
-        state: String,
+        /// Which job.
+        job: JobKind,
+        /// Its state.
+        state: JobState,
         /// Why it failed.
         #[serde(default, skip_serializing_if = "Option::is_none")]
         error: Option<String>,

@@ -1,6 +1,6 @@
 //! The HTTP + websocket server and the bridge from workstation events to protocol messages.
 
-use crate::protocol::{image_frame, poses_frame, scene_nodes, ClientMsg, Control, ServerMsg, Stream, MAX_CLIENT_MESSAGE, VERSION};
+use crate::protocol::{image_frame, poses_frame, scene_nodes, ClientMsg, Control, JobState, ServerMsg, Stream, MAX_CLIENT_MESSAGE, VERSION};
 use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
 use axum::extract::{Query, State};
 use axum::http::{header, HeaderMap, StatusCode};
@@ -11,8 +11,7 @@ use std::collections::HashMap;
 use std::net::{IpAddr, SocketAddr};
 use std::sync::{Arc, Mutex};
 use tokio::sync::broadcast;
-use wam_core::sim::describe::{describe, poses};
-use wam_core::sim::{Embodiment, SceneSpec, Setting, Task, World};
+use wam_core::sim::{Setting, Task};
 use wam_core::workstation::{AdaptRequest, Event, Job, Outcome, PreviewRequest, RolloutRequest, VariantChoice, Workstation};
 
 const INDEX: &str = include_str!("../static/index.html");
@@ -78,35 +77,10 @@ pub struct Viewer {
 
 impl Viewer {
     /// Plays a recorded robot episode (replayed in its scene) to every page at the control
-    /// rate: its scene, then its poses and camera frames step by step (the page's scrubber
-    /// replays it afterwards). Returns at once; refused while the workstation runs a job.
-    pub fn play_episode(&self, r: wam_core::data::replay::Replayed, title: String) -> Result<(), String> {
-        if let Some(j) = self.hub.ws.busy() {
-            return Err(format!("the workstation is busy with {j}"));
-        }
-        let hub = self.hub.clone();
-        std::thread::spawn(move || {
-            hub.set_scene(&r.description, None);
-            let checklist = ServerMsg::Checklist { milestones: r.score.milestones.iter().map(|m| wam_core::sim::rubric::Milestone { reached_at: None, ..m.clone() }).collect() };
-            hub.replay().checklist = Some(checklist.clone());
-            hub.send(Out::msg(&checklist));
-            hub.send(Out::msg(&ServerMsg::Job { job: title.clone(), state: "started".into(), error: None }));
-            let dt = std::time::Duration::from_secs_f64(1.0 / wam_core::sim::CONTROL_HZ as f64);
-            for (t, p) in r.poses.iter().enumerate() {
-                let progress: f64 = r.score.milestones.iter().filter(|m| m.reached_at.is_some_and(|s| s <= t)).map(|m| m.weight).sum();
-                for m in r.score.milestones.iter().filter(|m| m.reached_at == Some(t)) {
-                    hub.on_event(Event::Milestone { step: t, name: m.name.clone(), progress });
-                }
-                hub.on_event(Event::SimState { poses: Arc::new(p.clone()), progress, state: vec![], action: vec![] });
-                if let Some(f) = r.frames.get(t) {
-                    hub.on_event(Event::CameraFrame { step: t, frame: Arc::new(f.clone()) });
-                }
-                std::thread::sleep(dt);
-            }
-            hub.send(Out::msg(&ServerMsg::Score { progress: r.score.progress, steps: r.poses.len() }));
-            hub.send(Out::msg(&ServerMsg::Job { job: title, state: "done".into(), error: None }));
-        });
-        Ok(())
+    /// rate: a workstation job ([`Workstation::replay`]), so every front end sees it and a
+    /// rollout cannot interleave with it. Refused while the workstation runs a job.
+    pub fn play_episode(&self, r: wam_core::data::replay::Replayed) -> Result<(), String> {
+        self.hub.ws.replay(r).map(|_| ()).map_err(|e| e.to_string())
     }
 }
 
@@ -213,47 +187,39 @@ impl Hub {
         let _ = self.tx.send(o);
     }
 
-    /// Shows a scene (its nodes and first poses) to every page.
-    fn show_scene(&self, task: Task, setting: Setting, seed: u64) -> Result<(), String> {
-        let spec = SceneSpec { task, setting, embodiment: Embodiment::Robot, seed, resolution: self.ws.model().resolution() };
-        let world = World::new(spec).map_err(|e| e.to_string())?;
-        let d = describe(&world);
-        let p = poses_frame(&poses(&world), 0.0);
-        self.set_scene(&d, Some(p));
-        Ok(())
-    }
-
-    fn set_scene(&self, d: &wam_core::sim::describe::SceneDescription, first: Option<Vec<u8>>) {
+    /// A new scene for every page (its poses follow as `SimState` events).
+    fn set_scene(&self, d: &wam_core::sim::describe::SceneDescription) {
         let mut scene = vec![Out::msg(&ServerMsg::SceneReset { name: d.name.clone(), camera_pos: d.camera.pos })];
         scene.extend(scene_nodes(d).into_iter().map(|node| Out::msg(&ServerMsg::SceneAdd { node })));
         let mut r = self.replay();
         r.scene = scene.clone();
-        r.poses = first.clone().map(|b| Out::Binary(b.into()));
+        r.poses = None;
         r.camera = None;
         drop(r);
         for o in scene {
             self.send(o);
-        }
-        if let Some(b) = first {
-            self.send(Out::Binary(b.into()));
         }
     }
 
     /// Turns one workstation event into messages.
     fn on_event(&self, e: Event) {
         match e {
+            // Showing a scene is a job so that it cannot interleave with a rollout, but its
+            // start and end would only be noise on the page: only a failure is news.
+            Event::Started { job: Job::Scene, .. } => {}
+            Event::Finished { job: Job::Scene, outcome: Outcome::Done | Outcome::Cancelled, .. } => {}
             Event::Started { job, .. } => {
-                let o = Out::msg(&ServerMsg::Job { job: job_name(job).into(), state: "started".into(), error: None });
+                let o = Out::msg(&ServerMsg::Job { job: job.into(), state: JobState::Started, error: None });
                 let mut r = self.replay();
                 r.job = Some(o.clone());
                 match job {
                     Job::Adapt => r.adapt.clear(),
                     Job::Preview => r.preview.clear(),
-                    Job::Rollout => {
+                    Job::Rollout | Job::Replay => {
                         r.score = None;
                         r.checklist = None;
                     }
-                    Job::Record | Job::Load => {}
+                    Job::Record | Job::Load | Job::Scene => {}
                 }
                 drop(r);
                 if job == Job::Preview {
@@ -263,11 +229,11 @@ impl Hub {
             }
             Event::Finished { job, outcome, .. } => {
                 let (state, error) = match outcome {
-                    Outcome::Done => ("done", None),
-                    Outcome::Cancelled => ("cancelled", None),
-                    Outcome::Failed(e) => ("failed", Some(e)),
+                    Outcome::Done => (JobState::Done, None),
+                    Outcome::Cancelled => (JobState::Cancelled, None),
+                    Outcome::Failed(e) => (JobState::Failed, Some(e)),
                 };
-                let o = Out::msg(&ServerMsg::Job { job: job_name(job).into(), state: state.into(), error });
+                let o = Out::msg(&ServerMsg::Job { job: job.into(), state, error });
                 self.replay().job = Some(o.clone());
                 self.send(o);
             }
@@ -284,7 +250,7 @@ impl Hub {
                 self.send(o);
             }
             Event::Scene { description, checklist, .. } => {
-                self.set_scene(&description, None);
+                self.set_scene(&description);
                 let m = ServerMsg::Checklist { milestones: checklist };
                 self.replay().checklist = Some(m.clone());
                 self.send(Out::msg(&m));
@@ -364,12 +330,7 @@ impl Hub {
                 Ok(())
             }
             ClientMsg::ApplyMemory { name } => self.ws.apply_memory(&name).map(|_| ()).map_err(|e| e.to_string()),
-            ClientMsg::ShowScene { task: t, setting: s, seed } => {
-                if self.ws.busy().is_some() {
-                    return Err("a job is running; stop it first".into());
-                }
-                self.show_scene(task(&t)?, setting(&s)?, seed)
-            }
+            ClientMsg::ShowScene { task: t, setting: s, seed } => self.ws.show_scene(task(&t)?, setting(&s)?, seed).map(|_| ()).map_err(|e| e.to_string()),
         }
     }
 }
@@ -409,16 +370,6 @@ impl Bucket {
     }
 }
 
-fn job_name(j: Job) -> &'static str {
-    match j {
-        Job::Adapt => "adapt",
-        Job::Preview => "preview",
-        Job::Rollout => "rollout",
-        Job::Record => "record",
-        Job::Load => "load",
-    }
-}
-
 fn controls() -> Vec<Control> {
     let tasks: serde_json::Map<String, serde_json::Value> = Task::ALL.iter().map(|t| (t.name().to_string(), serde_json::json!(t.variants()))).collect();
     let c = |id: &str, kind: &str, label: &str, options: Vec<String>, value: serde_json::Value| Control { id: id.into(), kind: kind.into(), label: label.into(), options, value };
@@ -452,7 +403,6 @@ pub fn serve(ws: Arc<Workstation>, opts: ServeOptions) -> Result<Viewer, WebErro
     let hello = Out::msg(&ServerMsg::Hello { version: VERSION, model: ws.model().fingerprint.clone(), controls: controls() });
     let hub = Arc::new(Hub { ws: ws.clone(), tx, replay: Mutex::new(Replay::default()), token: opts.token.clone(), hello, pages: 0.into(), idle_timeout: opts.idle_timeout });
     let kept = hub.clone();
-    hub.show_scene(Task::DeliverDrink, Setting::New, 0).map_err(WebError::Scene)?;
     // The bridge: workstation events → messages, for as long as the workstation lives.
     let events = ws.subscribe();
     let bridge = Arc::downgrade(&hub);
@@ -464,6 +414,14 @@ pub fn serve(ws: Arc<Workstation>, opts: ServeOptions) -> Result<Viewer, WebErro
             }
         }
     });
+    // The scene a page sees first, unless a job is running (it shows its own); waited for, so
+    // the workstation is idle again when this returns.
+    if ws.show_scene(Task::DeliverDrink, Setting::New, 0).is_ok() {
+        ws.wait();
+        if let Some(e) = ws.session().last_error {
+            return Err(WebError::Scene(e));
+        }
+    }
     let app = Router::new().route("/", get(index)).route("/static/{*path}", get(asset)).route("/ws", get(socket)).with_state(hub.clone());
     drop(hub);
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();

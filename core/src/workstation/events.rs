@@ -20,6 +20,10 @@ pub enum Job {
     Record,
     /// Decoding a video file or image folder into a demo.
     Load,
+    /// Playing a recorded robot episode, replayed in its scene.
+    Replay,
+    /// Building a scene to show it (nothing runs in it).
+    Scene,
 }
 
 impl std::fmt::Display for Job {
@@ -30,6 +34,8 @@ impl std::fmt::Display for Job {
             Job::Rollout => "a rollout",
             Job::Record => "a recording",
             Job::Load => "loading a video",
+            Job::Replay => "a replay",
+            Job::Scene => "showing a scene",
         })
     }
 }
@@ -111,12 +117,13 @@ pub enum Event {
         /// The frame.
         frame: Arc<Image>,
     },
-    /// A rollout's scene, sent once before its first state.
+    /// The scene of a rollout or replay, sent once before its first state, or a scene shown
+    /// on its own.
     Scene {
         /// Task.
         task: Task,
-        /// The variant the rubric expects.
-        variant: usize,
+        /// The variant the rubric expects (none for a scene shown on its own).
+        variant: Option<usize>,
         /// Setting.
         setting: Setting,
         /// Scene seed.
@@ -153,7 +160,7 @@ pub enum Event {
         /// Progress with it.
         progress: f64,
     },
-    /// A rollout's final score.
+    /// A rollout's or replay's final score.
     RolloutScore {
         /// The rubric's verdict: against the variant shown, or, when the demos' variant is
         /// unknown, against the variant the robot performed (un-gated progress).

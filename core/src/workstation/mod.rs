@@ -12,6 +12,7 @@ mod events;
 
 pub use events::{Event, Job, Outcome};
 
+use crate::data::replay::Replayed;
 use crate::memory::library::Trashed;
 use crate::memory::{self, Library, Memory, MemoryError, MemoryMeta, SourceVideo};
 use crate::model::adapt::{memory_stats, AdaptConfig};
@@ -22,7 +23,7 @@ use crate::model::policy::{self, Policy, RolloutEvent};
 use crate::model::samples::goal_of;
 use crate::model::stages::TrainedWam;
 use crate::sim::describe::{describe, poses, PoseFrame, SceneDescription};
-use crate::sim::rubric::Score;
+use crate::sim::rubric::{Milestone, Score};
 use crate::sim::world::Image;
 use crate::sim::{Embodiment, SceneSpec, Setting, SimError, Task, World, CONTROL_HZ};
 use crate::video::{self, DecodeOptions, VideoError};
@@ -749,7 +750,7 @@ impl Workstation {
             let layout = world.layout().clone();
             let checklist = crate::sim::rubric::Tracker::new(world.layout(), live).score().milestones;
             drop(world);
-            sh.emit(Event::Scene { task: req.task, variant: live, setting: req.setting, seed: req.seed, description: scene.clone(), checklist });
+            sh.emit(Event::Scene { task: req.task, variant, setting: req.setting, seed: req.seed, description: scene.clone(), checklist });
             let mut all_poses = Vec::new();
             let mut frames = Vec::new();
             let r = policy::rollout(
@@ -798,6 +799,45 @@ impl Workstation {
                 score,
                 cancelled: r.cancelled,
             });
+            Ok(())
+        })
+    }
+
+    /// Plays a recorded robot episode, replayed in its scene, to every observer at the control
+    /// rate (a job, so a rollout cannot interleave with it and `cancel` stops it): its scene
+    /// and checklist, then each step's poses, camera frame and milestones, then its score.
+    pub fn replay(&self, r: Replayed) -> Res<u64> {
+        self.spawn(Job::Replay, move |sh, cancel, _| {
+            let checklist = r.score.milestones.iter().map(|m| Milestone { reached_at: None, ..m.clone() }).collect();
+            sh.emit(Event::Scene { task: r.spec.task, variant: Some(r.variant), setting: r.spec.setting, seed: r.spec.seed, description: Arc::new(r.description), checklist });
+            let dt = std::time::Duration::from_secs_f64(1.0 / CONTROL_HZ as f64);
+            let steps = r.poses.len();
+            for (t, p) in r.poses.into_iter().enumerate() {
+                if cancel.load(Ordering::Relaxed) {
+                    return Ok(());
+                }
+                let progress: f64 = r.score.milestones.iter().filter(|m| m.reached_at.is_some_and(|s| s <= t)).map(|m| m.weight).sum();
+                for m in r.score.milestones.iter().filter(|m| m.reached_at == Some(t)) {
+                    sh.emit(Event::Milestone { step: t, name: m.name.clone(), progress });
+                }
+                sh.emit(Event::SimState { poses: Arc::new(p), progress, state: vec![], action: vec![] });
+                if let Some(f) = r.frames.get(t) {
+                    sh.emit(Event::CameraFrame { step: t, frame: Arc::new(f.clone()) });
+                }
+                std::thread::sleep(dt);
+            }
+            sh.emit(Event::RolloutScore { score: r.score, steps, shown: Some(r.variant), performed: Some(r.variant) });
+            Ok(())
+        })
+    }
+
+    /// Shows a scene to every observer without running anything in it (a quick job): its
+    /// description, then its first poses.
+    pub fn show_scene(&self, task: Task, setting: Setting, seed: u64) -> Res<u64> {
+        self.spawn(Job::Scene, move |sh, _, _| {
+            let world = World::new(sh.spec(task, setting, seed))?;
+            sh.emit(Event::Scene { task, variant: None, setting, seed, description: Arc::new(describe(&world)), checklist: vec![] });
+            sh.emit(Event::SimState { poses: Arc::new(poses(&world)), progress: 0.0, state: world.proprio().to_vec(), action: vec![] });
             Ok(())
         })
     }
