@@ -8,41 +8,6 @@ use wam_core::sim::describe::{GeomKind, PoseFrame, SceneDescription};
 use wam_core::sim::rubric::Milestone;
 use wam_core::sim::world::Image;
 
-/// A workstation job, as the page names it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum JobKind {
-    /// Test-time adaptation.
-    Adapt,
-    /// An imagined preview.
-    Preview,
-    /// A closed-loop rollout.
-    Rollout,
-    /// Recording a demo from a camera.
-    Record,
-    /// Decoding a video into a demo.
-    Load,
-    /// Playing a recorded episode.
-    Replay,
-    /// Building a scene to show.
-    Scene,
-}
-
-impl From<wam_core::workstation::Job> for JobKind {
-    fn from(j: wam_core::workstation::Job) -> Self {
-        use wam_core::workstation::Job;
-        match j {
-            Job::Adapt => JobKind::Adapt,
-            Job::Preview => JobKind::Preview,
-            Job::Rollout => JobKind::Rollout,
-            Job::Record => JobKind::Record,
-            Job::Load => JobKind::Load,
-            Job::Replay => JobKind::Replay,
-            Job::Scene => JobKind::Scene,
-        }
-    }
-}
-
 /// Where a job is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -164,8 +129,8 @@ pub enum ServerMsg {
     },
     /// A workstation job's state.
     Job {
-        /// Which job.
-        job: JobKind,
+        /// Which job (`adapt`, `preview`, `rollout`, `record`, `load`, `replay`, `scene`).
+        job: wam_core::workstation::Job,
         /// Its state.
         state: JobState,
         /// Why it failed.

@@ -209,7 +209,7 @@ impl Hub {
             Event::Started { job: Job::Scene, .. } => {}
             Event::Finished { job: Job::Scene, outcome: Outcome::Done | Outcome::Cancelled, .. } => {}
             Event::Started { job, .. } => {
-                let o = Out::msg(&ServerMsg::Job { job: job.into(), state: JobState::Started, error: None });
+                let o = Out::msg(&ServerMsg::Job { job, state: JobState::Started, error: None });
                 let mut r = self.replay();
                 r.job = Some(o.clone());
                 match job {
@@ -233,7 +233,7 @@ impl Hub {
                     Outcome::Cancelled => (JobState::Cancelled, None),
                     Outcome::Failed(e) => (JobState::Failed, Some(e)),
                 };
-                let o = Out::msg(&ServerMsg::Job { job: job.into(), state, error });
+                let o = Out::msg(&ServerMsg::Job { job, state, error });
                 self.replay().job = Some(o.clone());
                 self.send(o);
             }

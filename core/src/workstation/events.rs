@@ -7,8 +7,10 @@ use crate::sim::{Setting, Task};
 use std::sync::Arc;
 use std::time::Duration;
 
-/// A long command, run on the worker thread.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// A long command, run on the worker thread. (Serialised in snake case, as the viewer
+/// protocol names it.)
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum Job {
     /// Test-time adaptation over the selected demos.
     Adapt,
