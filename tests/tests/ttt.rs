@@ -30,6 +30,16 @@ fn layer(vm: &VarMap, c: TttConfig) -> TttLayer {
     TttLayer::new(c, VarBuilder::from_varmap(vm, DType::F64, &Device::Cpu)).unwrap()
 }
 
+/// A layer whose slow weights all come from a seeded generator (candle's initialisers draw from
+/// an unseeded RNG, and a finite-difference check must not depend on the draw), each at the
+/// scale of its initialiser; θ_O too, which starts at zero and would leave most paths without
+/// gradient.
+fn seeded_layer(vm: &VarMap, c: TttConfig, seed: u64) -> TttLayer {
+    let l = layer(vm, c);
+    wam_core::model::seeded_init(vm, seed, |_, dims| 1.0 / (dims[dims.len() - 2] as f64).sqrt()).unwrap();
+    l
+}
+
 fn close(a: f64, b: f64, tol: f64, what: &str) {
     assert!((a - b).abs() <= tol * (1.0 + a.abs().max(b.abs())), "{what}: {a} vs {b}");
 }
@@ -42,7 +52,7 @@ fn flat(t: &Tensor) -> Vec<f64> {
 fn analytic_kvm_gradient_matches_autodiff_and_finite_differences() {
     for kind in [FastKind::Linear, FastKind::Mlp, FastKind::MlpLn, FastKind::LowRank] {
         let vm = VarMap::new();
-        let l = layer(&vm, cfg(kind));
+        let l = seeded_layer(&vm, cfg(kind), 1);
         let (b, h, len, d) = (2, 2, 7, 3);
         let k = randn(&[b, h, len, d], 1);
         let v = randn(&[b, h, len, d], 2);
@@ -99,15 +109,11 @@ fn outer_gradient_through_the_inner_step_matches_finite_differences() {
         for steps in [1, 2] {
             let vm = VarMap::new();
             let c = cfg(kind);
-            let l0 = layer(&vm, c);
-            // θ_O starts at zero; give it values so every path carries gradient.
+            let l = seeded_layer(&vm, c, 0);
             let vars = vm.data().lock().unwrap().clone();
-            vars["theta_o"].set(&(randn(&[c.inner(), c.dim], 9) * 0.5).unwrap()).unwrap();
-            drop(l0);
             let ctx = randn(&[2, 5, c.dim], 5);
             let z = randn(&[2, 4, c.dim], 6);
             let target = randn(&[2, 4, c.dim], 7);
-            let l = layer(&vm, c);
             let grads = outer_loss(&l, &ctx, &z, &target, steps).backward().unwrap();
             for name in ["w1_init", "theta_k", "theta_v", "theta_q", "theta_o"].into_iter().chain((kind != FastKind::Linear).then_some("w2_init")) {
                 let var = &vars[name];
