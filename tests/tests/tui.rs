@@ -104,9 +104,9 @@ fn every_screen_renders_in_its_main_states() {
 
     // Adapting, with a partial loss chart.
     key(&mut a, KeyCode::Char('2'));
-    a.cfg.steps = 40;
+    a.adapt.cfg.steps = 40;
     key(&mut a, KeyCode::Enter);
-    pump_until(&mut a, |a| a.trace.len() >= 3);
+    pump_until(&mut a, |a| a.adapt.trace.len() >= 3);
     let s = screen(&a);
     has(&s, "L_TTT = L_vg + λ·L_KVM per inner step");
     has(&s, "/40");
@@ -118,9 +118,9 @@ fn every_screen_renders_in_its_main_states() {
 
     // Rollout with milestones ticked (set as the events would; the shipped policy reaches none).
     key(&mut a, KeyCode::Char('4'));
-    a.checklist =
+    a.rollout.checklist =
         vec![Milestone { name: "drink grasped".into(), weight: 0.3, reached_at: Some(12) }, Milestone { name: "drink transported toward the recipient".into(), weight: 0.3, reached_at: None }];
-    a.live_progress = 0.3;
+    a.rollout.live_progress = 0.3;
     let s = screen(&a);
     has(&s, "[x] 0.30  drink grasped  step 12");
     has(&s, "[ ] 0.30  drink transported toward the recipient");
@@ -157,7 +157,7 @@ fn the_whole_loop_by_keyboard_load_adapt_preview_rollout_save() {
     has(&s, "adapted: the memory is current");
     has(&s, "step 3/3");
     has(&s, "memory unsaved*");
-    assert_eq!(a.trace.len(), 4);
+    assert_eq!(a.adapt.trace.len(), 4);
 
     // Preview beside the demo.
     key(&mut a, KeyCode::Char('3'));
@@ -171,7 +171,7 @@ fn the_whole_loop_by_keyboard_load_adapt_preview_rollout_save() {
 
     // Roll out as shown.
     key(&mut a, KeyCode::Char('4'));
-    a.max_steps = Some(20);
+    a.rollout.max_steps = Some(20);
     has(&screen(&a), "as shown (right)");
     key(&mut a, KeyCode::Enter);
     a.settle();

@@ -2,7 +2,7 @@
 //! here ([`lookup`]), and the footers ([`footer`]) and the help overlay ([`help_lines`]) are
 //! generated from the same table, so what is listed is exactly what is bound.
 
-use crate::app::Screen;
+use crate::screens::Screen;
 use ratatui::crossterm::event::KeyCode;
 
 /// What a key does. Some actions mean the same on several screens (`Up`, `CycleTask`); the
