@@ -7,8 +7,8 @@
 #      build time; mujoco-rs 7.0.0 binds exactly this version).
 #   3. The browser viewer's front-end packages from npm (web/package.json + lock: three.js,
 #      embedded into the binary at build time, and playwright-core for the browser test).
-#   4. cargo build --release -p wam, into $CARGO_TARGET_DIR (default ~/.cache/wam-target, so
-#      several clones share one build).
+#   4. cargo build --release -p wam (with --test: with the rerun feature, what the tests run),
+#      into $CARGO_TARGET_DIR (default ~/.cache/wam-target, so several clones share one build).
 #
 # `--test` also installs what the tests drive: tmux (the terminal workstation), Debian's
 # chromium (the browser viewer) and the Rerun CLI (from the rerun-sdk wheel, into .deps/, to read
@@ -82,8 +82,14 @@ fi
 
 command -v cargo >/dev/null || { echo "setup: cargo not found: install a Rust toolchain (rustup) first" >&2; exit 1; }
 export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/wam-target}"
-say "building (release) into $CARGO_TARGET_DIR"
-cargo build --release --locked -p wam
+# The tests run the binary with Rerun logging, whose dependencies change the features of shared
+# crates (serde, tokio, syn, …) and so the build of nearly every crate: with --test, build that
+# flavour alone instead of the plain one and then the other (issue 16: a fresh machine's test
+# command spent ~12 min on a plain build that the tests did not use).
+FEATURES=()
+((WITH_TEST_TOOLS)) && FEATURES=(--features rerun)
+say "building (release${FEATURES:+, with Rerun logging}) into $CARGO_TARGET_DIR"
+cargo build --release --locked -p wam "${FEATURES[@]}"
 # A copy of the library beside the binaries (see scripts/rpath.rs).
 mkdir -p "$CARGO_TARGET_DIR/release/mujoco-lib"
 cp -f "$MJ_DIR/mujoco/libmujoco.so.$MJ_VERSION" "$CARGO_TARGET_DIR/release/mujoco-lib/"

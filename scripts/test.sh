@@ -4,12 +4,10 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 t0=$SECONDS
+# Builds the binary the tests run: with every feature (Rerun logging).
 bash scripts/setup.sh --test
 t_setup=$((SECONDS - t0))
 export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/wam-target}"
-# The tests exercise every feature: the binary they run is built with Rerun logging.
-cargo build --release --locked -p wam --features rerun
-t_build=$((SECONDS - t0 - t_setup))
 log=$(mktemp)
 trap 'rm -f "$log"' EXIT
 status=0
@@ -18,11 +16,19 @@ cargo test --release --locked --no-fail-fast --workspace --features wam/rerun 2>
 passed=$(grep -o '[0-9]* passed' "$log" | awk '{s += $1} END {print s + 0}')
 failed=$(grep -o '[0-9]* failed' "$log" | awk '{s += $1} END {print s + 0}')
 echo "tests: $passed passed, $failed failed"
+t_tests=$((SECONDS - t0 - t_setup))
 # House style (rustfmt.toml): formatting drift fails the run too, after the tests have reported.
 if ! cargo fmt --all --check >/dev/null; then
     echo "cargo fmt --check: the code is not formatted; run cargo fmt" >&2
     status=1
 fi
+# Lints, as warnings-are-errors, over every crate and target (check mode: on a fresh machine a
+# metadata-only pass over the dependencies, a few minutes; seconds once it has run).
+if ! cargo clippy --release --locked --workspace --all-targets --features wam/rerun --quiet -- -D warnings; then
+    echo "cargo clippy: warnings above (the house rule is none)" >&2
+    status=1
+fi
+t_clippy=$((SECONDS - t0 - t_setup - t_tests))
 # Wall times (issue 16: a fresh machine's setup and test commands, measured where they run).
-echo "times: setup ${t_setup} s, build with Rerun ${t_build} s, tests $((SECONDS - t0 - t_setup - t_build)) s, total ${SECONDS} s"
+echo "times: setup and build ${t_setup} s, tests ${t_tests} s, clippy ${t_clippy} s, total ${SECONDS} s"
 exit "$status"

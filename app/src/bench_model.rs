@@ -258,7 +258,7 @@ fn measure(o: &ModelBench) -> Result<Value> {
     let chunks = 15usize.div_ceil(c.future_frames * policy.stride);
     let spec = SceneSpec { task: Task::DeliverDrink, setting: Setting::New, embodiment: Embodiment::Robot, seed: 7, resolution: DEFAULT_RESOLUTION };
     let t = time(o.reps, &mut || {
-        imagine(&policy, spec.clone(), chunks, 0, &mut |_, _| {}, &AtomicBool::new(false))?;
+        imagine(&policy, spec, chunks, 0, &mut |_, _| {}, &AtomicBool::new(false))?;
         Ok(())
     })?;
     put(&mut out, "preview_16", t, 0.0);

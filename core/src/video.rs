@@ -115,7 +115,7 @@ pub fn decode_with_progress(path: &Path, opts: &DecodeOptions, progress: &mut dy
     while cap.grab()? {
         let kept = i >= opts.skip && keep(i - opts.skip);
         i += 1;
-        if i % every == 0 && !progress(i, total) {
+        if i.is_multiple_of(every) && !progress(i, total) {
             return Err(VideoError::Cancelled(path.into()));
         }
         if !kept {

@@ -33,7 +33,10 @@ async fn pages_at_the_scene<const N: usize>(v: &Viewer) -> [Ws; N] {
         read_until(&mut s, |m| pose_step(m).is_some()).await;
         pages.push(s);
     }
-    pages.try_into().ok().expect("N pages")
+    match pages.try_into() {
+        Ok(pages) => pages,
+        Err(_) => unreachable!("N pages were pushed"),
+    }
 }
 
 /// Reads messages until `stop` says so (or 60 s pass); returns them as JSON or binary.

@@ -337,16 +337,13 @@ pub enum HumanClips {
     Spread(usize),
 }
 
-/// Draws a batch of robot examples; with `pairs`, also clips of a paired human episode for
-/// each (pairs[i] lists the human episodes of robot episode i).
-pub fn draw_batch(
-    robot: &[EncodedEpisode],
-    human: Option<(&[EncodedEpisode], &[Vec<usize>], HumanClips)>,
-    cfg: &WamConfig,
-    spec: &SampleSpec,
-    b: usize,
-    rng: &mut impl Rng,
-) -> candle_core::Result<Batch> {
+/// The human side of a paired batch: the human episodes, the pairs (pairs[i] lists the human
+/// episodes of robot episode i) and which clips of them an example reads.
+pub type HumanSide<'a> = (&'a [EncodedEpisode], &'a [Vec<usize>], HumanClips);
+
+/// Draws a batch of robot examples; with a human side, also clips of a paired human episode
+/// for each.
+pub fn draw_batch(robot: &[EncodedEpisode], human: Option<HumanSide>, cfg: &WamConfig, spec: &SampleSpec, b: usize, rng: &mut impl Rng) -> candle_core::Result<Batch> {
     if robot.is_empty() || robot.iter().any(|e| e.is_empty()) {
         candle_core::bail!("no robot episodes to draw examples from (or an empty episode)");
     }
