@@ -5,7 +5,7 @@ use std::sync::mpsc::Receiver;
 use std::time::Duration;
 use wam_core::memory::MemoryError;
 use wam_core::sim::{Setting, Task};
-use wam_core::workstation::{AdaptRequest, Event, Options, Outcome, PreviewRequest, RolloutRequest, VariantChoice, Workstation, WorkstationError};
+use wam_core::workstation::{AdaptRequest, Event, Job, Options, Outcome, PreviewRequest, RolloutRequest, VariantChoice, Workstation, WorkstationError};
 use wam_tests::{human_video, shipped_model};
 
 fn open(dir: &std::path::Path) -> Workstation {
@@ -98,6 +98,20 @@ fn a_scripted_session_adapts_previews_rolls_out_saves_and_replays_identically() 
         count += 1;
     }
     assert!(count > 60, "{count} events");
+
+    // The rollout's video is saved by a job (the UI thread never encodes); into a folder that
+    // does not exist it fails, naming the file, and leaves nothing.
+    let video = dir.path().join("rollout.avi");
+    ws.save_rollout_video(&video).unwrap();
+    let (events, outcome) = until_finished(&rx);
+    assert_eq!(outcome, Outcome::Done);
+    assert!(matches!(events.first(), Some(Event::Started { job: Job::SaveVideo, .. })), "{:?}", events.first());
+    let saved = wam_core::video::decode(&video, &Default::default()).unwrap();
+    assert_eq!(saved.frames.len(), first.frames.len());
+    let nowhere = dir.path().join("no-such-folder").join("rollout.avi");
+    ws.save_rollout_video(&nowhere).unwrap();
+    assert!(matches!(until_finished(&rx).1, Outcome::Failed(why) if why.contains("rollout.avi")));
+    assert!(!nowhere.exists());
 
     // Save, reload in a fresh session, apply, and the same seed gives the same rollout.
     ws.save_memory("drink-right", false).unwrap();

@@ -162,7 +162,7 @@ impl App {
                     Job::Rollout | Job::Replay => self.rollout.reset(),
                     Job::Record => self.demos.camera = None,
                     Job::Load => self.decoding = None,
-                    Job::Scene => {}
+                    Job::Scene | Job::SaveVideo => {}
                 }
             }
             Event::Finished { job, outcome, .. } => {
@@ -179,6 +179,7 @@ impl App {
                             Job::Load => self.loaded_message(),
                             Job::Replay => format!("replay done: progress {progress:.2}"),
                             Job::Scene => "scene shown in the viewer".to_string(),
+                            Job::SaveVideo => "saved the rollout video".to_string(),
                         };
                         self.info(what);
                     }

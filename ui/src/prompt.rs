@@ -10,8 +10,7 @@ use ratatui::text::{Line, Span};
 use ratatui::widgets::{Block, Paragraph};
 use ratatui::Frame;
 use std::path::{Path, PathBuf};
-use wam_core::sim::world::Image;
-use wam_core::sim::{Setting, Task, CONTROL_HZ};
+use wam_core::sim::{Setting, Task};
 use wam_core::workstation::VariantChoice;
 
 /// What a text prompt is for.
@@ -167,10 +166,10 @@ impl App {
                 Ok(format!("restored {input}"))
             }
             Ask::SaveVideo => {
+                // Encoded on the worker, as a job (c cancels).
                 let to = expand(input);
-                let frames: Vec<Image> = self.ws.with_session(|s| s.rollout.as_ref().map(|r| r.frames.iter().map(|f| (**f).clone()).collect())).unwrap_or_default();
-                ok(wam_core::video::encode(&to, &frames, CONTROL_HZ as f64))?;
-                Ok(format!("wrote {} ({} frames)", to.display(), frames.len()))
+                ok(self.ws.save_rollout_video(&to))?;
+                Ok(format!("saving the rollout video to {}", to.display()))
             }
         }
     }

@@ -57,6 +57,7 @@ fn status_line(f: &mut Frame, app: &App, area: Rect) {
         (Some(Job::Record), _) => "recording".into(),
         (Some(Job::Replay), _) => format!("replaying step {}", app.rollout.live_step),
         (Some(Job::Scene), _) => "building a scene".into(),
+        (Some(Job::SaveVideo), _) => "saving the rollout video".into(),
         (Some(Job::Load), _) => match app.decoding {
             Some((read, total)) if total > 0 => format!("decoding {read}/{total} frames"),
             Some((read, _)) => format!("decoding {read} frames"),

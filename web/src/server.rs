@@ -219,7 +219,7 @@ impl Hub {
                         r.score = None;
                         r.checklist = None;
                     }
-                    Job::Record | Job::Load | Job::Scene => {}
+                    Job::Record | Job::Load | Job::Scene | Job::SaveVideo => {}
                 }
                 drop(r);
                 if job == Job::Preview {

@@ -26,6 +26,8 @@ pub enum Job {
     Replay,
     /// Building a scene to show it (nothing runs in it).
     Scene,
+    /// Encoding the last rollout's camera frames to a video file.
+    SaveVideo,
 }
 
 impl std::fmt::Display for Job {
@@ -38,6 +40,7 @@ impl std::fmt::Display for Job {
             Job::Load => "loading a video",
             Job::Replay => "a replay",
             Job::Scene => "showing a scene",
+            Job::SaveVideo => "saving a video",
         })
     }
 }

@@ -513,6 +513,29 @@ impl Workstation {
         })
     }
 
+    /// Encodes the last rollout's camera frames to `path` (the container follows the
+    /// extension) on the worker; a cancelled or failed save leaves no partial file.
+    pub fn save_rollout_video(&self, path: &Path) -> Res<u64> {
+        let frames: Vec<Arc<Image>> = self.with_session(|s| s.rollout.as_ref().map(|r| r.frames.clone())).unwrap_or_default();
+        if frames.is_empty() {
+            return Err(WorkstationError::Invalid("there is no rollout to save yet: roll one out first".into()));
+        }
+        let path = path.to_path_buf();
+        self.spawn(Job::SaveVideo, move |_, cancel, _| {
+            let first = &frames[0];
+            let written = video::VideoWriter::create(&path, first.width, first.height, CONTROL_HZ as f64).and_then(|mut w| {
+                for f in frames.iter().take_while(|_| !cancel.load(Ordering::Relaxed)) {
+                    w.write(f)?;
+                }
+                w.finish()
+            });
+            if written.is_err() || cancel.load(Ordering::Relaxed) {
+                let _ = std::fs::remove_file(&path);
+            }
+            written.map_err(WorkstationError::from)
+        })
+    }
+
     /// Makes a human demo with the built-in avatar: the scripted human performs `variant` of
     /// `task` in the scene (`setting`, `seed`), filmed by the egocentric camera; returns its id.
     /// A newcomer has no human video at hand: this is one, in a second.
