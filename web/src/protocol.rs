@@ -129,7 +129,7 @@ pub enum ServerMsg {
     },
     /// A workstation job's state.
     Job {
-        /// Which job (`adapt`, `preview`, `rollout`, `record`, `load`, `replay`, `scene`).
+        /// Which job (`adapt`, `preview`, `rollout`, `record`, `load`, `replay`, `scene`, `save_video`).
         job: wam_core::workstation::Job,
         /// Its state.
         state: JobState,
