@@ -424,3 +424,29 @@ impl World {
         (0..n).map(|b| Pose { pos: self.data.xpos()[b], quat: self.data.xquat()[b] }).collect()
     }
 }
+
+// libEGL (Mesa's, through libglvnd), which mujoco-rs's renderer already loads.
+#[link(name = "EGL")]
+unsafe extern "C" {
+    fn eglReleaseThread() -> u32;
+}
+
+/// A dropped renderer's EGL context is current on this thread, so EGL only marks it for
+/// deletion; it is destroyed when the thread makes another context current or releases its
+/// state. The workstation runs each job (rollout, preview, replay) on a thread that then ends
+/// with the context still current, and on Mesa's llvmpipe ~8 MB stayed per job (issue 15
+/// item 6: the server grew by ~7 MB/s of rollouts). Releasing the thread's state right after
+/// the drop destroys it there.
+impl Drop for World {
+    fn drop(&mut self) {
+        if let Some(r) = self.renderer.take() {
+            drop(r);
+            // SAFETY: takes no arguments and only releases this thread's EGL state; another
+            // World's renderer on this thread makes its context current again before each use
+            // (MjRenderer::render does).
+            unsafe {
+                eglReleaseThread();
+            }
+        }
+    }
+}
