@@ -51,3 +51,33 @@ pub fn human_video(dir: &std::path::Path, task: wam_core::sim::Task, variant: us
 pub fn shipped_model() -> wam_core::workstation::Model {
     wam_core::workstation::Model::load_default().expect("the shipped model in assets/")
 }
+
+/// A memory with `n` floats of seeded fast weights, for model `fp`.
+pub fn seeded_memory(fp: &str, task: &str, seed: u64, n: usize) -> wam_core::memory::Memory {
+    use rand::{Rng, SeedableRng};
+    use wam_core::memory::{Memory, MemoryMeta};
+    use wam_core::model::adapt::AdaptConfig;
+    use wam_core::model::candle_core::{Device, Tensor};
+    use wam_core::model::ttt::FastWeights;
+    use wam_core::sim::world::Image;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let v: Vec<f32> = (0..n).map(|_| rng.gen_range(-1.0..1.0)).collect();
+    let w1 = Tensor::from_vec(v, (1, 1, n / 4, 4), &Device::Cpu).unwrap();
+    let meta = MemoryMeta {
+        name: String::new(),
+        task: task.into(),
+        instruction: format!("do {task}"),
+        variant: Some("left".into()),
+        model_fingerprint: fp.into(),
+        ttt: AdaptConfig { steps: 1, eta: 0.01, lambda: 0.04, seed },
+        loss_before: Some(1.0 + seed as f64),
+        loss_after: Some(0.5 + seed as f64),
+        sources: vec![],
+        created: 1_000 + seed,
+        notes: String::new(),
+        tags: vec![],
+        lineage: vec![],
+    };
+    let thumb = Image { width: 4, height: 2, rgb: (0..24).collect() };
+    Memory { fast: vec![FastWeights { w1, w2: None }], meta, thumbnail: Some(thumb) }
+}

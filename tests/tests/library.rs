@@ -1,36 +1,9 @@
 //! The skill memory library: every operation, its errors, and crash safety under kill -9.
 use std::path::Path;
 use wam_core::memory::library::{validate_name, Entry, Filter, SortBy};
-use wam_core::memory::{blend, Library, Memory, MemoryError, MemoryMeta};
-use wam_core::model::adapt::AdaptConfig;
+use wam_core::memory::{blend, Library, Memory, MemoryError};
 use wam_core::model::candle_core::{Device, Tensor};
-use wam_core::model::ttt::FastWeights;
-use wam_core::sim::world::Image;
-
-/// A memory with `n` floats of seeded fast weights, for model `fp`.
-fn mem(fp: &str, task: &str, seed: u64, n: usize) -> Memory {
-    use rand::{Rng, SeedableRng};
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-    let v: Vec<f32> = (0..n).map(|_| rng.gen_range(-1.0..1.0)).collect();
-    let w1 = Tensor::from_vec(v, (1, 1, n / 4, 4), &Device::Cpu).unwrap();
-    let meta = MemoryMeta {
-        name: String::new(),
-        task: task.into(),
-        instruction: format!("do {task}"),
-        variant: Some("left".into()),
-        model_fingerprint: fp.into(),
-        ttt: AdaptConfig { steps: 1, eta: 0.01, lambda: 0.04, seed },
-        loss_before: Some(1.0 + seed as f64),
-        loss_after: Some(0.5 + seed as f64),
-        sources: vec![],
-        created: 1_000 + seed,
-        notes: String::new(),
-        tags: vec![],
-        lineage: vec![],
-    };
-    let thumb = Image { width: 4, height: 2, rgb: (0..24).collect() };
-    Memory { fast: vec![FastWeights { w1, w2: None }], meta, thumbnail: Some(thumb) }
-}
+use wam_tests::seeded_memory as mem;
 
 fn names(lib: &Library) -> Vec<String> {
     lib.list(&Filter::default(), SortBy::Name).unwrap().iter().map(|e| e.name().to_string()).collect()
@@ -343,4 +316,102 @@ fn a_killed_export_leaves_nothing_behind_and_names_are_never_file_names() {
         assert!(matches!(lib.save(n, &mem("fpA", "deliver-drink", 2, 16), false), Err(MemoryError::BadName(..))), "{n}");
     }
     assert!(validate_name("x.safetensors-v2").is_ok());
+}
+
+/// Whether two safetensors files say the same: equal header JSON, equal tensor bytes.
+fn same_meaning(a: &[u8], b: &[u8]) -> bool {
+    let split = |f: &[u8]| -> Option<(serde_json::Value, Vec<u8>)> {
+        let n = u64::from_le_bytes(f.get(..8)?.try_into().ok()?) as usize;
+        let end = 8usize.checked_add(n)?;
+        Some((serde_json::from_slice(f.get(8..end)?).ok()?, f[end..].to_vec()))
+    };
+    matches!((split(a), split(b)), (Some(x), Some(y)) if x == y)
+}
+
+/// Issue 15: thousands of mutated memory files — bit flips and random bytes in the header,
+/// a random header length, truncations, spliced garbage — each read, imported and listed: none
+/// panics, every one either reads as a memory that passes the checks or is refused, and the
+/// memories already in the library stay listed and read back unchanged.
+#[test]
+fn mutated_memory_files_never_panic_and_lose_nothing() {
+    use rand::{Rng, SeedableRng};
+    let dir = tempfile::tempdir().unwrap();
+    let lib = Library::open(&dir.path().join("lib")).unwrap();
+    lib.save("keep", &mem("fpA", "t", 1, 64), false).unwrap();
+    lib.save("also-kept", &mem("fpA", "t", 2, 64), false).unwrap();
+    let kept = [w1(&lib.read("keep").unwrap()), w1(&lib.read("also-kept").unwrap())];
+    let original = lib.read("keep").unwrap();
+    let bytes = std::fs::read(lib.path_of("keep").unwrap()).unwrap();
+    let header_len = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(15);
+    let (mut refused, mut accepted) = (0, 0);
+    for i in 0..3000 {
+        let mut b = bytes.clone();
+        match i % 6 {
+            // One bit of the header (length prefix included).
+            0 => {
+                let at = rng.gen_range(0..8 + header_len);
+                b[at] ^= 1 << rng.gen_range(0..8);
+            }
+            // A few random bytes anywhere in the header.
+            1 => {
+                for _ in 0..rng.gen_range(1..8) {
+                    let at = rng.gen_range(8..8 + header_len);
+                    b[at] = rng.gen();
+                }
+            }
+            // A header length that lies.
+            2 => {
+                let n: u64 = match rng.gen_range(0..3) {
+                    0 => rng.gen(),
+                    1 => rng.gen_range(0..b.len() as u64 * 2),
+                    _ => header_len as u64 + rng.gen_range(1..64),
+                };
+                b[..8].copy_from_slice(&n.to_le_bytes());
+            }
+            // Truncated anywhere.
+            3 => b.truncate(rng.gen_range(0..b.len())),
+            // Garbage spliced into the header, the length prefix kept consistent.
+            4 => {
+                let at = rng.gen_range(8..8 + header_len);
+                let junk: Vec<u8> = (0..rng.gen_range(1..32)).map(|_| rng.gen()).collect();
+                b.splice(at..at, junk.iter().copied());
+                b[..8].copy_from_slice(&((header_len + junk.len()) as u64).to_le_bytes());
+            }
+            // Bit flips in the tensor data.
+            _ => {
+                for _ in 0..rng.gen_range(1..4) {
+                    let at = rng.gen_range(8 + header_len..b.len());
+                    b[at] ^= 1 << rng.gen_range(0..8);
+                }
+            }
+        }
+        let path = dir.path().join("mutated.safetensors");
+        std::fs::write(&path, &b).unwrap();
+        let read = Memory::read(&path);
+        let imported = lib.import(&path, Some("mutated"), Some("fpA"), true);
+        assert_eq!(read.is_ok(), imported.is_ok(), "mutation {i}: read and import disagree ({:?} / {:?})", read.err(), imported.err());
+        // The header's claim (README, item 9): a changed bit anywhere is refused, unless the
+        // change means nothing (the same header JSON over the same tensor bytes).
+        assert_eq!(read.is_ok(), same_meaning(&bytes, &b), "mutation {i} (kind {}): {:?}", i % 6, read.as_ref().err());
+        match read {
+            Ok(m) => {
+                accepted += 1;
+                let mut m = m;
+                m.meta.name = original.meta.name.clone();
+                assert_eq!((w1(&m), &m.meta), (w1(&original), &original.meta), "mutation {i} read as another memory");
+            }
+            Err(e) => {
+                refused += 1;
+                assert!(e.to_string().contains("mutated"), "mutation {i}: the error names no file: {e}");
+            }
+        }
+        if i % 100 == 0 {
+            let listed = names(&lib);
+            assert!(listed.contains(&"keep".to_string()) && listed.contains(&"also-kept".to_string()), "mutation {i}: {listed:?}");
+        }
+    }
+    eprintln!("3000 mutated memory files: {refused} refused, {accepted} accepted");
+    assert!(refused > 2900, "{refused} refused, {accepted} accepted");
+    assert_eq!([w1(&lib.read("keep").unwrap()), w1(&lib.read("also-kept").unwrap())], kept);
 }

@@ -383,3 +383,111 @@ async fn a_flooding_page_is_rate_limited_and_its_scene_requests_coalesced() {
     read_until(&mut late, |m| is_type(m, "hello")).await;
     assert!(t.elapsed() < Duration::from_secs(2), "a new page waited {:?} for its hello", t.elapsed());
 }
+
+/// A random message a careless or hostile page might send: random text, random JSON, or a
+/// valid command mutated (characters flipped, dropped, duplicated; fields added or removed).
+fn random_message(rng: &mut impl rand::Rng) -> Message {
+    const VALID: [&str; 7] = [
+        r#"{"type":"rollout","task":"deliver-drink","variant":"left","setting":"new","seed":4,"max_steps":2}"#,
+        r#"{"type":"preview","task":"table-bussing","setting":"orig","seed":1}"#,
+        r#"{"type":"adapt","task":"swap-place"}"#,
+        r#"{"type":"stop"}"#,
+        r#"{"type":"apply_memory","name":"keep"}"#,
+        r#"{"type":"show_scene","task":"stamp-paper","setting":"orig","seed":3}"#,
+        r#"{"type":"show_scene","task":"transfer-bottle","setting":"new","seed":18446744073709551615}"#,
+    ];
+    fn json_value(rng: &mut impl rand::Rng, depth: u32) -> serde_json::Value {
+        use serde_json::Value;
+        match rng.gen_range(0..if depth > 2 { 4 } else { 6 }) {
+            0 => Value::Null,
+            1 => Value::from(rng.gen::<i64>()),
+            2 => Value::from(rng.gen::<f64>() * 1e300),
+            3 => Value::from(["rollout", "stop", "", "type", "as-shown", "../../etc/passwd"][rng.gen_range(0..6)]),
+            4 => Value::Array((0..rng.gen_range(0..4)).map(|_| json_value(rng, depth + 1)).collect()),
+            _ => Value::Object((0..rng.gen_range(0..4)).map(|i| (["type", "task", "seed", "name", "x"][i % 5].to_string(), json_value(rng, depth + 1))).collect()),
+        }
+    }
+    match rng.gen_range(0..10) {
+        0 => Message::Binary((0..rng.gen_range(0..64)).map(|_| rng.gen::<u8>()).collect::<Vec<u8>>().into()),
+        1 => Message::Text((0..rng.gen_range(0..200)).map(|_| rng.gen::<char>()).collect::<String>().into()),
+        2 | 3 => Message::Text(json_value(rng, 0).to_string().into()),
+        _ => {
+            let mut s: Vec<char> = VALID[rng.gen_range(0..VALID.len())].chars().collect();
+            for _ in 0..rng.gen_range(0..4) {
+                let at = rng.gen_range(0..s.len());
+                match rng.gen_range(0..4) {
+                    0 => s[at] = rng.gen_range(' '..='~'),
+                    1 => {
+                        s.remove(at);
+                    }
+                    2 => s.insert(at, s[at]),
+                    _ => s.splice(at..at, r#","extra":1"#.chars()).for_each(drop),
+                }
+                if s.is_empty() {
+                    break;
+                }
+            }
+            Message::Text(s.into_iter().collect::<String>().into())
+        }
+    }
+}
+
+/// Issue 15: 3 000 random and mutated messages from 25 pages at once, each page paced under
+/// the rate limit so that every message is parsed (and, when it is a valid command, run):
+/// nothing panics, no page but a misbehaving one is disconnected, the server answers a new
+/// page at once afterwards, and the library's memories are all still there.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn thousands_of_random_and_mutated_messages_break_nothing() {
+    use rand::SeedableRng;
+    let dir = tempfile::tempdir().unwrap();
+    let lib = wam_core::memory::Library::open(&dir.path().join("lib")).unwrap();
+    lib.save("keep", &wam_tests::seeded_memory("another-model", "deliver-drink", 1, 64), false).unwrap();
+    let (ws, v) = start(dir.path());
+    let mut pages = Vec::new();
+    for p in 0..25u64 {
+        let (mut tx, mut rx) = connect(&v).await.split();
+        let sent = Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let sent_r = sent.clone();
+        pages.push(tokio::spawn(async move {
+            // Drain what the server sends (a page that does not read is closed, by design);
+            // the connection must last until this page has sent everything and closes it.
+            let reader = tokio::spawn(async move {
+                let mut errors = 0;
+                loop {
+                    match rx.next().await {
+                        Some(Ok(Message::Close(_))) | None | Some(Err(_)) => return (errors, !sent_r.load(std::sync::atomic::Ordering::SeqCst)),
+                        Some(Ok(m)) => errors += usize::from(is_type(&m, "error")),
+                    }
+                }
+            });
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1500 + p);
+            for _ in 0..120 {
+                tx.send(random_message(&mut rng)).await.unwrap();
+                // 18 a second: under the page's 20 (the first 40 could come at once).
+                tokio::time::sleep(Duration::from_millis(55)).await;
+            }
+            tx.send(Message::Text(r#"{"type":"stop"}"#.into())).await.unwrap();
+            // The replies to the last messages.
+            tokio::time::sleep(Duration::from_millis(500)).await;
+            sent.store(true, std::sync::atomic::Ordering::SeqCst);
+            tx.close().await.unwrap();
+            reader.await.unwrap()
+        }));
+    }
+    let mut errors = 0;
+    for p in pages {
+        let (e, closed_early) = tokio::time::timeout(Duration::from_secs(120), p).await.expect("a page hung").expect("a page's task panicked");
+        assert!(!closed_early, "the server closed a page that sent only small messages at its rate");
+        errors += e;
+    }
+    eprintln!("{errors} error replies to 3 000 random messages");
+    // Most messages were refused, each with an error reply (the valid rest ran or was busy).
+    assert!(errors > 1500, "{errors} error replies to 3 000 random messages");
+    // The server is alive and answers a new page at once; the library lost nothing.
+    let t = std::time::Instant::now();
+    let mut late = connect(&v).await;
+    read_until(&mut late, |m| is_type(m, "hello")).await;
+    assert!(t.elapsed() < Duration::from_secs(5), "a new page waited {:?} for its hello", t.elapsed());
+    assert!(lib.read("keep").is_ok(), "the library's memory is gone or damaged");
+    drop(ws);
+}

@@ -182,6 +182,10 @@ pub fn file_hash(p: &Path) -> String {
     h.finalize().iter().take(8).map(|b| format!("{b:02x}")).collect()
 }
 
+/// The plain header entries a memory file carries beside its configuration (copies of what the
+/// fingerprinted configuration says, for tools that read safetensors metadata).
+const PLAIN_ENTRIES: [&str; 3] = ["memory", "model_fingerprint", "layers"];
+
 impl Memory {
     fn tensors(&self) -> Result<HashMap<String, Tensor>, MemoryError> {
         let mut t = HashMap::new();
@@ -202,6 +206,7 @@ impl Memory {
     /// covers with the tensors: a changed bit anywhere but in the fingerprint itself is refused
     /// on reading. (It is also written as plain header entries, for tools that read those.)
     pub fn encode(&self, path: &Path) -> Result<Vec<u8>, MemoryError> {
+        // The plain entries, exactly [`PLAIN_ENTRIES`].
         let meta = serde_json::to_string(&self.meta).map_err(|e| MemoryError::Incompatible(e.to_string()))?;
         let mut extra = BTreeMap::new();
         extra.insert("memory".into(), meta.clone());
@@ -235,14 +240,21 @@ impl Memory {
         } else {
             let c: serde_json::Value = serde_json::from_str(&h.config).map_err(|e| corrupt(format!("configuration: {e}")))?;
             let covered = (c.get("memory").and_then(|m| m.as_str()).map(String::from), c.get("layers").map(|l| l.to_string()));
-            // The plain copies must say the same: no bit of the header changes unnoticed.
+            // The plain copies must say the same, and nothing else may sit beside them: no bit
+            // of the header changes unnoticed.
             if (h.extra.get("memory"), h.extra.get("layers")) != (covered.0.as_ref(), covered.1.as_ref()) {
                 return Err(corrupt("the header's metadata entries differ from its fingerprinted configuration".into()));
+            }
+            if let Some(k) = h.extra.keys().find(|k| !PLAIN_ENTRIES.contains(&k.as_str())) {
+                return Err(corrupt(format!("unknown header entry {k:?}")));
             }
             covered
         };
         let mut meta: MemoryMeta = serde_json::from_str(&meta_json.ok_or_else(|| corrupt("no metadata".into()))?).map_err(|e| corrupt(format!("metadata: {e}")))?;
         meta.name = path.file_stem().and_then(|s| s.to_str()).unwrap_or_default().to_string();
+        if h.config.trim() != "{}" && h.extra.get("model_fingerprint") != Some(&meta.model_fingerprint) {
+            return Err(corrupt("the header's model_fingerprint entry differs from its fingerprinted metadata".into()));
+        }
         let n: usize = layers.and_then(|s| s.parse().ok()).ok_or_else(|| corrupt("layer count missing".into()))?;
         // Bounded by what the file holds before anything is allocated for it.
         let stored = t.keys().filter(|k| k.starts_with("ttt") && k.ends_with(".w1")).count();
