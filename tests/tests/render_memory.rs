@@ -11,7 +11,7 @@ fn rss_mb() -> f64 {
 }
 
 fn render(seed: u64) {
-    let setting = if seed % 2 == 0 { Setting::Orig } else { Setting::New };
+    let setting = if seed.is_multiple_of(2) { Setting::Orig } else { Setting::New };
     let mut w = World::new(SceneSpec::new(Task::ALL[seed as usize % Task::ALL.len()], setting, Embodiment::Robot, seed)).unwrap();
     w.render().unwrap();
 }
