@@ -2,7 +2,8 @@
 # Sets up this machine for the WAM-TTT workstation and builds it (release).
 #
 #   1. Debian packages: OpenCV (dev), clang/libclang (OpenCV's bindings), pkg-config,
-#      EGL + Mesa (offscreen MuJoCo rendering without a GPU or X server).
+#      EGL + Mesa (offscreen MuJoCo rendering without a GPU or X server; libegl-dev: wam links
+#      libEGL itself to release a job thread's context).
 #   2. MuJoCo 3.17.0: the shared library from the PyPI wheel, into .deps/mujoco (no download at
 #      build time; mujoco-rs 7.0.0 binds exactly this version).
 #   3. The browser viewer's front-end packages from npm (web/package.json + lock: three.js,
@@ -23,7 +24,7 @@ WITH_TEST_TOOLS=0
 ROOT=$PWD
 say() { printf '\033[1msetup:\033[0m %s\n' "$*"; }
 
-APT_PACKAGES=(libopencv-dev clang libclang-dev pkg-config libegl1 libegl-mesa0 libgl1 libgl1-mesa-dri libopengl0)
+APT_PACKAGES=(libopencv-dev clang libclang-dev pkg-config libegl1 libegl-dev libegl-mesa0 libgl1 libgl1-mesa-dri libopengl0)
 # Node.js + npm fetch three.js for the viewer (any Node ≥ 18 will do: Debian's or another).
 command -v npm >/dev/null 2>&1 || APT_PACKAGES+=(nodejs npm)
 # The tests drive `wam` in tmux and the viewer in headless chromium.
