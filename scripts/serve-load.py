@@ -3,11 +3,11 @@
 # reads everything (one after another, 200 steps each). Needs the `websockets` package from PyPI
 # (`python3 -m venv /tmp/v && /tmp/v/bin/pip install websockets`); run from the repository root:
 #   /tmp/v/bin/python scripts/serve-load.py 5        (WAM="path/to/other/wam" to measure another build)
-import asyncio, json, subprocess, sys, time, re, threading
+import asyncio, json, os, re, subprocess, sys, threading, time
 N = int(sys.argv[1]) if len(sys.argv) > 1 else 5
-import os
 W = os.environ.get("WAM", "scripts/wam").split()
-p = subprocess.Popen(W + ["serve", "--port", "18734"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+# Its output is not read: discard it, so that a full pipe cannot stall the server.
+p = subprocess.Popen(W + ["serve", "--port", "18734"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 def rss():
     # the wam process is a child of the scripts/wam shell wrapper, or the process itself
     pids = [p.pid] + [int(x) for x in subprocess.run(["pgrep", "-P", str(p.pid)], capture_output=True, text=True).stdout.split()]
