@@ -339,8 +339,8 @@ fn mutated_memory_files_never_panic_and_lose_nothing() {
     let lib = Library::open(&dir.path().join("lib")).unwrap();
     lib.save("keep", &mem("fpA", "t", 1, 64), false).unwrap();
     lib.save("also-kept", &mem("fpA", "t", 2, 64), false).unwrap();
-    let kept = [w1(&lib.read("keep").unwrap()), w1(&lib.read("also-kept").unwrap())];
     let original = lib.read("keep").unwrap();
+    let kept = [w1(&original), w1(&lib.read("also-kept").unwrap())];
     let bytes = std::fs::read(lib.path_of("keep").unwrap()).unwrap();
     let header_len = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(15);

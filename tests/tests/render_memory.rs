@@ -33,7 +33,7 @@ fn scenes_built_rendered_and_dropped_do_not_grow_the_process() {
     }
     let threads = rss_mb();
     eprintln!("20 scenes on one thread: {before:.1} -> {one_thread:.1} MB; 20 more, each on its own thread: -> {threads:.1} MB");
-    // Before the fix each renderer that a thread left behind kept ~4.5 MB: 20 grew by ~90 MB.
+    // Before the fix each thread left its renderer's context behind, ~8 MB: 20 grew by ~160 MB.
     assert!(one_thread - before < 25.0, "20 scenes on one thread grew the process by {:.1} MB", one_thread - before);
     assert!(threads - one_thread < 25.0, "20 scenes, each on its own thread, grew the process by {:.1} MB", threads - one_thread);
 }

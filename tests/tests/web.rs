@@ -442,7 +442,7 @@ async fn thousands_of_random_and_mutated_messages_break_nothing() {
     let dir = tempfile::tempdir().unwrap();
     let lib = wam_core::memory::Library::open(&dir.path().join("lib")).unwrap();
     lib.save("keep", &wam_tests::seeded_memory("another-model", "deliver-drink", 1, 64), false).unwrap();
-    let (ws, v) = start(dir.path());
+    let (_ws, v) = start(dir.path());
     let mut pages = Vec::new();
     for p in 0..25u64 {
         let (mut tx, mut rx) = connect(&v).await.split();
@@ -489,5 +489,4 @@ async fn thousands_of_random_and_mutated_messages_break_nothing() {
     read_until(&mut late, |m| is_type(m, "hello")).await;
     assert!(t.elapsed() < Duration::from_secs(5), "a new page waited {:?} for its hello", t.elapsed());
     assert!(lib.read("keep").is_ok(), "the library's memory is gone or damaged");
-    drop(ws);
 }

@@ -182,8 +182,9 @@ pub fn file_hash(p: &Path) -> String {
     h.finalize().iter().take(8).map(|b| format!("{b:02x}")).collect()
 }
 
-/// The plain header entries a memory file carries beside its configuration (copies of what the
-/// fingerprinted configuration says, for tools that read safetensors metadata).
+/// The plain header entries [`Memory::encode`] writes beside the configuration (copies of what
+/// the fingerprinted configuration says, for tools that read safetensors metadata); reading
+/// refuses any other entry and any copy that differs.
 const PLAIN_ENTRIES: [&str; 3] = ["memory", "model_fingerprint", "layers"];
 
 impl Memory {
@@ -206,7 +207,6 @@ impl Memory {
     /// covers with the tensors: a changed bit anywhere but in the fingerprint itself is refused
     /// on reading. (It is also written as plain header entries, for tools that read those.)
     pub fn encode(&self, path: &Path) -> Result<Vec<u8>, MemoryError> {
-        // The plain entries, exactly [`PLAIN_ENTRIES`].
         let meta = serde_json::to_string(&self.meta).map_err(|e| MemoryError::Incompatible(e.to_string()))?;
         let mut extra = BTreeMap::new();
         extra.insert("memory".into(), meta.clone());
@@ -235,7 +235,8 @@ impl Memory {
         let corrupt = |m: String| MemoryError::Corrupt(path.into(), m);
         // Files written since the metadata moved into the fingerprinted configuration read it
         // from there; older ones (configuration "{}") from the plain header entries.
-        let (meta_json, layers) = if h.config.trim() == "{}" {
+        let fingerprinted = h.config.trim() != "{}";
+        let (meta_json, layers) = if !fingerprinted {
             (h.extra.get("memory").cloned(), h.extra.get("layers").cloned())
         } else {
             let c: serde_json::Value = serde_json::from_str(&h.config).map_err(|e| corrupt(format!("configuration: {e}")))?;
@@ -252,7 +253,7 @@ impl Memory {
         };
         let mut meta: MemoryMeta = serde_json::from_str(&meta_json.ok_or_else(|| corrupt("no metadata".into()))?).map_err(|e| corrupt(format!("metadata: {e}")))?;
         meta.name = path.file_stem().and_then(|s| s.to_str()).unwrap_or_default().to_string();
-        if h.config.trim() != "{}" && h.extra.get("model_fingerprint") != Some(&meta.model_fingerprint) {
+        if fingerprinted && h.extra.get("model_fingerprint") != Some(&meta.model_fingerprint) {
             return Err(corrupt("the header's model_fingerprint entry differs from its fingerprinted metadata".into()));
         }
         let n: usize = layers.and_then(|s| s.parse().ok()).ok_or_else(|| corrupt("layer count missing".into()))?;

@@ -435,8 +435,8 @@ unsafe extern "C" {
 /// deletion; it is destroyed when the thread makes another context current or releases its
 /// state. The workstation runs each job (rollout, preview, replay) on a thread that then ends
 /// with the context still current, and on Mesa's llvmpipe ~8 MB stayed per job (issue 15
-/// item 6: the server grew by ~7 MB/s of rollouts). Releasing the thread's state right after
-/// the drop destroys it there.
+/// item 6: the server grew by ~9 MB a rollout, never given back). Releasing the thread's state
+/// right after the drop destroys it there.
 impl Drop for World {
     fn drop(&mut self) {
         if let Some(r) = self.renderer.take() {
