@@ -195,6 +195,11 @@ pub struct PretrainArgs {
     /// steering by a human video aims to match). Not a baseline of the paper.
     #[arg(long)]
     oracle: bool,
+    /// With `--oracle`: give the variant where a memory's read-out enters (a learned vector per
+    /// task × variant added to the video tokens after each TTT block) and the conditioning the
+    /// task only — a diagnostic of whether that path can steer the actions at all.
+    #[arg(long, requires = "oracle")]
+    variant_at_ttt: bool,
     /// Continue training this pretrained model on `--data` as a new run (step 0, a fresh
     /// learning-rate schedule, its own proprioception statistics kept): e.g. fine-tuning on
     /// more or noisier demonstrations.
@@ -550,6 +555,9 @@ fn run_stage(a: &StageArgs, stage: &str, model: &mut TrainedWam, data: StageData
 
 pub fn pretrain(a: PretrainArgs) -> Result<()> {
     let dev = Device::Cpu;
+    if a.variant_at_ttt && (a.init.is_some() || a.stage.resume.is_some()) {
+        anyhow::bail!("--variant-at-ttt builds a new model: it cannot start from --init or --resume (a resumed run keeps its own)");
+    }
     let ae = TrainedAe::load(&a.stage.ae, &dev).with_context(|| format!("loading the autoencoder {}", a.stage.ae.display()))?;
     let ds = Dataset::open(&a.stage.data.join("robot")).or_else(|_| Dataset::open(&a.stage.data)).with_context(|| format!("reading {}", a.stage.data.display()))?;
     let eps = encode_dataset(&ds, &ae, &dev)?;
@@ -572,6 +580,12 @@ pub fn pretrain(a: PretrainArgs) -> Result<()> {
             cfg.variant_goals = true;
             cfg.goals = wam_core::model::samples::variant_goal_count();
         }
+        if a.variant_at_ttt {
+            if cfg.ttt.as_ref().is_none_or(|(_, blocks)| blocks.is_empty()) {
+                anyhow::bail!("--variant-at-ttt needs a model with TTT blocks");
+            }
+            cfg.variant_at_ttt = true;
+        }
         TrainedWam::new(cfg, &dev, a.stage.seed, ae.fingerprint.as_deref().unwrap_or(""))?
     } else {
         start_model(&a.stage, None, &ae, &dev)?
@@ -590,10 +604,23 @@ pub fn meta_train(a: MetaTrainArgs) -> Result<()> {
     let p = PairedDataset::open(&a.stage.data).with_context(|| format!("reading {}", a.stage.data.display()))?;
     let pairs = encode_pairs(&p, &ae, &dev)?;
     let changes_layers = a.fast.is_some() || a.qk_norm || a.read_delta || a.read_gain.is_some();
-    let mut model = match (changes_layers, &a.init) {
+    let from_variant_at_ttt = match (&a.init, &a.stage.resume) {
+        (Some(init), None) => TrainedWam::load(init, &dev).with_context(|| format!("loading {}", init.display()))?.wam.cfg.variant_at_ttt,
+        _ => false,
+    };
+    let mut model = match (changes_layers || from_variant_at_ttt, &a.init) {
         (true, Some(init)) if a.stage.resume.is_none() => {
             let base = TrainedWam::load(init, &dev).with_context(|| format!("loading {}", init.display()))?;
             let mut cfg = base.wam.cfg.clone();
+            if cfg.variant_at_ttt {
+                // A policy pretrained to act on a variant vector added where the TTT read-out
+                // enters: the vectors and the goal's variant go, so that only the memory,
+                // written from the human video, can tell the policy what they told it.
+                cfg.variant_at_ttt = false;
+                cfg.variant_goals = false;
+                cfg.goals = wam_core::sim::Task::ALL.len();
+                println!("meta-train: {} was pretrained with the variant at the TTT blocks; its variant vectors are dropped and its goals name the task only", init.display());
+            }
             let Some((tc, _)) = cfg.ttt.as_mut() else { anyhow::bail!("{} has no TTT blocks to meta-train", init.display()) };
             if let Some(fast) = a.fast {
                 tc.kind = match fast {
@@ -607,7 +634,10 @@ pub fn meta_train(a: MetaTrainArgs) -> Result<()> {
                 tc.read_gain = g;
             }
             // The fast network's weights keep their shapes: every tensor carries over.
-            let (m, _) = TrainedWam::adopt(init, cfg, &dev, a.stage.seed).with_context(|| format!("starting from {}", init.display()))?;
+            let (m, fresh) = TrainedWam::adopt(init, cfg, &dev, a.stage.seed).with_context(|| format!("starting from {}", init.display()))?;
+            if !fresh.is_empty() {
+                anyhow::bail!("{} lacks {} for this model", init.display(), fresh.join(", "));
+            }
             same_ae(&m, &a.stage, &ae)?;
             m
         }

@@ -150,6 +150,23 @@ fn datagen_then_inspect() {
     assert!(!ok && err.contains("--vg off --human-clips 2"), "{err}");
     let m = wam_core::model::stages::TrainedWam::load(&meta, &wam_core::model::candle_core::Device::Cpu).unwrap();
     assert_eq!((m.stage.as_str(), m.step), ("meta-train", 2));
+    // The diagnostic oracle with the variant where the memory's read-out enters: meta-training
+    // from it drops the variant vectors, so the goal names the task only.
+    let vt = dir.path().join("variant-at-ttt.safetensors");
+    let args: Vec<&str> = ["pretrain", "--steps", "2", "--oracle", "--variant-at-ttt", "--out", vt.to_str().unwrap()].into_iter().chain(common).collect();
+    let (ok, _, err) = wam(&args);
+    assert!(ok, "{err}");
+    let m = wam_core::model::stages::TrainedWam::load(&vt, &wam_core::model::candle_core::Device::Cpu).unwrap();
+    assert!(m.wam.cfg.variant_at_ttt && m.wam.cfg.variant_goals);
+    let vm = dir.path().join("variant-at-ttt-meta.safetensors");
+    let args: Vec<&str> = ["meta-train", "--steps", "1", "--init", vt.to_str().unwrap(), "--out", vm.to_str().unwrap()].into_iter().chain(common).collect();
+    let (ok, out, err) = wam(&args);
+    assert!(ok && out.contains("variant vectors are dropped"), "{out}{err}");
+    let m = wam_core::model::stages::TrainedWam::load(&vm, &wam_core::model::candle_core::Device::Cpu).unwrap();
+    assert!(!m.wam.cfg.variant_at_ttt && !m.wam.cfg.variant_goals);
+    assert_eq!(m.wam.cfg.goals, wam_core::sim::Task::ALL.len());
+    let (ok, _, err) = wam(&["pretrain", "--variant-at-ttt", "--steps", "1", "--out", vt.to_str().unwrap(), "--data", ds, "--ae", ae]);
+    assert!(!ok && err.contains("--oracle"), "{err}");
     // The three baselines train from the pretrained model with their own architectures.
     for (method, stage) in [("cotrain", "cotrain"), ("icl", "icl-train"), ("lora", "meta-train")] {
         let p = dir.path().join(format!("{method}.safetensors"));

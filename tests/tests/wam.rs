@@ -291,6 +291,38 @@ fn an_oracle_goal_names_task_and_variant() {
     assert!(seen.iter().all(|g| (*g as usize) < oracle.goals));
 }
 
+#[test]
+fn a_variant_at_ttt_oracle_gets_its_variant_only_where_a_memory_read_enters() {
+    use wam_core::model::samples::{goal_index, variant_goal_count};
+    let mut cfg = WamConfig { variant_goals: true, goals: variant_goal_count(), variant_at_ttt: true, ..WamConfig::tiny() };
+    // The TTT branch on the first block, so that what it adds can reach the actions through
+    // the second block's joint attention.
+    cfg.ttt.as_mut().unwrap().1 = vec![0];
+    let vm = VarMap::new();
+    let w = Wam::new(cfg.clone(), VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu)).unwrap();
+    wam_core::model::seeded_init(&vm, 3, |_, _| 0.2).unwrap();
+    let d = data_for(&cfg, 4);
+    let t = Tensor::new(&[0.3f32, 0.8], &Device::Cpu).unwrap();
+    let run = |v: usize| {
+        let g = goal_index(&cfg, "deliver-drink", v);
+        let goal = Tensor::new(&[g, g], &Device::Cpu).unwrap();
+        w.forward(&WamInput { goal: &goal, ..input(&d, &t, Mode::Policy) }, None).unwrap()
+    };
+    let (a, b) = (run(0), run(1));
+    // The conditioning sees the task alone: the first block's outputs for the two variants
+    // differ by one vector, the same at every token.
+    let diff = (&a.block_outputs[0] - &b.block_outputs[0]).unwrap();
+    let first = diff.narrow(1, 0, 1).unwrap();
+    let spread = flat(&diff.broadcast_sub(&first).unwrap()).iter().fold(0f32, |m, x| m.max(x.abs()));
+    let size = flat(&first).iter().fold(0f32, |m, x| m.max(x.abs()));
+    assert!(size > 1e-3, "the two variants' vectors differ ({size})");
+    assert!(spread < 1e-5 * size.max(1.0), "the variant enters as one added vector, not through the conditioning (spread {spread})");
+    let moved = flat(&(a.actions.as_ref().unwrap() - b.actions.as_ref().unwrap()).unwrap()).iter().fold(0f32, |m, x| m.max(x.abs()));
+    assert!(moved > 1e-4, "the variant reaches the actions ({moved})");
+    // A model without the diagnostic keeps its configuration (and so its fingerprint) as before.
+    assert!(!serde_json::to_string(&WamConfig::cpu_small()).unwrap().contains("variant_at_ttt"));
+}
+
 /// A recorded deliver-drink/left/orig episode of synthetic latents, states and actions.
 fn recorded(latents: Tensor, states: Vec<Vec<f32>>, actions: Vec<Vec<f32>>) -> wam_core::model::samples::EncodedEpisode {
     wam_core::model::samples::EncodedEpisode { latents, states, actions: Some(actions), goal: 0, task: "deliver-drink".into(), variant: "left".into(), setting: "orig".into(), table_h: 0.75 }

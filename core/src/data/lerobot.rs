@@ -18,9 +18,9 @@
 use super::DataError;
 use crate::sim::world::Image;
 use crate::video::{self, DecodeOptions, VideoWriter};
-use arrow::array::{Array, ArrayRef, FixedSizeListArray, Float32Array, Float64Array, Int64Array, ListArray, RecordBatch, StringArray};
-use arrow::buffer::OffsetBuffer;
-use arrow::datatypes::{DataType, Field, Schema};
+use arrow_array::{Array, ArrayRef, FixedSizeListArray, Float32Array, Float64Array, Int64Array, ListArray, RecordBatch, StringArray};
+use arrow_buffer::OffsetBuffer;
+use arrow_schema::{DataType, Field, Schema};
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use parquet::arrow::ArrowWriter;
 use serde::{Deserialize, Serialize};
@@ -142,7 +142,7 @@ fn io(p: &Path) -> impl FnOnce(std::io::Error) -> DataError + '_ {
 fn pq(p: &Path) -> impl FnOnce(parquet::errors::ParquetError) -> DataError + '_ {
     move |e| DataError::Parquet(p.to_path_buf(), e.to_string())
 }
-fn ar(p: &Path) -> impl FnOnce(arrow::error::ArrowError) -> DataError + '_ {
+fn ar(p: &Path) -> impl FnOnce(arrow_schema::ArrowError) -> DataError + '_ {
     move |e| DataError::Parquet(p.to_path_buf(), e.to_string())
 }
 

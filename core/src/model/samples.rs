@@ -81,6 +81,11 @@ pub fn variant_goal_count() -> usize {
     Task::ALL.iter().map(|t| t.variants().len()).sum()
 }
 
+/// The task index of each task × variant goal, in goal order.
+pub fn task_of_variant_goals() -> Vec<u32> {
+    Task::ALL.iter().enumerate().flat_map(|(i, t)| std::iter::repeat_n(i as u32, t.variants().len())).collect()
+}
+
 /// The goal index a model of `cfg` is given for `task` performed as `variant` (the variant
 /// only counts for models with [`WamConfig::variant_goals`]).
 pub fn goal_index(cfg: &WamConfig, task: &str, variant: usize) -> u32 {

@@ -112,7 +112,7 @@ impl TrainedWam {
         let src = base.varmap.data().lock().map_err(|_| candle_core::Error::Msg("variable map lock poisoned".into()))?;
         let dst = self.varmap.data().lock().map_err(|_| candle_core::Error::Msg("variable map lock poisoned".into()))?;
         let (Some(from), Some(to)) = (src.get("goal_emb"), dst.get("goal_emb")) else { candle_core::bail!("no goal embedding") };
-        let rows: Vec<u32> = crate::sim::Task::ALL.iter().enumerate().flat_map(|(i, t)| std::iter::repeat_n(i as u32, t.variants().len())).collect();
+        let rows = super::samples::task_of_variant_goals();
         if rows.len() != to.dim(0)? {
             candle_core::bail!("the goal table has {} rows, not one per task × variant ({})", to.dim(0)?, rows.len());
         }

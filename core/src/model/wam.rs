@@ -61,11 +61,22 @@ pub struct WamConfig {
     /// `oracle` diagnostic, told what a human video would have to show.
     #[serde(default)]
     pub variant_goals: bool,
+    /// A diagnostic form of the oracle (`pretrain --oracle --variant-at-ttt`): the variant
+    /// enters where a memory's read-out does — a learned vector per task × variant added to the
+    /// video tokens after each TTT block — and the AdaLN conditioning is given the task only.
+    /// Whether such a policy acts on its variant says whether that path can carry a clean
+    /// variant signal to the actions at all. (Not written when false.)
+    #[serde(default, skip_serializing_if = "is_false")]
+    pub variant_at_ttt: bool,
     /// Control steps between the frames of a clip (context, future and human clips alike), as
     /// the model was trained: test time must cut clips the same way, so it is read from here.
     /// (Not written when 4, the stride of every checkpoint from before it was recorded.)
     #[serde(default = "default_frame_stride", skip_serializing_if = "is_default_frame_stride")]
     pub frame_stride: usize,
+}
+
+fn is_false(b: &bool) -> bool {
+    !*b
 }
 
 /// The frame stride of checkpoints that do not record one.
@@ -157,6 +168,7 @@ impl WamConfig {
             icl_clips: 0,
             state_norm: None,
             variant_goals: false,
+            variant_at_ttt: false,
             frame_stride: DEFAULT_FRAME_STRIDE,
         }
     }
@@ -181,6 +193,7 @@ impl WamConfig {
             icl_clips: 0,
             state_norm: None,
             variant_goals: false,
+            variant_at_ttt: false,
             frame_stride: DEFAULT_FRAME_STRIDE,
         }
     }
@@ -273,6 +286,8 @@ pub struct Block {
     action: Expert,
     /// The TTT branch on the video stream, if this block has one.
     pub ttt: Option<TttLayer>,
+    /// The variant vectors `[goals, D]` of a [`WamConfig::variant_at_ttt`] model (TTT blocks only).
+    variant_read: Option<Tensor>,
 }
 
 impl Block {
@@ -281,7 +296,8 @@ impl Block {
             Some((tc, blocks)) if blocks.contains(&index) => Some(TttLayer::new(*tc, vb.pp("ttt"))?),
             _ => None,
         };
-        Ok(Block { heads: cfg.heads, video: Expert::new(cfg, vb.pp("video"))?, action: Expert::new(cfg, vb.pp("action"))?, ttt })
+        let variant_read = if cfg.variant_at_ttt && ttt.is_some() { Some(vb.get((cfg.goals, cfg.dim), "variant_read")?) } else { None };
+        Ok(Block { heads: cfg.heads, video: Expert::new(cfg, vb.pp("video"))?, action: Expert::new(cfg, vb.pp("action"))?, ttt, variant_read })
     }
 
     /// Joint attention over the concatenation of the streams' tokens.
@@ -406,6 +422,8 @@ pub struct Wam {
     time: Lin,
     time2: Lin,
     goal: Tensor,
+    /// The task of each goal, for a [`WamConfig::variant_at_ttt`] model's conditioning.
+    goal_task: Option<Tensor>,
     mode: Tensor,
     context_emb: Option<Tensor>,
     /// The blocks.
@@ -426,7 +444,16 @@ impl Wam {
             action_pos: vb.get((cfg.chunk + 1, d), "action_pos")?,
             time: Lin::new(d, d, vb.pp("time"))?,
             time2: Lin::new(d, d, vb.pp("time2"))?,
-            goal: vb.get((cfg.goals, d), "goal_emb")?,
+            goal: vb.get((if cfg.variant_at_ttt { crate::sim::Task::ALL.len() } else { cfg.goals }, d), "goal_emb")?,
+            goal_task: if cfg.variant_at_ttt {
+                let rows = super::samples::task_of_variant_goals();
+                if rows.len() != cfg.goals || !cfg.variant_goals {
+                    candle_core::bail!("variant_at_ttt needs one goal per task × variant ({}), not {}", rows.len(), cfg.goals);
+                }
+                Some(Tensor::new(rows.as_slice(), vb.device())?)
+            } else {
+                None
+            },
             mode: vb.get((2, d), "mode_emb")?,
             context_emb: if cfg.icl_clips > 0 { Some(vb.get((1, d), "context_emb")?) } else { None },
             blocks: (0..cfg.blocks).map(|i| Block::new(&cfg, i, vb.pp(format!("block{i}")))).collect::<Result<_>>()?,
@@ -437,10 +464,10 @@ impl Wam {
     }
 
     /// The standard deviation each parameter starts from (for [`super::seeded_init`]):
-    /// AdaLN modulations, output heads and θ_O at zero (AdaLN-Zero: each block starts as the
-    /// identity and a fresh TTT branch adds nothing), embeddings small, weights He-normal.
+    /// AdaLN modulations, output heads, θ_O and the variant vectors at zero (AdaLN-Zero: each
+    /// block starts as the identity and a fresh TTT branch adds nothing), embeddings small, weights He-normal.
     pub fn init_std(name: &str, dims: &[usize]) -> f64 {
-        if name.ends_with("bias") || name.contains(".ada.") || name.contains("_out.") || name.ends_with("theta_o") {
+        if name.ends_with("bias") || name.contains(".ada.") || name.contains("_out.") || name.ends_with("theta_o") || name.ends_with("variant_read") {
             0.0
         } else if name.ends_with("_pos") || name.ends_with("_emb") || name.ends_with("w2_init") {
             0.02
@@ -526,6 +553,9 @@ impl Wam {
                 }
                 _ => zh,
             };
+            if let Some(v) = &b.variant_read {
+                z = z.broadcast_add(&v.index_select(inp.goal, 0)?.unsqueeze(1)?)?;
+            }
             if b.ttt.is_some() {
                 ti += 1;
             }
@@ -545,7 +575,10 @@ impl Wam {
 
     fn conditioning(&self, t: &Tensor, goal: &Tensor, mode: Mode) -> Result<Tensor> {
         let te = self.time2.forward(&self.time.forward(&time_embedding(t, self.cfg.dim)?)?.silu()?)?;
-        let g = self.goal.index_select(goal, 0)?;
+        let g = match &self.goal_task {
+            Some(task) => self.goal.index_select(&task.index_select(goal, 0)?, 0)?,
+            None => self.goal.index_select(goal, 0)?,
+        };
         let m = self.mode.narrow(0, if mode == Mode::Policy { 0 } else { 1 }, 1)?;
         (te + g)?.broadcast_add(&m)
     }
