@@ -26,8 +26,11 @@ $W meta-train --data data/train --init assets/wam-pretrain.safetensors --steps "
 # The no-kvm baseline (paper Table 2): the same meta-training with λ = 0. 9 min.
 $W meta-train --data data/train --init assets/wam-pretrain.safetensors --steps "$META" --seed 0 \
   --eta 0.1 --lambda 0 --out assets/wam-no-kvm.safetensors --log out/meta-train-no-kvm.jsonl
-# The oracle diagnostic (the variant in the goal), 600 steps from the pretrained WAM, 3 min.
-$W train-baseline oracle --data data/train --init assets/wam-pretrain.safetensors --steps "$META" --seed 0 \
+# The oracle diagnostic (the variant in the goal; not a method of the paper): pretrained from
+# scratch with one goal per task × variant and half the examples from the first 16 steps of
+# their episode, where three of the five tasks are decided. 3000 steps, 15 min (a 600-step
+# fine-tune of wam-pretrain, `train-baseline oracle`, learns to ignore its goal: results §5).
+$W pretrain --oracle --data data/train --steps 3000 --early-frac 0.5 --seed 0 \
   --out assets/wam-oracle.safetensors --log out/train-oracle.jsonl
 # The paper's other baselines, from the same pretrained WAM, data and step budget.
 for m in cotrain lora icl; do

@@ -710,7 +710,8 @@ pub struct OpenLoopArgs {
     seed: u64,
     /// The memory each example reads: `none`; `paired`: adapted on its episode's paired human
     /// video (same task and variant); `other`: adapted on a human video of the same task and
-    /// setting showing another variant. paired < other means the memory decides the variant.
+    /// setting showing another variant, in the same scene when the data has one (so the two
+    /// differ in the variant alone). paired < other means the memory decides the variant.
     /// `contrast`: both on the same examples and sampler noise, and how far the swap moves the
     /// actions (0: the memory changes nothing). `paired` and `contrast` also print a variant
     /// probe per task: whether the variant each demo shows can be told from the demo video, from
@@ -827,20 +828,29 @@ pub fn open_loop(a: OpenLoopArgs) -> Result<()> {
             let mut cache: BTreeMap<usize, Vec<FastWeights>> = BTreeMap::new();
             let mut paired_demos = BTreeMap::new();
             let (mut eps, mut mems) = (Vec::new(), vec![Vec::new(); kinds.len()]);
+            // (from the robot episode's own scene, all) of the `other` memories.
+            let mut others = (0usize, 0usize);
             for (ri, r) in pairs.robot.iter().enumerate().filter(|(_, r)| keep(r)) {
-                let his: Option<Vec<usize>> =
-                    kinds
-                        .iter()
-                        .map(|k| {
-                            if *k == MemoryArg::Paired {
-                                pairs.pairs[ri].first().copied()
-                            } else {
-                                pairs.human.iter().position(|h| h.task == r.task && h.setting == r.setting && h.variant != r.variant)
-                            }
-                        })
-                        .collect();
+                let his: Option<Vec<usize>> = kinds
+                    .iter()
+                    .map(|k| {
+                        if *k == MemoryArg::Paired {
+                            pairs.pairs[ri].first().copied()
+                        } else {
+                            // Another variant shown in the same scene when the data has one, so
+                            // that paired against other differs in the variant alone (not also
+                            // in the household and layout).
+                            let other = |h: &&wam_core::model::samples::EncodedEpisode| h.task == r.task && h.setting == r.setting && h.variant != r.variant;
+                            pairs.human.iter().position(|h| other(&h) && h.seed == r.seed).or_else(|| pairs.human.iter().position(|h| other(&h)))
+                        }
+                    })
+                    .collect();
                 let Some(his) = his else { continue };
                 for (k, &hi) in his.iter().enumerate() {
+                    if kinds[k] == MemoryArg::Other {
+                        others.0 += usize::from(pairs.human[hi].seed == r.seed);
+                        others.1 += 1;
+                    }
                     if let std::collections::btree_map::Entry::Vacant(slot) = cache.entry(hi) {
                         let h = &pairs.human[hi];
                         let clips = video_clips(&h.latents, &model.wam.cfg, model.wam.cfg.frame_stride, 16)?;
@@ -863,6 +873,9 @@ pub fn open_loop(a: OpenLoopArgs) -> Result<()> {
                     cfg.lambda,
                     kinds.iter().map(|k| arg_name(*k)).collect::<Vec<_>>().join(" and ")
                 );
+                if others.1 > 0 {
+                    println!("  other memories from the robot episode's own scene: {} of {}", others.0, others.1);
+                }
                 if !paired_demos.is_empty() {
                     print_variant_probe(&model.wam, &pairs, &p.human, &paired_demos, &eps)?;
                 }

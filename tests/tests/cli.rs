@@ -193,6 +193,14 @@ fn datagen_then_inspect() {
     assert!(!ok && err.contains("trained on autoencoder"), "{err}");
     let (ok, _, err) = wam(&["meta-train", "--data", ds, "--ae", ae, "--steps", "1", "--out", meta.to_str().unwrap()]);
     assert!(!ok && err.contains("--init"), "{err}");
+    // The open-loop memory contrast reads the other variant's human video of the robot
+    // episode's own scene (episode k of every variant has the same scene seed): the first video of
+    // the other variant would be another scene for the second episodes.
+    let two = dir.path().join("two-variants");
+    let (ok, _, err) = wam(&["datagen", "--tasks", "swap-place", "--settings", "orig", "--episodes", "2", "--resolution", "32", "--out", two.to_str().unwrap()]);
+    assert!(ok, "{err}");
+    let (ok, out, err) = wam(&["open-loop", "--model", pre.to_str().unwrap(), "--ae", ae, "--data", two.to_str().unwrap(), "--memory", "contrast", "--examples", "4"]);
+    assert!(ok && out.contains("other memories from the robot episode's own scene: 4 of 4"), "{out}{err}");
 
     // Use the model: adapt on a human video, imagine, roll out.
     let demo = dir.path().join("human.mp4");

@@ -33,6 +33,11 @@ fn shipped_models_load_and_fit_together() {
     assert_eq!((pre.stage.as_str(), wam.stage.as_str()), ("pretrain", "meta-train"));
     assert_eq!(pre.wam.cfg, wam.wam.cfg);
     assert!(!wam.wam.ttt_blocks().is_empty());
+    // The oracle diagnostic: pretrained on the same frames, one goal per task × variant.
+    let oracle = TrainedWam::load(&asset("wam-oracle.safetensors"), &dev).expect("assets/wam-oracle.safetensors (the oracle diagnostic)");
+    assert_eq!((oracle.ae_fingerprint.as_str(), oracle.stage.as_str()), (afp.as_str(), "pretrain"));
+    assert!(oracle.wam.cfg.variant_goals && !oracle.wam.cfg.variant_at_ttt);
+    assert_eq!(oracle.wam.cfg.goals, wam_core::model::samples::variant_goal_count());
     // One policy call on a real frame gives finite actions within the robot's limits.
     let spec = SceneSpec { task: Task::DeliverDrink, setting: Setting::New, embodiment: Embodiment::Robot, seed: 3, resolution: ae.ae.cfg.resolution as u32 };
     let mut world = World::new(spec).unwrap();
