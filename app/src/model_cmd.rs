@@ -841,14 +841,14 @@ pub fn open_loop(a: OpenLoopArgs) -> Result<()> {
                             // that paired against other differs in the variant alone (not also
                             // in the household and layout).
                             let other = |h: &&wam_core::model::samples::EncodedEpisode| h.task == r.task && h.setting == r.setting && h.variant != r.variant;
-                            pairs.human.iter().position(|h| other(&h) && h.seed == r.seed).or_else(|| pairs.human.iter().position(|h| other(&h)))
+                            pairs.human.iter().position(|h| other(&h) && h.seed.is_some() && h.seed == r.seed).or_else(|| pairs.human.iter().position(|h| other(&h)))
                         }
                     })
                     .collect();
                 let Some(his) = his else { continue };
                 for (k, &hi) in his.iter().enumerate() {
                     if kinds[k] == MemoryArg::Other {
-                        others.0 += usize::from(pairs.human[hi].seed == r.seed);
+                        others.0 += usize::from(r.seed.is_some() && pairs.human[hi].seed == r.seed);
                         others.1 += 1;
                     }
                     if let std::collections::btree_map::Entry::Vacant(slot) = cache.entry(hi) {

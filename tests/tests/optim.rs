@@ -57,7 +57,7 @@ fn episodes(cfg: &WamConfig) -> Vec<EncodedEpisode> {
                 variant: "left".into(),
                 setting: "orig".into(),
                 table_h: 0.75,
-                seed: 0,
+                seed: None,
             }
         })
         .collect()

@@ -325,7 +325,17 @@ fn a_variant_at_ttt_oracle_gets_its_variant_only_where_a_memory_read_enters() {
 
 /// A recorded deliver-drink/left/orig episode of synthetic latents, states and actions.
 fn recorded(latents: Tensor, states: Vec<Vec<f32>>, actions: Vec<Vec<f32>>) -> wam_core::model::samples::EncodedEpisode {
-    wam_core::model::samples::EncodedEpisode { latents, states, actions: Some(actions), goal: 0, task: "deliver-drink".into(), variant: "left".into(), setting: "orig".into(), table_h: 0.75, seed: 0 }
+    wam_core::model::samples::EncodedEpisode {
+        latents,
+        states,
+        actions: Some(actions),
+        goal: 0,
+        task: "deliver-drink".into(),
+        variant: "left".into(),
+        setting: "orig".into(),
+        table_h: 0.75,
+        seed: None,
+    }
 }
 
 #[test]

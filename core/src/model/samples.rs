@@ -58,9 +58,9 @@ pub struct EncodedEpisode {
     pub setting: String,
     /// Height of the scene's table top (heights in the state are relative to it).
     pub table_h: f64,
-    /// The scene's seed (0 when the dataset does not record it): a robot episode and its
-    /// paired human one share it, and so do the variants' episodes of one scene.
-    pub seed: u64,
+    /// The scene's seed, if the dataset records it: a robot episode and its paired human one
+    /// share it, and so do the variants' episodes of one scene.
+    pub seed: Option<u64>,
 }
 
 impl EncodedEpisode {
@@ -183,7 +183,7 @@ pub fn encode_dataset(ds: &Dataset, ae: &TrainedAe, device: &Device) -> Result<V
             task: info.as_ref().map(|i| i.task_name.clone()).unwrap_or_default(),
             setting: info.as_ref().map(|i| i.setting.clone()).unwrap_or_default(),
             table_h: info.as_ref().and_then(|i| table_height(&i.layout_json)).unwrap_or(0.75),
-            seed: info.as_ref().map_or(0, |i| i.seed),
+            seed: info.as_ref().map(|i| i.seed),
             variant: info.map(|i| i.variant).unwrap_or_default(),
         });
     }

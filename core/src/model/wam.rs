@@ -9,7 +9,9 @@
 //!
 //! TTT blocks add θ_O f_W(θ_Q z^(ℓ)) to the video stream after the block (eq. 1–2); keys and
 //! values come from context tokens given to [`Wam::forward`] per block (e.g. the human video's
-//! tokens at that block), and the action stream is never touched by the residual.
+//! tokens at that block), and the action stream is never touched by the residual: what a TTT
+//! residual adds reaches the actions only through the joint attention of the blocks after it
+//! (after the last block, the video head alone).
 
 use super::ttt::{FastWeights, TttConfig, TttLayer};
 use candle_core::{Result, Tensor, D};
