@@ -604,13 +604,14 @@ pub fn meta_train(a: MetaTrainArgs) -> Result<()> {
     let p = PairedDataset::open(&a.stage.data).with_context(|| format!("reading {}", a.stage.data.display()))?;
     let pairs = encode_pairs(&p, &ae, &dev)?;
     let changes_layers = a.fast.is_some() || a.qk_norm || a.read_delta || a.read_gain.is_some();
-    let from_variant_at_ttt = match (&a.init, &a.stage.resume) {
-        (Some(init), None) => TrainedWam::load(init, &dev).with_context(|| format!("loading {}", init.display()))?.wam.cfg.variant_at_ttt,
-        _ => false,
+    // The model started from (a new run), read once: its configuration decides how to adopt it.
+    let base = match (&a.init, &a.stage.resume) {
+        (Some(init), None) => Some(TrainedWam::load(init, &dev).with_context(|| format!("loading {}", init.display()))?),
+        _ => None,
     };
-    let mut model = match (changes_layers || from_variant_at_ttt, &a.init) {
-        (true, Some(init)) if a.stage.resume.is_none() => {
-            let base = TrainedWam::load(init, &dev).with_context(|| format!("loading {}", init.display()))?;
+    let from_variant_at_ttt = base.as_ref().is_some_and(|b| b.wam.cfg.variant_at_ttt);
+    let mut model = match (changes_layers || from_variant_at_ttt, &a.init, base) {
+        (true, Some(init), Some(base)) => {
             let mut cfg = base.wam.cfg.clone();
             if cfg.variant_at_ttt {
                 // A policy pretrained to act on a variant vector added where the TTT read-out
@@ -641,8 +642,8 @@ pub fn meta_train(a: MetaTrainArgs) -> Result<()> {
             same_ae(&m, &a.stage, &ae)?;
             m
         }
-        (true, _) => anyhow::bail!("--fast, --qk-norm, --read-delta and --read-gain change the model started from --init; a resumed run keeps its own"),
-        (false, _) => start_model(&a.stage, a.init.as_ref(), &ae, &dev)?,
+        (true, _, _) => anyhow::bail!("--fast, --qk-norm, --read-delta and --read-gain change the model started from --init; a resumed run keeps its own"),
+        (false, _, _) => start_model(&a.stage, a.init.as_ref(), &ae, &dev)?,
     };
     if model.wam.ttt_blocks().is_empty() {
         anyhow::bail!("this model has no TTT blocks to meta-train");
