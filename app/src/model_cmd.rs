@@ -200,6 +200,12 @@ pub struct PretrainArgs {
     /// task only — a diagnostic of whether that path can steer the actions at all.
     #[arg(long, requires = "oracle")]
     variant_at_ttt: bool,
+    /// The blocks that carry a TTT branch, e.g. `1,2` (a new model only; default: the
+    /// preset's, `1,3` for cpu-small). A read-out reaches the actions only through the joint
+    /// attention of the blocks after it, so a branch on the last block feeds the video head
+    /// alone.
+    #[arg(long, value_delimiter = ',', conflicts_with_all = ["init", "resume"])]
+    ttt_blocks: Option<Vec<usize>>,
     /// Continue training this pretrained model on `--data` as a new run (step 0, a fresh
     /// learning-rate schedule, its own proprioception statistics kept): e.g. fine-tuning on
     /// more or noisier demonstrations.
@@ -553,6 +559,22 @@ fn run_stage(a: &StageArgs, stage: &str, model: &mut TrainedWam, data: StageData
     Ok(())
 }
 
+/// `--ttt-blocks`: distinct block indices of the model, in block order.
+fn set_ttt_blocks(cfg: &mut WamConfig, blocks: &[usize]) -> Result<()> {
+    let Some((_, at)) = cfg.ttt.as_mut() else { anyhow::bail!("--ttt-blocks: this preset has no TTT branch") };
+    let mut sorted = blocks.to_vec();
+    sorted.sort_unstable();
+    sorted.dedup();
+    if sorted.is_empty() || sorted.len() != blocks.len() {
+        anyhow::bail!("--ttt-blocks wants distinct block indices, got {blocks:?}");
+    }
+    if let Some(&b) = sorted.iter().find(|&&b| b >= cfg.blocks) {
+        anyhow::bail!("--ttt-blocks: block {b} does not exist (the model has blocks 0..{})", cfg.blocks - 1);
+    }
+    *at = sorted;
+    Ok(())
+}
+
 pub fn pretrain(a: PretrainArgs) -> Result<()> {
     let dev = Device::Cpu;
     if a.variant_at_ttt && (a.init.is_some() || a.stage.resume.is_some()) {
@@ -568,13 +590,16 @@ pub fn pretrain(a: PretrainArgs) -> Result<()> {
         }
         m.step = 0;
         m
-    } else if a.stage.resume.is_none() && (!a.raw_state || a.oracle) {
+    } else if a.stage.resume.is_none() && (!a.raw_state || a.oracle || a.ttt_blocks.is_some()) {
         let mut cfg = a.stage.preset.config();
         if !a.raw_state {
             // Standardised proprioception: the statistics of the training episodes, heights
             // relative to each scene's table top, stored in the model's configuration.
             let states: Vec<Vec<f32>> = eps.iter().flat_map(|e| e.states.iter().map(|s| state_on_table(s, e.table_h))).collect();
             cfg.state_norm = Some(StateNorm::of(&states, cfg.state_dim));
+        }
+        if let Some(blocks) = &a.ttt_blocks {
+            set_ttt_blocks(&mut cfg, blocks)?;
         }
         if a.oracle {
             cfg.variant_goals = true;

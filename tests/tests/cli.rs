@@ -150,14 +150,21 @@ fn datagen_then_inspect() {
     assert!(!ok && err.contains("--vg off --human-clips 2"), "{err}");
     let m = wam_core::model::stages::TrainedWam::load(&meta, &wam_core::model::candle_core::Device::Cpu).unwrap();
     assert_eq!((m.stage.as_str(), m.step), ("meta-train", 2));
-    // The diagnostic oracle with the variant where the memory's read-out enters: meta-training
-    // from it drops the variant vectors, so the goal names the task only.
+    // The diagnostic oracle with the variant where the memory's read-out enters (here with the
+    // TTT branch on both blocks, not the preset's last one): meta-training from it drops the
+    // variant vectors, so the goal names the task only, and keeps the TTT blocks.
     let vt = dir.path().join("variant-at-ttt.safetensors");
-    let args: Vec<&str> = ["pretrain", "--steps", "2", "--oracle", "--variant-at-ttt", "--out", vt.to_str().unwrap()].into_iter().chain(common).collect();
+    let args: Vec<&str> = ["pretrain", "--steps", "2", "--oracle", "--variant-at-ttt", "--ttt-blocks", "0,1", "--out", vt.to_str().unwrap()].into_iter().chain(common).collect();
     let (ok, _, err) = wam(&args);
     assert!(ok, "{err}");
     let m = wam_core::model::stages::TrainedWam::load(&vt, &wam_core::model::candle_core::Device::Cpu).unwrap();
     assert!(m.wam.cfg.variant_at_ttt && m.wam.cfg.variant_goals);
+    assert_eq!(m.wam.ttt_blocks(), vec![0, 1]);
+    for bad in ["1,1", "2"] {
+        let args: Vec<&str> = ["pretrain", "--steps", "1", "--ttt-blocks", bad, "--out", vt.to_str().unwrap()].into_iter().chain(common).collect();
+        let (ok, _, err) = wam(&args);
+        assert!(!ok && err.contains("--ttt-blocks"), "{bad}: {err}");
+    }
     let vm = dir.path().join("variant-at-ttt-meta.safetensors");
     let args: Vec<&str> = ["meta-train", "--steps", "1", "--init", vt.to_str().unwrap(), "--out", vm.to_str().unwrap()].into_iter().chain(common).collect();
     let (ok, out, err) = wam(&args);
@@ -165,6 +172,7 @@ fn datagen_then_inspect() {
     let m = wam_core::model::stages::TrainedWam::load(&vm, &wam_core::model::candle_core::Device::Cpu).unwrap();
     assert!(!m.wam.cfg.variant_at_ttt && !m.wam.cfg.variant_goals);
     assert_eq!(m.wam.cfg.goals, wam_core::sim::Task::ALL.len());
+    assert_eq!(m.wam.ttt_blocks(), vec![0, 1]);
     let (ok, _, err) = wam(&["pretrain", "--variant-at-ttt", "--steps", "1", "--out", vt.to_str().unwrap(), "--data", ds, "--ae", ae]);
     assert!(!ok && err.contains("--oracle"), "{err}");
     // The three baselines train from the pretrained model with their own architectures.
