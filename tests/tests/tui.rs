@@ -143,21 +143,20 @@ fn the_whole_loop_by_keyboard_load_adapt_preview_rollout_save() {
     a.settle();
     has(&screen(&a), "loaded");
 
-    // Adapt: the variant the demo shows, 3 steps.
+    // Adapt: the variant the demo shows, with the model's own inner loop (the shipped model's
+    // N = 1: more steps of its η λ = 10 write ever larger weights).
     key(&mut a, KeyCode::Char('2'));
     for _ in 0..3 {
         key(&mut a, KeyCode::Char('v')); // not said → left → center → right
     }
-    key(&mut a, KeyCode::Char('n'));
-    key(&mut a, KeyCode::Char('n'));
     has(&screen(&a), "shown     right");
     key(&mut a, KeyCode::Enter);
     a.settle();
     let s = screen(&a);
     has(&s, "adapted: the memory is current");
-    has(&s, "step 3/3");
+    has(&s, "step 1/1");
     has(&s, "memory unsaved*");
-    assert_eq!(a.adapt.trace.len(), 4);
+    assert_eq!(a.adapt.trace.len(), 2);
 
     // Preview beside the demo.
     key(&mut a, KeyCode::Char('3'));

@@ -196,6 +196,18 @@ fn bad_input_gives_clear_errors_and_loses_nothing() {
     assert!(ws.save_memory("x", false).unwrap_err().to_string().contains("adapt one first"));
     assert!(ws.apply_memory("missing").unwrap_err().to_string().contains("no memory named \"missing\""));
     assert!(ws.apply_memory("../etc/passwd").unwrap_err().to_string().contains("not a valid memory name"));
+    // An inner loop run far past any step the model was meta-trained with writes weights no
+    // memory may hold: refused where it ran, with what to change, and no memory is made.
+    let mut req = AdaptRequest::new(Task::SwapPlace);
+    req.cfg.eta = 1e9;
+    req.cfg.steps = 2;
+    ws.adapt(req).unwrap();
+    let (_, outcome) = until_finished(&rx);
+    match outcome {
+        Outcome::Failed(why) => assert!(why.contains("inner loop diverged") && why.contains("fewer steps"), "{why}"),
+        o => panic!("{o:?}"),
+    }
+    assert!(ws.session().memory.is_none());
     // No camera here (or camera 97 does not exist anywhere): the job fails clearly.
     ws.record(wam_core::workstation::RecordRequest { camera: 97, seconds: 1.0 }).unwrap();
     let (_, outcome) = until_finished(&rx);

@@ -308,6 +308,10 @@ impl Memory {
     }
 }
 
+/// The largest fast-weight magnitude a memory may hold: a trained inner step writes values of a
+/// few units (the shipped model: below 4), so anything near this is corruption or divergence.
+pub const MAX_FAST_WEIGHT: f32 = 1e6;
+
 /// Checks one layer's fast weights as a file holds them: W₁ `[1, H, d, f]` (one memory), W₂
 /// (if any) `[1, H, f, d]` matching it, every size positive and every weight finite and of a
 /// sane magnitude. The message names the tensor.
@@ -320,8 +324,8 @@ fn check_fast(i: usize, w1: &Tensor, w2: Option<&Tensor>) -> Result<(), String> 
     };
     let finite = |name: &str, t: &Tensor| -> Result<(), String> {
         let v = t.flatten_all().and_then(|f| f.to_vec1::<f32>()).map_err(|e| format!("ttt{i}.{name}: {e}"))?;
-        match v.iter().find(|x| !x.is_finite() || x.abs() > 1e6) {
-            Some(x) => Err(format!("ttt{i}.{name} holds the value {x}: weights must be finite and below 1e6")),
+        match v.iter().find(|x| !x.is_finite() || x.abs() > MAX_FAST_WEIGHT) {
+            Some(x) => Err(format!("ttt{i}.{name} holds the value {x}: weights must be finite and below {MAX_FAST_WEIGHT:e}")),
             None => Ok(()),
         }
     };

@@ -84,7 +84,38 @@ pub fn memory_from_videos(
     if cancel.load(Ordering::Relaxed) {
         return Ok(None);
     }
+    check_not_diverged(&fast, &trace, cfg)?;
     Ok(Some(Adapted { fast, trace, clips, goal }))
+}
+
+/// Refuses a memory whose weights no memory file may hold ([`crate::memory::MAX_FAST_WEIGHT`]),
+/// so a diverged inner loop is reported where it ran, not later as a "corrupt" file.
+fn check_not_diverged(fast: &[FastWeights], trace: &[AdaptStep], cfg: &AdaptConfig) -> Result<(), PolicyError> {
+    let limit = crate::memory::MAX_FAST_WEIGHT;
+    let mut worst = 0.0f32;
+    for f in fast {
+        for t in std::iter::once(&f.w1).chain(f.w2.as_ref()) {
+            for x in t.flatten_all()?.to_dtype(candle_core::DType::F32)?.to_vec1::<f32>()? {
+                if !x.is_finite() {
+                    worst = x;
+                    break;
+                }
+                worst = worst.max(x.abs());
+            }
+        }
+    }
+    if worst.is_finite() && worst <= limit {
+        return Ok(());
+    }
+    let kvm = |s: Option<&AdaptStep>| s.map_or(f64::NAN, |s| s.loss_kvm);
+    Err(PolicyError::Diverged {
+        steps: cfg.steps,
+        value: worst,
+        limit,
+        kvm_first: kvm(trace.first()),
+        kvm_last: kvm(trace.last()),
+        run: format!("N = {}, η = {}, λ = {}", cfg.steps, cfg.eta, cfg.lambda),
+    })
 }
 
 /// A short digest of a memory's weights (16 hex digits of SHA-256 over their f32 values): equal

@@ -37,6 +37,23 @@ pub enum PolicyError {
         /// The context's frames.
         need: usize,
     },
+    /// The inner loop wrote weights no memory file may hold ([`crate::memory::MAX_FAST_WEIGHT`]):
+    /// it diverged, e.g. run for more steps than the model was meta-trained with.
+    #[error("the inner loop diverged: after {steps} step(s) a fast weight is {value:e} (a memory holds values below {limit:e}) and Σ L_KVM went {kvm_first:.4} → {kvm_last:.4}; use fewer steps or a smaller η (this run: {run}; the model's own inner loop is the default)")]
+    Diverged {
+        /// Inner steps run.
+        steps: usize,
+        /// The largest weight's magnitude (or a non-finite value).
+        value: f32,
+        /// The bound.
+        limit: f32,
+        /// Σ L_KVM before the first step.
+        kvm_first: f64,
+        /// Σ L_KVM after the last.
+        kvm_last: f64,
+        /// The inner loop's settings, in words.
+        run: String,
+    },
 }
 
 /// A WAM, its autoencoder and (optionally) a memory, ready to act.

@@ -66,7 +66,9 @@ impl From<crate::model::policy::PolicyError> for WorkstationError {
         match e {
             crate::model::policy::PolicyError::Sim(e) => WorkstationError::Sim(e),
             crate::model::policy::PolicyError::Model(e) => WorkstationError::Compute(e.to_string()),
-            e @ (crate::model::policy::PolicyError::NoVideo | crate::model::policy::PolicyError::TooShort { .. }) => WorkstationError::Invalid(e.to_string()),
+            e @ (crate::model::policy::PolicyError::NoVideo | crate::model::policy::PolicyError::TooShort { .. } | crate::model::policy::PolicyError::Diverged { .. }) => {
+                WorkstationError::Invalid(e.to_string())
+            }
         }
     }
 }
