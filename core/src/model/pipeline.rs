@@ -93,12 +93,12 @@ pub fn memory_from_videos(
 fn check_not_diverged(fast: &[FastWeights], trace: &[AdaptStep], cfg: &AdaptConfig) -> Result<(), PolicyError> {
     let limit = crate::memory::MAX_FAST_WEIGHT;
     let mut worst = 0.0f32;
-    for f in fast {
+    'scan: for f in fast {
         for t in std::iter::once(&f.w1).chain(f.w2.as_ref()) {
             for x in t.flatten_all()?.to_dtype(candle_core::DType::F32)?.to_vec1::<f32>()? {
                 if !x.is_finite() {
                     worst = x;
-                    break;
+                    break 'scan;
                 }
                 worst = worst.max(x.abs());
             }
