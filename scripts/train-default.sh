@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Reproduces the model files shipped in assets/ on a 2-core CPU, in order: the data, the frame
 # autoencoder, the pretrained WAM, the meta-trained WAM and the baselines. Every step is seeded.
-# Wall times measured on this machine (2 cores) are in the comments; about 2 h in all.
+# Wall times measured on this machine (2 cores) are in the comments; about 3 h in all.
 # Usage: scripts/train-default.sh [PRETRAIN_STEPS] [META_STEPS]
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -18,12 +18,22 @@ $W train-ae --data data/ae --steps 2500 --warmup 100 --seed 0 --out assets/ae.sa
 # Pretraining: proprioception standardised from the data (heights relative to the table top),
 # 6000 steps of batch 16, 30 min.
 $W pretrain --data data/train --steps "$PRE" --seed 0 --out assets/wam-pretrain.safetensors --log out/pretrain.jsonl
-# Meta-training (algorithm 1, first order): the inner loop the memory is written with at test
-# time too (the checkpoint records it). η = 1, λ = 10 (the paper's 0.1 and 0.04 leave the KVM
-# loss rising at this scale: docs/results.md §3). 600 steps, 11 min.
-$W meta-train --data data/train --init assets/wam-pretrain.safetensors --steps "$META" --seed 0 \
-  --eta 1 --lambda 10 --out assets/wam.safetensors --log out/meta-train.jsonl
-# The no-kvm baseline (paper Table 2): the same meta-training with λ = 0. 9 min.
+# The method, `wam` (docs/results.md §12–§13): first a policy pretrained with the variant where
+# a memory's read-out enters (`--variant-at-ttt`: a learned vector per task × variant added to the
+# video tokens after each TTT block; privileged labels in pretraining only — the paper's
+# pretraining has none; this intermediate is not shipped), 3000 steps, 15 min. Then meta-training
+# (algorithm 1) from it with the vectors dropped, so only the memory, written from the human
+# video, can tell the policy what they told it: the inner loop the memory is written with at test
+# time too (the checkpoint records it): N = 1, η = 1, λ = 10, no L_vg step, 4 clips spread over
+# the paired human video, normalised keys and queries; the WAM outside the TTT branch learns at
+# 1e-4, the branch 10× faster. 3000 steps, about 50 min (~1 s a step).
+$W pretrain --oracle --variant-at-ttt --data data/train --steps 3000 --early-frac 0.5 --seed 0 \
+  --out out/wam-variant-at-ttt.safetensors --log out/pretrain-variant-at-ttt.jsonl
+$W meta-train --data data/train --init out/wam-variant-at-ttt.safetensors --steps 3000 --seed 0 \
+  --eta 1 --lambda 10 --vg off --human-clips 4 --qk-norm --early-frac 0.5 --lr 1e-4 --ttt-lr-scale 10 \
+  --out assets/wam.safetensors --log out/meta-train.jsonl
+# The no-kvm baseline (paper Table 2): meta-training from wam-pretrain with λ = 0 (not yet on
+# wam's recipe above; the shipped file is older still: README). 9 min.
 $W meta-train --data data/train --init assets/wam-pretrain.safetensors --steps "$META" --seed 0 \
   --eta 0.1 --lambda 0 --out assets/wam-no-kvm.safetensors --log out/meta-train-no-kvm.jsonl
 # The oracle diagnostic (the variant in the goal; not a method of the paper): pretrained from
@@ -32,7 +42,8 @@ $W meta-train --data data/train --init assets/wam-pretrain.safetensors --steps "
 # fine-tune of wam-pretrain, `train-baseline oracle`, learns to ignore its goal: results §5).
 $W pretrain --oracle --data data/train --steps 3000 --early-frac 0.5 --seed 0 \
   --out assets/wam-oracle.safetensors --log out/train-oracle.jsonl
-# The paper's other baselines, from the same pretrained WAM, data and step budget.
+# The paper's other baselines, from wam-pretrain, the same data and META steps (not yet on wam's
+# recipe).
 for m in cotrain lora icl; do
   $W train-baseline $m --data data/train --init assets/wam-pretrain.safetensors --steps "$META" --seed 0 \
     --out assets/wam-$m.safetensors --log out/train-$m.jsonl

@@ -24,14 +24,23 @@ fn shipped_models_load_and_fit_together() {
     assert_eq!(wam.ae_fingerprint, afp);
     // The no-kvm baseline was meta-trained from the previous pretrained model (raw
     // proprioception) and not retrained with the standardised one: the same model otherwise.
-    let same_but_raw_state = wam_core::model::wam::WamConfig { state_norm: None, ..wam.wam.cfg.clone() };
+    let same_but_raw_state = wam_core::model::wam::WamConfig { state_norm: None, ..pre.wam.cfg.clone() };
     assert_eq!((no_kvm.ae_fingerprint.as_str(), no_kvm.stage.as_str(), &no_kvm.wam.cfg), (afp.as_str(), "meta-train", &same_but_raw_state));
     assert!(wam.wam.cfg.state_norm.is_some(), "the shipped WAM standardises its proprioception");
-    // The shipped WAM records the inner loop it was meta-trained with; test time uses it.
+    // The shipped WAM records the inner loop it was meta-trained with (η 1, λ 10, no L_vg
+    // step, 4 clips spread over the paired video); test time uses it.
+    let inner = wam.inner.expect("the shipped WAM records its inner loop");
+    assert_eq!((inner.eta, inner.lambda, inner.vg, inner.human_clips), (1.0, 10.0, wam_core::model::meta::VgGrad::Off, 4));
     assert_eq!((wam.adapt_config().eta, wam.adapt_config().lambda), (1.0, 10.0));
     assert_ne!(no_kvm.fingerprint, wam.fingerprint);
     assert_eq!((pre.stage.as_str(), wam.stage.as_str()), ("pretrain", "meta-train"));
-    assert_eq!(pre.wam.cfg, wam.wam.cfg);
+    // Meta-trained from a policy pretrained with the variant at the TTT blocks (results §12–§13),
+    // whose variant vectors were dropped: the conditioning names the task only, as
+    // wam-pretrain's does, and the TTT layers normalise their keys and queries.
+    let mut ttt = pre.wam.cfg.ttt.clone().unwrap();
+    ttt.0.qk_norm = true;
+    assert_eq!(wam.wam.cfg, wam_core::model::wam::WamConfig { ttt: Some(ttt), ..pre.wam.cfg.clone() });
+    assert!(!wam.wam.cfg.variant_at_ttt && !wam.wam.cfg.variant_goals);
     assert!(!wam.wam.ttt_blocks().is_empty());
     // The oracle diagnostic: pretrained on the same frames, one goal per task × variant.
     let oracle = TrainedWam::load(&asset("wam-oracle.safetensors"), &dev).expect("assets/wam-oracle.safetensors (the oracle diagnostic)");
