@@ -312,6 +312,11 @@ impl Memory {
 /// few units (the shipped model: below 4), so anything near this is corruption or divergence.
 pub const MAX_FAST_WEIGHT: f32 = 1e6;
 
+/// The first weight no memory may hold (not finite, or above [`MAX_FAST_WEIGHT`]), if any.
+pub fn weight_out_of_bounds(v: &[f32]) -> Option<f32> {
+    v.iter().copied().find(|x| !x.is_finite() || x.abs() > MAX_FAST_WEIGHT)
+}
+
 /// Checks one layer's fast weights as a file holds them: W₁ `[1, H, d, f]` (one memory), W₂
 /// (if any) `[1, H, f, d]` matching it, every size positive and every weight finite and of a
 /// sane magnitude. The message names the tensor.
@@ -324,7 +329,7 @@ fn check_fast(i: usize, w1: &Tensor, w2: Option<&Tensor>) -> Result<(), String> 
     };
     let finite = |name: &str, t: &Tensor| -> Result<(), String> {
         let v = t.flatten_all().and_then(|f| f.to_vec1::<f32>()).map_err(|e| format!("ttt{i}.{name}: {e}"))?;
-        match v.iter().find(|x| !x.is_finite() || x.abs() > MAX_FAST_WEIGHT) {
+        match weight_out_of_bounds(&v) {
             Some(x) => Err(format!("ttt{i}.{name} holds the value {x}: weights must be finite and below {MAX_FAST_WEIGHT:e}")),
             None => Ok(()),
         }

@@ -91,27 +91,18 @@ pub fn memory_from_videos(
 /// Refuses a memory whose weights no memory file may hold ([`crate::memory::MAX_FAST_WEIGHT`]),
 /// so a diverged inner loop is reported where it ran, not later as a "corrupt" file.
 fn check_not_diverged(fast: &[FastWeights], trace: &[AdaptStep], cfg: &AdaptConfig) -> Result<(), PolicyError> {
-    let limit = crate::memory::MAX_FAST_WEIGHT;
-    let mut worst = 0.0f32;
-    'scan: for f in fast {
+    let mut bad = None;
+    for f in fast {
         for t in std::iter::once(&f.w1).chain(f.w2.as_ref()) {
-            for x in t.flatten_all()?.to_dtype(candle_core::DType::F32)?.to_vec1::<f32>()? {
-                if !x.is_finite() {
-                    worst = x;
-                    break 'scan;
-                }
-                worst = worst.max(x.abs());
-            }
+            bad = bad.or(crate::memory::weight_out_of_bounds(&t.flatten_all()?.to_dtype(candle_core::DType::F32)?.to_vec1::<f32>()?));
         }
     }
-    if worst.is_finite() && worst <= limit {
-        return Ok(());
-    }
+    let Some(value) = bad else { return Ok(()) };
     let kvm = |s: Option<&AdaptStep>| s.map_or(f64::NAN, |s| s.loss_kvm);
     Err(PolicyError::Diverged {
         steps: cfg.steps,
-        value: worst,
-        limit,
+        value,
+        limit: crate::memory::MAX_FAST_WEIGHT,
         kvm_first: kvm(trace.first()),
         kvm_last: kvm(trace.last()),
         run: format!("N = {}, η = {}, λ = {}", cfg.steps, cfg.eta, cfg.lambda),

@@ -43,7 +43,7 @@ pub enum PolicyError {
     Diverged {
         /// Inner steps run.
         steps: usize,
-        /// The largest weight's magnitude (or a non-finite value).
+        /// A weight out of bounds (the first found).
         value: f32,
         /// The bound.
         limit: f32,
