@@ -78,7 +78,9 @@ pub fn run(c: BenchCommand) -> Result<()> {
     match c {
         BenchCommand::Sim { steps, frames, episodes, json } => sim(steps, frames, episodes, json),
         BenchCommand::Experts { seeds, first } => experts(first, seeds),
-        BenchCommand::Model { model, ae, batch, reps, json, compare, only_exact } => crate::bench_model::run(crate::bench_model::ModelBench { model, ae, batch, reps, json, compare, only_exact }),
+        BenchCommand::Model { model, ae, batch, reps, json, compare, only_exact } => {
+            wam_core::model::on_compute_pool(|| crate::bench_model::run(crate::bench_model::ModelBench { model, ae, batch, reps, json, compare, only_exact }))
+        }
     }
 }
 

@@ -175,27 +175,29 @@ pub fn eval(mut a: EvalArgs) -> Result<()> {
     std::thread::scope(|s| {
         for _ in 0..a.workers.max(1) {
             s.spawn(|| {
-                while let Some(key) = queue.lock().ok().and_then(|mut q| q.pop()) {
-                    let model = &loaded.iter().find(|l| l.0 == key.method).expect("loaded").1;
-                    match run_trial(model, &cfg, key) {
-                        Ok(r) => {
-                            if let Ok(mut f) = file.lock() {
-                                let _ = writeln!(f, "{}", serde_json::to_string(&r).unwrap_or_default());
-                                let _ = f.flush();
+                wam_core::model::on_compute_pool(|| {
+                    while let Some(key) = queue.lock().ok().and_then(|mut q| q.pop()) {
+                        let model = &loaded.iter().find(|l| l.0 == key.method).expect("loaded").1;
+                        match run_trial(model, &cfg, key) {
+                            Ok(r) => {
+                                if let Ok(mut f) = file.lock() {
+                                    let _ = writeln!(f, "{}", serde_json::to_string(&r).unwrap_or_default());
+                                    let _ = f.flush();
+                                }
+                                bar.set_message(format!("{} {} {}: {:.2}", key.method.name(), key.task, key.setting, r.progress));
+                                if let Ok(mut v) = results.lock() {
+                                    v.push(r);
+                                }
                             }
-                            bar.set_message(format!("{} {} {}: {:.2}", key.method.name(), key.task, key.setting, r.progress));
-                            if let Ok(mut v) = results.lock() {
-                                v.push(r);
+                            Err(e) => {
+                                if let Ok(mut v) = failures.lock() {
+                                    v.push(format!("{key:?}: {e}"));
+                                }
                             }
                         }
-                        Err(e) => {
-                            if let Ok(mut v) = failures.lock() {
-                                v.push(format!("{key:?}: {e}"));
-                            }
-                        }
+                        bar.inc(1);
                     }
-                    bar.inc(1);
-                }
+                })
             });
         }
     });

@@ -91,6 +91,7 @@ fn flag_hint(e: &anyhow::Error) -> Option<&'static str> {
 }
 
 fn run(cli: Cli) -> Result<()> {
+    use wam_core::model::on_compute_pool;
     let Some(command) = cli.command else { return ui_cmd::ui(ui_cmd::UiArgs::default()) };
     match command {
         Command::Ui(a) => ui_cmd::ui(a),
@@ -101,11 +102,11 @@ fn run(cli: Cli) -> Result<()> {
         Command::Tasks => sim_cmd::tasks(),
         Command::Datagen(a) => data_cmd::datagen(a),
         Command::Data(c) => data_cmd::run(c),
-        Command::TrainAe(a) => model_cmd::train_ae(a),
-        Command::Pretrain(a) => model_cmd::pretrain(a),
-        Command::MetaTrain(a) => model_cmd::meta_train(a),
+        Command::TrainAe(a) => on_compute_pool(|| model_cmd::train_ae(a)),
+        Command::Pretrain(a) => on_compute_pool(|| model_cmd::pretrain(a)),
+        Command::MetaTrain(a) => on_compute_pool(|| model_cmd::meta_train(a)),
         Command::OpenLoop(a) => model_cmd::open_loop(a),
-        Command::TrainBaseline(a) => model_cmd::train_baseline(a),
+        Command::TrainBaseline(a) => on_compute_pool(|| model_cmd::train_baseline(a)),
         Command::Adapt(a) => use_cmd::adapt(a),
         Command::Imagine(a) => use_cmd::imagine(a),
         Command::Rollout(a) => use_cmd::rollout(a),

@@ -72,3 +72,14 @@ fn shipped_model_outputs_match_the_golden_file() {
         }
     }
 }
+
+/// Training, `wam eval` and the workstation's jobs run the model on a thread of the compute
+/// pool (`model::on_compute_pool`), the tests and `wam open-loop` on their own thread: the
+/// numbers must be the same to the last bit.
+#[test]
+fn the_compute_pool_changes_no_number() {
+    let caller = std::thread::current().id();
+    let (on_pool, thread) = wam_core::model::on_compute_pool(|| (outputs(), std::thread::current().id()));
+    assert_ne!(thread, caller, "on_compute_pool ran its closure on the calling thread");
+    assert_eq!(on_pool, outputs());
+}

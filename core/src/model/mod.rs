@@ -58,3 +58,24 @@ pub fn seeded_init(varmap: &VarMap, seed: u64, std: impl Fn(&str, &[usize]) -> f
     }
     Ok(())
 }
+
+/// Stack of the compute pool's threads: candle's backward pass walks the graph recursively, and
+/// a second-order meta-training graph is deep (the main thread's 8 MiB; rayon's default is 2).
+const COMPUTE_STACK: usize = 64 << 20;
+
+/// Runs `f` on a thread of rayon's global pool, the one candle's GEMMs and our kernels split
+/// their work over. Called from outside the pool, every parallel op hands its work to the pool
+/// and sleeps, and between ops the workers spin, waiting for more, while the caller runs the
+/// single-threaded ops (candle's elementwise maps): three busy threads on two cores. Run on a
+/// worker, the caller is one of the pool's threads and takes its share of each parallel op.
+/// Training, `wam bench model`, each `wam eval` worker and each workstation job run here; at
+/// most as many callers as the pool has threads run at once (the others wait for a thread), so
+/// nothing run here may wait for another caller.
+pub fn on_compute_pool<T: Send>(f: impl FnOnce() -> T + Send) -> T {
+    // Fails only when the pool already exists (built by an earlier call or a first parallel
+    // op); that pool is then used as it is.
+    let _ = rayon::ThreadPoolBuilder::new().stack_size(COMPUTE_STACK).thread_name(|i| format!("wam-compute-{i}")).build_global();
+    let mut out = None;
+    rayon::scope(|_| out = Some(f()));
+    out.expect("rayon::scope runs its closure before it returns")
+}

@@ -473,7 +473,7 @@ impl Workstation {
         shared.emit(Event::Started { job, id });
         *worker = Some(std::thread::spawn(move || {
             let t0 = Instant::now();
-            let result = work(&shared, &cancel, t0);
+            let result = crate::model::on_compute_pool(|| work(&shared, &cancel, t0));
             let outcome = match result {
                 Ok(()) if cancel.load(Ordering::Relaxed) => Outcome::Cancelled,
                 Ok(()) => Outcome::Done,
