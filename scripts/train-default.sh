@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Reproduces the model files shipped in assets/ on a 2-core CPU, in order: the data, the frame
 # autoencoder, the pretrained WAM, the meta-trained WAM and the baselines. Every step is seeded.
-# Wall times measured on this machine (2 cores) are in the comments; about 3 h in all.
+# Wall times measured on this machine (2 cores) are in the comments; about 4 h in all.
 # Usage: scripts/train-default.sh [PRETRAIN_STEPS] [META_STEPS]
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -26,12 +26,21 @@ $W pretrain --data data/train --steps "$PRE" --seed 0 --out assets/wam-pretrain.
 # video, can tell the policy what they told it: the inner loop the memory is written with at test
 # time too (the checkpoint records it): N = 1, η = 1, λ = 10, no L_vg step, 4 clips spread over
 # the paired human video, normalised keys and queries; the WAM outside the TTT branch learns at
-# 1e-4, the branch 10× faster. 3000 steps, about 50 min (~1 s a step).
+# 1e-4, the branch 10× faster. 3000 steps, then two warm restarts of the cosine schedule into
+# longer ones (resumed with the optimiser state: at step 3000 of a 5000-step schedule, at step
+# 5000 of an 8000-step one; docs/results.md §13–§14: each lengthening was chosen on validation).
+# Every step's batch and noise come from the seed and the step, so this is the computation the
+# shipped file came from, run in three pieces. 8000 steps at ~0.9 s a step, about 2 h.
 $W pretrain --oracle --variant-at-ttt --data data/train --steps 3000 --early-frac 0.5 --seed 0 \
   --out out/wam-variant-at-ttt.safetensors --log out/pretrain-variant-at-ttt.jsonl
 $W meta-train --data data/train --init out/wam-variant-at-ttt.safetensors --steps 3000 --seed 0 \
   --eta 1 --lambda 10 --vg off --human-clips 4 --qk-norm --early-frac 0.5 --lr 1e-4 --ttt-lr-scale 10 \
   --out assets/wam.safetensors --log out/meta-train.jsonl
+for steps in 5000 8000; do
+  $W meta-train --data data/train --resume assets/wam.safetensors --steps $steps --seed 0 \
+    --eta 1 --lambda 10 --vg off --human-clips 4 --early-frac 0.5 --lr 1e-4 --ttt-lr-scale 10 \
+    --out assets/wam.safetensors --log out/meta-train.jsonl
+done
 # The no-kvm baseline (paper Table 2): meta-training from wam-pretrain with λ = 0 (not yet on
 # wam's recipe above; the shipped file is older still: README). 9 min.
 $W meta-train --data data/train --init assets/wam-pretrain.safetensors --steps "$META" --seed 0 \
