@@ -88,3 +88,53 @@ fn fused_scaled_softmax_matches_the_composed_ops_in_value_and_gradient() {
         assert!(max_diff(&flat(&gf), &flat(&gc)) < 10.0 * tol, "{dtype:?} gradient");
     }
 }
+
+#[test]
+fn fused_bias_add_and_gated_residual_match_the_composed_ops_in_value_and_gradients() {
+    use wam_core::model::kernels::{bias_add, gated_add, sum_mid_keepdim};
+    let dev = Device::Cpu;
+    let mut r = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(7);
+    for dtype in [DType::F64, DType::F32] {
+        let tol = if dtype == DType::F64 { 1e-12 } else { 2e-5 };
+        let t = |shape: &[usize], r: &mut rand_chacha::ChaCha8Rng| Var::from_tensor(&wam_core::model::wam::randn(shape, r, &dev).unwrap().to_dtype(dtype).unwrap()).unwrap();
+        // 3 examples × 700 tokens × 40 features: the sums run over several chunks of rows.
+        let (z, y, gate) = (t(&[3, 700, 40], &mut r), t(&[3, 700, 40], &mut r), t(&[3, 1, 40], &mut r));
+        let w = wam_core::model::wam::randn(&[3, 700, 40], &mut r, &dev).unwrap().to_dtype(dtype).unwrap();
+        let fused = gated_add(z.as_tensor(), y.as_tensor(), gate.as_tensor()).unwrap();
+        let composed = (z.as_tensor() + y.as_tensor().broadcast_mul(gate.as_tensor()).unwrap()).unwrap();
+        // The same arithmetic element by element: equal, not just close.
+        assert_eq!(flat(&fused), flat(&composed), "{dtype:?} gated value");
+        let gf = (&fused * &w).unwrap().sum_all().unwrap().backward().unwrap();
+        let gc = (&composed * &w).unwrap().sum_all().unwrap().backward().unwrap();
+        for (name, v) in [("z", &z), ("y", &y), ("gate", &gate)] {
+            let (a, b) = (gf.get(v.as_tensor()).unwrap(), gc.get(v.as_tensor()).unwrap());
+            assert_eq!(a.dims(), b.dims(), "d{name} shape");
+            assert!(max_diff(&flat(a), &flat(b)) < tol * 100.0, "{dtype:?} d{name}");
+        }
+
+        let (x, b) = (t(&[2100, 40], &mut r), t(&[40], &mut r));
+        let w = wam_core::model::wam::randn(&[2100, 40], &mut r, &dev).unwrap().to_dtype(dtype).unwrap();
+        let fused = bias_add(x.as_tensor(), b.as_tensor()).unwrap();
+        let composed = x.as_tensor().broadcast_add(b.as_tensor()).unwrap();
+        assert_eq!(flat(&fused), flat(&composed), "{dtype:?} bias value");
+        let gf = (&fused * &w).unwrap().sum_all().unwrap().backward().unwrap();
+        let gc = (&composed * &w).unwrap().sum_all().unwrap().backward().unwrap();
+        for (name, v) in [("x", &x), ("b", &b)] {
+            let (a, c) = (gf.get(v.as_tensor()).unwrap(), gc.get(v.as_tensor()).unwrap());
+            assert_eq!(a.dims(), c.dims(), "d{name} shape");
+            assert!(max_diff(&flat(a), &flat(c)) < tol * 100.0, "{dtype:?} d{name}");
+        }
+
+        // The sum itself, and its independence of how the threads split the work: the same
+        // input gives the same bits every time.
+        let s = sum_mid_keepdim(y.as_tensor(), Some(z.as_tensor())).unwrap();
+        let reference = (y.as_tensor() * z.as_tensor()).unwrap().sum_keepdim(1).unwrap();
+        assert_eq!(s.dims(), &[3, 1, 40]);
+        assert!(max_diff(&flat(&s), &flat(&reference)) < tol * 100.0, "{dtype:?} sum");
+        for _ in 0..5 {
+            assert_eq!(flat(&sum_mid_keepdim(y.as_tensor(), Some(z.as_tensor())).unwrap()), flat(&s));
+        }
+        // A bias that does not fit is an error from the composed path, not a panic.
+        assert!(bias_add(x.as_tensor(), &Tensor::zeros(7, dtype, &dev).unwrap()).is_err());
+    }
+}

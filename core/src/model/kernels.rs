@@ -12,7 +12,7 @@
 //!   gelu′(x) = ½ (1 + t) + ½ x (1 − t²) u′
 //!   gelu″(x) = (1 − t²) (u′ + ½ x (u″ − 2 t u′²))
 
-use candle_core::{CpuStorage, CustomOp1, CustomOp3, Layout, Result, Shape, Tensor};
+use candle_core::{CpuStorage, CustomOp1, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
 /// √(2/π), for the tanh form of GELU.
@@ -241,8 +241,8 @@ impl CustomOp3 for Modulate {
         let dx = x.apply_op3_no_bwd(scale, &dy, &ModulateDx)?;
         let zeros = scale.zeros_like()?;
         let xhat = x.apply_op3_no_bwd(&zeros, &zeros, &Modulate)?;
-        let dscale = (&dy * xhat)?.sum_keepdim(1)?;
-        let dshift = dy.sum_keepdim(1)?;
+        let dscale = sum_mid_keepdim(&dy, Some(&xhat))?;
+        let dshift = sum_mid_keepdim(&dy, None)?;
         Ok((Some(dx), Some(dscale), Some(dshift)))
     }
 }
@@ -387,4 +387,203 @@ pub fn softmax_scaled(x: &Tensor, s: f64) -> Result<Tensor> {
 /// [`softmax_scaled`] from primitive ops: the reference, and the second-order path.
 pub fn softmax_scaled_composed(x: &Tensor, s: f64) -> Result<Tensor> {
     candle_nn::ops::softmax(&(x * s)?, candle_core::D::Minus1)
+}
+
+// ----- Bias adds and gated residuals, and the sums their gradients need -----
+//
+// Every linear layer adds a bias `[O]` to `[N, O]` rows, and every block adds its attention and
+// MLP outputs through an AdaLN gate `[B, 1, D]` to `[B, L, D]` tokens. Candle's backward of those
+// broadcasts sums the gradient over the broadcast axis with its generic reduction, which divides
+// to find every element's destination and runs on one thread: it was 8–11 % of a training step
+// (`perf` on a real pretraining run). Here the sums over an axis of `[B, L, D]` run in fixed
+// chunks of rows, in parallel, and are added in chunk order, so results do not depend on how the
+// threads split the work. The forward passes compute `x + b` and `z + (y · gate)` element by
+// element exactly as candle's composed ops do (bit-identical values). The fused backward passes
+// are not themselves differentiable: processes that take second-order gradients run the
+// composed forms.
+//
+//   out = x + b:          dx = g,  db = Σ_N g
+//   out = z + y · gate:   dz = g,  dy = g · gate,  dgate = Σ_L g · y
+
+trait Elem: Copy + Send + Sync + Default + std::ops::Add<Output = Self> + std::ops::Mul<Output = Self> {}
+impl Elem for f32 {}
+impl Elem for f64 {}
+
+/// Σ over the middle axis of `[B, L, D]` (`b`, if given, multiplies `a` element by element
+/// first): `[B, D]`.
+fn sum_mid<T: Elem>(a: &[T], b: Option<&[T]>, l: usize, d: usize) -> Vec<T> {
+    let bs = a.len() / (l * d).max(1);
+    let rows = (GRAIN / d.max(1)).max(1);
+    let chunks = l.div_ceil(rows);
+    let partial: Vec<Vec<T>> = (0..bs * chunks)
+        .into_par_iter()
+        .map(|task| {
+            let (bi, ci) = (task / chunks, task % chunks);
+            let mut acc = vec![T::default(); d];
+            for row in ci * rows..((ci + 1) * rows).min(l) {
+                let at = (bi * l + row) * d;
+                match b {
+                    Some(b) => acc.iter_mut().zip(&a[at..at + d]).zip(&b[at..at + d]).for_each(|((s, &x), &y)| *s = *s + x * y),
+                    None => acc.iter_mut().zip(&a[at..at + d]).for_each(|(s, &x)| *s = *s + x),
+                }
+            }
+            acc
+        })
+        .collect();
+    let mut out = vec![T::default(); bs * d];
+    for (task, p) in partial.iter().enumerate() {
+        out[(task / chunks) * d..][..d].iter_mut().zip(p).for_each(|(s, &x)| *s = *s + x);
+    }
+    out
+}
+
+/// `z + y · gate` (`z` absent: `y · gate`) for `[B, L, D]` with `gate` `[B, D]`.
+fn gated<T: Elem>(z: Option<&[T]>, y: &[T], gate: &[T], l: usize, d: usize) -> Vec<T> {
+    let mut out = vec![T::default(); y.len()];
+    let rows = (GRAIN / d.max(1)).max(1);
+    out.par_chunks_mut(rows * d).enumerate().for_each(|(ci, o)| {
+        for (ri, o) in o.chunks_mut(d).enumerate() {
+            let row = ci * rows + ri;
+            let (at, g) = (row * d, &gate[batch_of(row, l) * d..][..d]);
+            match z {
+                Some(z) => o.iter_mut().zip(&z[at..at + d]).zip(&y[at..at + d]).zip(g).for_each(|(((o, &z), &y), &g)| *o = z + y * g),
+                None => o.iter_mut().zip(&y[at..at + d]).zip(g).for_each(|((o, &y), &g)| *o = y * g),
+            }
+        }
+    });
+    out
+}
+
+/// Σ over the middle axis of `[B, L, D]`, times the second operand when there is one: `[B, 1, D]`.
+struct SumMid {
+    product: bool,
+}
+
+impl CustomOp2 for SumMid {
+    fn name(&self) -> &'static str {
+        "wam-sum-mid"
+    }
+    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<(CpuStorage, Shape)> {
+        let (b, l, d) = dims_bld(l1)?;
+        if self.product && l1.shape() != l2.shape() {
+            candle_core::bail!("{}: the operands differ in shape", self.name());
+        }
+        let out = match (slices(s1, l1, self.name())?, slices(s2, l2, self.name())?) {
+            (CpuSlice::F32(a), CpuSlice::F32(c)) => CpuStorage::F32(sum_mid(a, self.product.then_some(c), l, d)),
+            (CpuSlice::F64(a), CpuSlice::F64(c)) => CpuStorage::F64(sum_mid(a, self.product.then_some(c), l, d)),
+            _ => candle_core::bail!("{}: mixed dtypes", self.name()),
+        };
+        Ok((out, Shape::from((b, 1, d))))
+    }
+}
+
+/// Σ over axis 1 of `[B, L, D]` (times `b` element by element, if given), keeping the axis:
+/// fused and parallel, not differentiable (for gradients).
+pub fn sum_mid_keepdim(a: &Tensor, b: Option<&Tensor>) -> Result<Tensor> {
+    let a = a.contiguous()?;
+    match b {
+        Some(b) => a.apply_op2_no_bwd(&b.contiguous()?, &SumMid { product: true }),
+        None => a.apply_op2_no_bwd(&a, &SumMid { product: false }),
+    }
+}
+
+/// `x + b` over rows `[N, O]`, `b` `[O]`, as a `[1, N, O]` gated add with a unit gate.
+struct BiasAdd;
+
+impl CustomOp2 for BiasAdd {
+    fn name(&self) -> &'static str {
+        "wam-bias-add"
+    }
+    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<(CpuStorage, Shape)> {
+        let o = l2.shape().elem_count();
+        if l1.shape().dims().last() != Some(&o) || l2.shape().rank() != 1 {
+            candle_core::bail!("{}: a bias of {:?} does not fit rows of {:?}", self.name(), l2.shape(), l1.shape());
+        }
+        let out = match (slices(s1, l1, self.name())?, slices(s2, l2, self.name())?) {
+            (CpuSlice::F32(x), CpuSlice::F32(b)) => CpuStorage::F32(bias_rows(x, b)),
+            (CpuSlice::F64(x), CpuSlice::F64(b)) => CpuStorage::F64(bias_rows(x, b)),
+            _ => candle_core::bail!("{}: mixed dtypes", self.name()),
+        };
+        Ok((out, l1.shape().clone()))
+    }
+    fn bwd(&self, x: &Tensor, b: &Tensor, _res: &Tensor, g: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let o = b.elem_count();
+        let rows = x.elem_count() / o.max(1);
+        let db = sum_mid_keepdim(&g.reshape((1, rows, o))?, None)?.reshape(o)?;
+        Ok((Some(g.clone()), Some(db)))
+    }
+}
+
+fn bias_rows<T: Elem>(x: &[T], b: &[T]) -> Vec<T> {
+    let o = b.len().max(1);
+    let mut out = vec![T::default(); x.len()];
+    let rows = (GRAIN / o).max(1);
+    out.par_chunks_mut(rows * o).zip(x.par_chunks(rows * o)).for_each(|(o_, x)| {
+        for (o_, x) in o_.chunks_mut(o).zip(x.chunks(o)) {
+            o_.iter_mut().zip(x).zip(b).for_each(|((o_, &x), &b)| *o_ = x + b);
+        }
+    });
+    out
+}
+
+/// `x + b` for `x` `[…, O]` and a bias `b` `[O]`: fused, or candle's broadcast add when this
+/// process takes second-order gradients.
+pub fn bias_add(x: &Tensor, b: &Tensor) -> Result<Tensor> {
+    if super::meta::second_order_enabled() || x.elem_count() < GRAIN || b.rank() != 1 || x.dims().last() != Some(&b.elem_count()) {
+        return x.broadcast_add(b);
+    }
+    x.contiguous()?.apply_op2(&b.contiguous()?, BiasAdd)
+}
+
+/// `z + y · gate` for `[B, L, D]` tokens and a gate `[B, 1, D]`.
+struct GatedAdd;
+
+/// `g · gate`: the gradient of [`GatedAdd`] with respect to `y` (not differentiable).
+struct GateMul;
+
+impl CustomOp3 for GatedAdd {
+    fn name(&self) -> &'static str {
+        "wam-gated-add"
+    }
+    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout, s3: &CpuStorage, l3: &Layout) -> Result<(CpuStorage, Shape)> {
+        let (_, l, d) = dims_bld(l1)?;
+        let out = match (slices(s1, l1, self.name())?, slices(s2, l2, self.name())?, slices(s3, l3, self.name())?) {
+            (CpuSlice::F32(z), CpuSlice::F32(y), CpuSlice::F32(g)) => CpuStorage::F32(gated(Some(z), y, g, l, d)),
+            (CpuSlice::F64(z), CpuSlice::F64(y), CpuSlice::F64(g)) => CpuStorage::F64(gated(Some(z), y, g, l, d)),
+            _ => candle_core::bail!("{}: mixed dtypes", self.name()),
+        };
+        Ok((out, l1.shape().clone()))
+    }
+    fn bwd(&self, _z: &Tensor, y: &Tensor, gate: &Tensor, _res: &Tensor, g: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let g = g.contiguous()?;
+        let dy = g.apply_op2_no_bwd(gate, &GateMul)?;
+        let dgate = sum_mid_keepdim(&g, Some(y))?;
+        Ok((Some(g), Some(dy), Some(dgate)))
+    }
+}
+
+impl CustomOp2 for GateMul {
+    fn name(&self) -> &'static str {
+        "wam-gate-mul"
+    }
+    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<(CpuStorage, Shape)> {
+        let (_, l, d) = dims_bld(l1)?;
+        let out = match (slices(s1, l1, self.name())?, slices(s2, l2, self.name())?) {
+            (CpuSlice::F32(y), CpuSlice::F32(g)) => CpuStorage::F32(gated(None, y, g, l, d)),
+            (CpuSlice::F64(y), CpuSlice::F64(g)) => CpuStorage::F64(gated(None, y, g, l, d)),
+            _ => candle_core::bail!("{}: mixed dtypes", self.name()),
+        };
+        Ok((out, l1.shape().clone()))
+    }
+}
+
+/// `z + y · gate` for tokens `z`, `y` `[B, L, D]` and a gate `[B, 1, D]` (a gated residual):
+/// fused, or composed from candle's broadcast ops when this process takes second-order
+/// gradients.
+pub fn gated_add(z: &Tensor, y: &Tensor, gate: &Tensor) -> Result<Tensor> {
+    let (b, _, d) = z.dims3()?;
+    if super::meta::second_order_enabled() || z.elem_count() < GRAIN || gate.dims() != [b, 1, d] || y.dims() != z.dims() {
+        return z + y.broadcast_mul(gate)?;
+    }
+    z.contiguous()?.apply_op3(&y.contiguous()?, &gate.contiguous()?, GatedAdd)
 }

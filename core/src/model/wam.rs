@@ -223,10 +223,12 @@ impl Lin {
         Ok(Lin { w: vb.get((i, o), "weight")?, b: vb.get(o, "bias")? })
     }
     /// Applies it. A `[B, L, in]` input runs as one `[B·L, in] × [in, out]` GEMM: candle's
-    /// broadcast matmul would run B small ones (and B more in the backward pass).
+    /// broadcast matmul would run B small ones (and B more in the backward pass). The bias add is
+    /// fused ([`super::kernels::bias_add`]: its gradient is a parallel column sum).
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        match x.dims() {
-            &[b, l, i] => x.reshape((b * l, i))?.matmul(&self.w)?.broadcast_add(&self.b)?.reshape((b, l, self.w.dim(1)?)),
+        match *x.dims() {
+            [b, l, i] => super::kernels::bias_add(&x.reshape((b * l, i))?.matmul(&self.w)?, &self.b)?.reshape((b, l, self.w.dim(1)?)),
+            [_, _] => super::kernels::bias_add(&x.matmul(&self.w)?, &self.b),
             _ => x.broadcast_matmul(&self.w)?.broadcast_add(&self.b),
         }
     }
@@ -278,6 +280,10 @@ impl Expert {
 
 fn modulate(x: &Tensor, shift: &Tensor, scale: &Tensor) -> Result<Tensor> {
     super::kernels::ln_modulate(x, shift, scale)
+}
+
+fn gated_add(z: &Tensor, y: &Tensor, gate: &Tensor) -> Result<Tensor> {
+    super::kernels::gated_add(z, y, gate)
 }
 
 /// An MM-DiT block: a video expert and an action expert coupled by joint attention.
@@ -355,12 +361,12 @@ impl Block {
             parts.push((ha.clone(), &self.action));
         }
         let att = self.attention(&parts)?;
-        let z = (z + att[0].broadcast_mul(&mv[2])?)?;
-        let z = (&z + self.video.fc2.forward(&gelu(&self.video.fc1.forward(&modulate(&z, &mv[3], &mv[4])?)?)?)?.broadcast_mul(&mv[5])?)?;
+        let z = gated_add(z, &att[0], &mv[2])?;
+        let z = gated_add(&z, &self.video.fc2.forward(&gelu(&self.video.fc1.forward(&modulate(&z, &mv[3], &mv[4])?)?)?)?, &mv[5])?;
         let x = match (x, ma) {
             (Some(x), Some((_, ma))) => {
-                let x = (x + att[1].broadcast_mul(&ma[2])?)?;
-                Some((&x + self.action.fc2.forward(&gelu(&self.action.fc1.forward(&modulate(&x, &ma[3], &ma[4])?)?)?)?.broadcast_mul(&ma[5])?)?)
+                let x = gated_add(x, &att[1], &ma[2])?;
+                Some(gated_add(&x, &self.action.fc2.forward(&gelu(&self.action.fc1.forward(&modulate(&x, &ma[3], &ma[4])?)?)?)?, &ma[5])?)
             }
             _ => None,
         };
