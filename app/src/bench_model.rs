@@ -343,13 +343,21 @@ fn other_figures(exe: &Path, o: &ModelBench) -> Result<Value> {
     }
     let mut with_json = args.clone();
     with_json.push("--json".into());
-    let out = std::process::Command::new(exe).args(&with_json).output().with_context(|| format!("running {}", exe.display()))?;
+    // The other build runs in the environment the user gave, not with what this build set.
+    let command = || {
+        let mut c = std::process::Command::new(exe);
+        if wam_core::model::candle_spin_set_here() {
+            c.env_remove(wam_core::model::CANDLE_SPIN_VAR);
+        }
+        c
+    };
+    let out = command().args(&with_json).output().with_context(|| format!("running {}", exe.display()))?;
     if out.status.success() {
         if let Ok(v) = serde_json::from_slice::<Value>(&out.stdout) {
             return Ok(v);
         }
     }
-    let out = std::process::Command::new(exe).args(&args).output().with_context(|| format!("running {}", exe.display()))?;
+    let out = command().args(&args).output().with_context(|| format!("running {}", exe.display()))?;
     if !out.status.success() {
         anyhow::bail!("{} bench model failed: {}", exe.display(), String::from_utf8_lossy(&out.stderr));
     }

@@ -59,6 +59,33 @@ pub fn seeded_init(varmap: &VarMap, seed: u64, std: impl Fn(&str, &[usize]) -> f
     Ok(())
 }
 
+/// The variable candle reads, once, for how many times its elementwise worker threads spin
+/// (`pause`) after each job before they sleep.
+pub const CANDLE_SPIN_VAR: &str = "CANDLE_BARRIER_POOL_SPIN_LIMIT";
+
+/// Whether [`limit_candle_spin`] set [`CANDLE_SPIN_VAR`] (the user had not).
+static CANDLE_SPIN_SET_HERE: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Makes candle's elementwise worker threads sleep soon after each job. Candle runs its binary
+/// maps on a pool of its own beside rayon's, whose threads spin 25 000 times after every job:
+/// with a map every few hundred microseconds they never sleep, and on two cores that spinning
+/// took 30 % of a training run's CPU samples (`perf`) from the compute pool's second thread.
+/// With 100 spins the same 100 pretraining steps took 14 s instead of 17–18 s, with the same
+/// losses to the last digit. Call it first thing in `main`, before any thread starts (it sets an
+/// environment variable); a value the user set is kept.
+pub fn limit_candle_spin() {
+    if std::env::var_os(CANDLE_SPIN_VAR).is_none() {
+        std::env::set_var(CANDLE_SPIN_VAR, "100");
+        CANDLE_SPIN_SET_HERE.store(true, std::sync::atomic::Ordering::Relaxed);
+    }
+}
+
+/// Whether this process set [`CANDLE_SPIN_VAR`] itself (so another build run as a child for a
+/// comparison should not inherit it).
+pub fn candle_spin_set_here() -> bool {
+    CANDLE_SPIN_SET_HERE.load(std::sync::atomic::Ordering::Relaxed)
+}
+
 /// Stack of the compute pool's threads: candle's backward pass walks the graph recursively, and
 /// a second-order meta-training graph is deep (the main thread's 8 MiB; rayon's default is 2).
 const COMPUTE_STACK: usize = 64 << 20;
