@@ -47,9 +47,13 @@ $W meta-train --data data/train --init assets/wam-pretrain.safetensors --steps "
   --eta 0.1 --lambda 0 --out assets/wam-no-kvm.safetensors --log out/meta-train-no-kvm.jsonl
 # The oracle diagnostic (the variant in the goal; not a method of the paper): pretrained from
 # scratch with one goal per task × variant and half the examples from the first 16 steps of
-# their episode, where three of the five tasks are decided. 3000 steps, 15 min (a 600-step
-# fine-tune of wam-pretrain, `train-baseline oracle`, learns to ignore its goal: results §5).
-$W pretrain --oracle --data data/train --steps 3000 --early-frac 0.5 --seed 0 \
+# their episode, where three of the five tasks are decided (a 600-step fine-tune of
+# wam-pretrain, `train-baseline oracle`, learns to ignore its goal: results §5). 12 000 steps
+# (docs/results.md §15: 3 000 left the policy undertrained), 0.14 s a step, 28 min. The shipped
+# file ran its first 3 000 steps with session 12's build and resumed (`--resume`) with
+# session 13's, whose gradient sums add in another order: a run of this line gives the same
+# losses to float rounding, not the same bits.
+$W pretrain --oracle --data data/train --steps 12000 --early-frac 0.5 --seed 0 \
   --out assets/wam-oracle.safetensors --log out/train-oracle.jsonl
 # The paper's other baselines, from wam-pretrain, the same data and META steps (not yet on wam's
 # recipe).
