@@ -487,7 +487,7 @@ pub fn sum_mid_keepdim(a: &Tensor, b: Option<&Tensor>) -> Result<Tensor> {
     }
 }
 
-/// `x + b` over rows `[N, O]`, `b` `[O]`, as a `[1, N, O]` gated add with a unit gate.
+/// `x + b` over rows `[N, O]`, `b` `[O]`; the bias gradient is [`sum_mid_keepdim`] over the rows.
 struct BiasAdd;
 
 impl CustomOp2 for BiasAdd {
