@@ -18,29 +18,21 @@ $W train-ae --data data/ae --steps 2500 --warmup 100 --seed 0 --out assets/ae.sa
 # Pretraining: proprioception standardised from the data (heights relative to the table top),
 # 6000 steps of batch 16, 30 min.
 $W pretrain --data data/train --steps "$PRE" --seed 0 --out assets/wam-pretrain.safetensors --log out/pretrain.jsonl
-# The method, `wam` (docs/results.md §12–§13): first a policy pretrained with the variant where
+# The method, `wam` (docs/results.md §12–§16): first a policy pretrained with the variant where
 # a memory's read-out enters (`--variant-at-ttt`: a learned vector per task × variant added to the
 # video tokens after each TTT block; privileged labels in pretraining only — the paper's
-# pretraining has none; this intermediate is not shipped), 3000 steps, 15 min. Then meta-training
+# pretraining has none; this intermediate is not shipped), 12 000 steps (§15: 3 000 left the
+# policy undertrained), 0.155 s a step, 31 min (45 with the machine shared). Then meta-training
 # (algorithm 1) from it with the vectors dropped, so only the memory, written from the human
 # video, can tell the policy what they told it: the inner loop the memory is written with at test
 # time too (the checkpoint records it): N = 1, η = 1, λ = 10, no L_vg step, 4 clips spread over
 # the paired human video, normalised keys and queries; the WAM outside the TTT branch learns at
-# 1e-4, the branch 10× faster. 3000 steps, then two warm restarts of the cosine schedule into
-# longer ones (resumed with the optimiser state: at step 3000 of a 5000-step schedule, at step
-# 5000 of an 8000-step one; docs/results.md §13–§14: each lengthening was chosen on validation).
-# Every step's batch and noise come from the seed and the step, so this is the computation the
-# shipped file came from, run in three pieces. 8000 steps at ~0.9 s a step, about 2 h.
-$W pretrain --oracle --variant-at-ttt --data data/train --steps 3000 --early-frac 0.5 --seed 0 \
+# 1e-4, the branch 10× faster. 3000 steps, 0.64 s a step, 34 min.
+$W pretrain --oracle --variant-at-ttt --data data/train --steps 12000 --early-frac 0.5 --seed 0 \
   --out out/wam-variant-at-ttt.safetensors --log out/pretrain-variant-at-ttt.jsonl
 $W meta-train --data data/train --init out/wam-variant-at-ttt.safetensors --steps 3000 --seed 0 \
   --eta 1 --lambda 10 --vg off --human-clips 4 --qk-norm --early-frac 0.5 --lr 1e-4 --ttt-lr-scale 10 \
   --out assets/wam.safetensors --log out/meta-train.jsonl
-for steps in 5000 8000; do
-  $W meta-train --data data/train --resume assets/wam.safetensors --steps $steps --seed 0 \
-    --eta 1 --lambda 10 --vg off --human-clips 4 --early-frac 0.5 --lr 1e-4 --ttt-lr-scale 10 \
-    --out assets/wam.safetensors --log out/meta-train.jsonl
-done
 # The no-kvm baseline (paper Table 2): meta-training from wam-pretrain with λ = 0 (not yet on
 # wam's recipe above; the shipped file is older still: README). 9 min.
 $W meta-train --data data/train --init assets/wam-pretrain.safetensors --steps "$META" --seed 0 \
