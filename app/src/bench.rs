@@ -56,6 +56,10 @@ pub enum BenchCommand {
         /// Another `wam` binary: run its bench and ours in alternation and print the ratios.
         #[arg(long)]
         compare: Option<std::path::PathBuf>,
+        /// With --compare: how many times to alternate the two builds (each figure is the best
+        /// over the rounds; more rounds on a machine whose load drifts).
+        #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u32).range(1..))]
+        rounds: u32,
         /// (internal) Only the exact meta-training step.
         #[arg(long, hide = true)]
         only_exact: bool,
@@ -78,8 +82,8 @@ pub fn run(c: BenchCommand) -> Result<()> {
     match c {
         BenchCommand::Sim { steps, frames, episodes, json } => sim(steps, frames, episodes, json),
         BenchCommand::Experts { seeds, first } => experts(first, seeds),
-        BenchCommand::Model { model, ae, batch, reps, json, compare, only_exact } => {
-            wam_core::model::on_compute_pool(|| crate::bench_model::run(crate::bench_model::ModelBench { model, ae, batch, reps, json, compare, only_exact }))
+        BenchCommand::Model { model, ae, batch, reps, json, compare, rounds, only_exact } => {
+            wam_core::model::on_compute_pool(|| crate::bench_model::run(crate::bench_model::ModelBench { model, ae, batch, reps, json, compare, rounds: rounds as usize, only_exact }))
         }
     }
 }

@@ -34,6 +34,8 @@ pub struct ModelBench {
     pub reps: usize,
     pub json: bool,
     pub compare: Option<PathBuf>,
+    /// Alternations of the two builds under `compare`.
+    pub rounds: usize,
     /// Internal: only the exact meta step (run in a child with CANDLE_GRAD_DO_NOT_DETACH=1).
     pub only_exact: bool,
 }
@@ -346,8 +348,8 @@ fn other_figures(exe: &Path, o: &ModelBench) -> Result<Value> {
     // The other build runs in the environment the user gave, not with what this build set.
     let command = || {
         let mut c = std::process::Command::new(exe);
-        if wam_core::model::candle_spin_set_here() {
-            c.env_remove(wam_core::model::CANDLE_SPIN_VAR);
+        for var in wam_core::model::candle_env_set_here() {
+            c.env_remove(var);
         }
         c
     };
@@ -377,20 +379,20 @@ fn other_figures(exe: &Path, o: &ModelBench) -> Result<Value> {
 }
 
 fn compare(o: &ModelBench, other: &Path) -> Result<()> {
-    // Alternate the two builds twice and keep each one's best figure, so drift in the machine's
-    // load hits both alike.
+    // Alternate the two builds and keep each one's best figure, so drift in the machine's load
+    // hits both alike.
     let me = std::env::current_exe()?;
     let mut ours: Vec<Value> = Vec::new();
     let mut theirs: Vec<Value> = Vec::new();
-    for round in 0..2 {
-        eprintln!("compare: round {} of 2 …", round + 1);
+    for round in 0..o.rounds {
+        eprintln!("compare: round {} of {} …", round + 1, o.rounds);
         ours.push(other_figures(&me, o)?);
         theirs.push(other_figures(other, o)?);
     }
     let best = |vs: &[Value], k: &str| vs.iter().filter_map(|v| v.get(k).and_then(|x| x.as_f64())).fold(None, |a: Option<f64>, x| Some(a.map_or(x, |a| a.min(x))));
     let keys = ["policy_step_ms", "policy_sample_only_ms", "adapt_10s_ms", "preview_16_ms", "forward_b16_ms", "train_step_b16_ms", "meta_step_first_order_b16_ms", "meta_step_exact_b16_ms"];
     let mut table = Map::new();
-    println!("{:<32} {:>12} {:>12} {:>8}", "figure (best of 2, ms)", "this build", "other", "speed-up");
+    println!("{:<32} {:>12} {:>12} {:>8}", format!("figure (best of {}, ms)", o.rounds), "this build", "other", "speed-up");
     for k in keys {
         let (a, b) = (best(&ours, k), best(&theirs, k));
         let fmt = |x: Option<f64>| x.map(|v| format!("{v:.1}")).unwrap_or_else(|| "-".into());

@@ -57,7 +57,7 @@ enum Command {
 }
 
 fn main() -> std::process::ExitCode {
-    wam_core::model::limit_candle_spin();
+    wam_core::model::tune_candle_env();
     tracing_subscriber::fmt().with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into())).with_writer(std::io::stderr).init();
     // A user's mistake gets the message and its causes, never a stack trace (even with
     // RUST_BACKTRACE set, which anyhow would honour).

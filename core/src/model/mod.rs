@@ -63,27 +63,42 @@ pub fn seeded_init(varmap: &VarMap, seed: u64, std: impl Fn(&str, &[usize]) -> f
 /// (`pause`) after each job before they sleep.
 pub const CANDLE_SPIN_VAR: &str = "CANDLE_BARRIER_POOL_SPIN_LIMIT";
 
-/// Whether [`limit_candle_spin`] set [`CANDLE_SPIN_VAR`] (the user had not).
-static CANDLE_SPIN_SET_HERE: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+/// The variable candle (and rayon) read for the number of compute threads.
+pub const THREADS_VAR: &str = "RAYON_NUM_THREADS";
 
-/// Makes candle's elementwise worker threads sleep soon after each job. Candle runs its binary
-/// maps on a pool of its own beside rayon's, whose threads spin 25 000 times after every job:
-/// with a map every few hundred microseconds they never sleep, and on two cores that spinning
-/// took 30 % of a training run's CPU samples (`perf`) from the compute pool's second thread.
-/// With 100 spins the same 100 pretraining steps took 14 s instead of 17–18 s, with the same
-/// losses to the last digit. Call it first thing in `main`, before any thread starts (it sets an
-/// environment variable); a value the user set is kept.
-pub fn limit_candle_spin() {
+/// Which of [`CANDLE_SPIN_VAR`] and [`THREADS_VAR`] [`tune_candle_env`] set (the user had not).
+static SET_HERE: std::sync::Mutex<Vec<&'static str>> = std::sync::Mutex::new(Vec::new());
+
+/// Sets two environment variables candle reads, unless the user set them; call it first thing
+/// in `main`, before any thread starts.
+///
+/// - [`CANDLE_SPIN_VAR`] = 100: candle runs its binary maps on a pool of its own beside rayon's,
+///   whose threads spin 25 000 times after every job; with a map every few hundred microseconds
+///   they never sleep, and on two cores that spinning took 30 % of a training run's CPU samples
+///   (`perf`) from the compute pool's second thread. With 100 spins the same 100 pretraining
+///   steps took 14 s instead of 17–18 s, with the same losses to the last digit.
+/// - [`THREADS_VAR`] = the number candle computes by default (physical cores). Unset, candle
+///   computes it again at *every* matmul: on a machine whose cores all have the same capacity
+///   that means opening and parsing `/proc/cpuinfo` (`num_cpus::get_physical`), 6 % of a
+///   rollout's CPU samples in the kernel formatting that file. Set, it is one variable lookup;
+///   candle's GEMMs get the same thread count as before, and rayon's pool (which would size
+///   itself by logical CPUs) the same number, which differs only with SMT.
+pub fn tune_candle_env() {
+    let mut set = SET_HERE.lock().unwrap_or_else(|e| e.into_inner());
     if std::env::var_os(CANDLE_SPIN_VAR).is_none() {
         std::env::set_var(CANDLE_SPIN_VAR, "100");
-        CANDLE_SPIN_SET_HERE.store(true, std::sync::atomic::Ordering::Relaxed);
+        set.push(CANDLE_SPIN_VAR);
+    }
+    if std::env::var_os(THREADS_VAR).is_none() {
+        std::env::set_var(THREADS_VAR, candle_core::utils::get_num_threads().to_string());
+        set.push(THREADS_VAR);
     }
 }
 
-/// Whether this process set [`CANDLE_SPIN_VAR`] itself (so another build run as a child for a
-/// comparison should not inherit it).
-pub fn candle_spin_set_here() -> bool {
-    CANDLE_SPIN_SET_HERE.load(std::sync::atomic::Ordering::Relaxed)
+/// The variables this process set itself in [`tune_candle_env`] (another build run as a child
+/// for a comparison should not inherit them).
+pub fn candle_env_set_here() -> Vec<&'static str> {
+    SET_HERE.lock().unwrap_or_else(|e| e.into_inner()).clone()
 }
 
 /// Stack of the compute pool's threads: candle's backward pass walks the graph recursively, and
