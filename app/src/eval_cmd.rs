@@ -58,6 +58,10 @@ pub struct EvalArgs {
     /// Inner step size η (default: each model's meta-training η, else the paper's 0.01).
     #[arg(long)]
     eta: Option<f64>,
+    /// Clips each human video writes into a memory, evenly spread over it (default 16, what a
+    /// 10 s video holds; the memory methods only).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+    clips: Option<u64>,
     /// Folder with the checkpoints (wam.safetensors, wam-pretrain.safetensors, ae.safetensors, …).
     #[arg(long)]
     models: Option<PathBuf>,
@@ -105,7 +109,7 @@ pub fn eval(mut a: EvalArgs) -> Result<()> {
     if a.execute == 0 || a.execute > 8 || a.samples == 0 {
         anyhow::bail!("--execute wants 1 to 8 actions of each chunk and --samples at least 1 (got {} and {})", a.execute, a.samples);
     }
-    let cfg = EvalConfig { seed: a.seed, max_steps: a.max_steps, execute: a.execute, ode_steps: 8, samples: a.samples, steps: a.steps, eta: a.eta };
+    let cfg = EvalConfig { seed: a.seed, max_steps: a.max_steps, execute: a.execute, ode_steps: 8, samples: a.samples, steps: a.steps, eta: a.eta, clips: a.clips.map(|c| c as usize) };
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
 
     // Which methods can run here; the others are reported as missing, with why.
@@ -231,7 +235,7 @@ fn report(a: &EvalArgs, cfg: &EvalConfig, all: &[TrialResult], missing: &[(Metho
     let mut md = String::new();
     md += "# Evaluation report\n\n";
     md += &format!(
-        "Command: `wam eval --methods {} --tasks {} --settings {} --trials {} --seed {} --demos {} --steps {}{}{}{}{}`  \n",
+        "Command: `wam eval --methods {} --tasks {} --settings {} --trials {} --seed {} --demos {} --steps {}{}{}{}{}{}`  \n",
         a.methods,
         a.tasks,
         a.settings,
@@ -241,6 +245,7 @@ fn report(a: &EvalArgs, cfg: &EvalConfig, all: &[TrialResult], missing: &[(Metho
         a.steps,
         a.max_steps.map(|m| format!(" --max-steps {m}")).unwrap_or_default(),
         a.eta.map(|e| format!(" --eta {e}")).unwrap_or_default(),
+        a.clips.map(|c| format!(" --clips {c}")).unwrap_or_default(),
         if a.swap { " --swap" } else { "" },
         if a.quick { " --quick" } else { "" }
     );

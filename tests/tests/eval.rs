@@ -29,7 +29,7 @@ fn the_steering_classifier_names_the_variant_every_expert_performed() {
 #[test]
 fn a_trial_is_reproducible_from_its_seed() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets");
-    let cfg = EvalConfig { seed: 500, max_steps: Some(8), execute: 4, ode_steps: 4, samples: 1, steps: 1, eta: Some(0.01) };
+    let cfg = EvalConfig { seed: 500, max_steps: Some(8), execute: 4, ode_steps: 4, samples: 1, steps: 1, eta: Some(0.01), clips: None };
     let m = load_method(&dir, Method::WamTtt).unwrap();
     let key = TrialKey { method: Method::WamTtt, task: Task::SwapPlace, setting: Setting::New, index: 3, demos: 1, swap: false };
     let a = run_trial(&m, &cfg, key).unwrap();
@@ -49,6 +49,13 @@ fn a_trial_is_reproducible_from_its_seed() {
     let two = |m: Method| run_trial(&load_method(&dir, m).unwrap(), &cfg, TrialKey { method: m, demos: 2, ..key }).unwrap().memory_bytes;
     assert_eq!(two(Method::Icl), 2 * icl);
     assert_eq!(two(Method::WamTtt), a.memory_bytes);
+    // --clips reaches the memory: 4 clips of the video write another memory than the default
+    // 16, the same size; 16 named is the default.
+    let with_clips = |c: Option<usize>| run_trial(&m, &EvalConfig { clips: c, ..cfg.clone() }, key).unwrap();
+    let four = with_clips(Some(4));
+    assert_ne!(four.memory_digest, a.memory_digest, "4 clips write the same memory as 16");
+    assert_eq!(four.memory_bytes, a.memory_bytes);
+    assert_eq!(with_clips(Some(16)).memory_digest, a.memory_digest);
     let empty = tempfile::tempdir().unwrap();
     assert!(load_method(empty.path(), Method::NoKvm).err().unwrap().to_string().contains("not trained yet"));
 }
