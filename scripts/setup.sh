@@ -94,4 +94,5 @@ cargo build --release --locked -p wam "${FEATURES[@]}"
 # A copy of the library beside the binaries (see scripts/rpath.rs).
 mkdir -p "$CARGO_TARGET_DIR/release/mujoco-lib"
 cp -f "$MJ_DIR/mujoco/libmujoco.so.$MJ_VERSION" "$CARGO_TARGET_DIR/release/mujoco-lib/"
-say "ready: scripts/wam --help   (binary: $CARGO_TARGET_DIR/release/wam)"
+# Wall time (issue 16: a fresh machine's setup, measured where it runs; seconds once set up).
+say "ready in ${SECONDS} s: scripts/wam --help   (binary: $CARGO_TARGET_DIR/release/wam)"

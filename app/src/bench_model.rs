@@ -190,8 +190,10 @@ fn measure(o: &ModelBench) -> Result<Value> {
     // A real human demo when the autoencoder is there: the built-in avatar's deliver-drink /
     // left in the new setting, scene and motion seed 7 (about 10 s), the video the Demos
     // screen's `h` makes for those choices; written into a memory by the test-time pipeline
-    // with the model's own inner loop, exactly as the workstation and `wam eval` do.
+    // with the model's own inner loop and clip count, exactly as the workstation and `wam eval`
+    // do. The inner loop alone (`adapt_10s`) is timed on 16 clips, issue 12's fixed figure.
     let acfg = frozen.adapt_config();
+    let own_clips = frozen.clips_per_video();
     let mut mem = w.init_fast(1)?;
     let (vids, g) = match &ae {
         Some(ae) if ae.ae.cfg.resolution == DEFAULT_RESOLUTION as usize && c.latent_channels == ae.ae.cfg.channels => {
@@ -202,11 +204,12 @@ fn measure(o: &ModelBench) -> Result<Value> {
             let videos = [frames];
             if has_ttt {
                 let t = time(o.reps, &mut || {
-                    let a = memory_from_videos(&pol, &videos, Task::DeliverDrink, &acfg, DEMO_CLIPS, None, &mut |_| {}, &AtomicBool::new(false))?.context("adaptation stopped")?;
+                    let a = memory_from_videos(&pol, &videos, Task::DeliverDrink, &acfg, own_clips, None, &mut |_| {}, &AtomicBool::new(false))?.context("adaptation stopped")?;
                     mem = a.fast;
                     Ok(())
                 })?;
                 put(&mut out, "demo_to_memory", t, 0.0);
+                out.insert("demo_to_memory_clips".into(), json!(own_clips));
                 out.insert("memory_digest".into(), json!(weights_digest(&mem)?));
             }
             let clips = videos_to_clips(&pol, &videos, DEMO_CLIPS, &mut |_| {}, &AtomicBool::new(false))?.context("encoding stopped")?;
@@ -314,6 +317,9 @@ fn print_table(r: &Value) {
     row("meta-training step, first order, batch 16", "meta_step_first_order_b16");
     row("meta-training step, exact, batch 16", "meta_step_exact_b16");
     row("adaptation, 10 s video (16 clips), N = 1", "adapt_10s");
+    if let Some(n) = f("demo_to_memory_clips") {
+        row(&format!("demo to memory (encode + inner loop, {n} clips)"), "demo_to_memory");
+    }
     row("policy step (8 Euler steps + decode)", "policy_step");
     row("  of which sampling", "policy_sample_only");
     row("preview, 16 frames (sim, encode, decode)", "preview_16");

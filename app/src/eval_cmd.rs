@@ -58,8 +58,9 @@ pub struct EvalArgs {
     /// Inner step size η (default: each model's meta-training η, else the paper's 0.01).
     #[arg(long)]
     eta: Option<f64>,
-    /// Clips each human video writes into a memory, evenly spread over it (default 16, what a
-    /// 10 s video holds; the memory methods only).
+    /// Clips each human video writes into a memory, evenly spread over it (the memory methods
+    /// only; default: as many as the model's meta-training wrote from each paired video, 4 for
+    /// the shipped wam, else 16, what a 10 s video holds).
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
     clips: Option<u64>,
     /// Folder with the checkpoints (wam.safetensors, wam-pretrain.safetensors, ae.safetensors, …).

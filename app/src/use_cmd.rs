@@ -106,9 +106,10 @@ pub struct AdaptArgs {
     /// KVM weight λ (default: the model's meta-training λ, else the paper's 0.04).
     #[arg(long)]
     lambda: Option<f64>,
-    /// Clips per video at most.
-    #[arg(long, default_value_t = 16)]
-    max_clips: usize,
+    /// Clips per video at most, evenly spread over it (default: as many as the model's
+    /// meta-training wrote from each paired video, 4 for the shipped wam; else 16).
+    #[arg(long)]
+    max_clips: Option<usize>,
     /// Seed of the diffusion noise.
     #[arg(long, default_value_t = 0)]
     seed: u64,

@@ -184,8 +184,9 @@ pub struct EvalConfig {
     pub steps: usize,
     /// Step size η (`None`: each model's meta-training η).
     pub eta: Option<f64>,
-    /// Clips each human video writes into a memory, evenly spread over it (`None`:
-    /// [`DEMO_CLIPS`]). Not serialised when unset, so runs made before it existed resume.
+    /// Clips each human video writes into a memory, evenly spread over it (`None`: each
+    /// model's own, [`TrainedWam::clips_per_video`]). Not serialised when unset, so runs made
+    /// before it existed resume (those with a model meta-trained on spread clips then used 16).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub clips: Option<usize>,
 }
@@ -258,7 +259,7 @@ pub fn trial_memory(model: &Loaded, cfg: &EvalConfig, kvm: bool, task: Task, vid
     let pol = Policy { wam: &model.wam.wam, ae: &model.ae, fast: None, context: None, stride: model.wam.wam.cfg.frame_stride, ode_steps: cfg.ode_steps, goal: 0, samples: 1 };
     let own = model.wam.adapt_config();
     let acfg = AdaptConfig { steps: cfg.steps, eta: cfg.eta.unwrap_or(own.eta), lambda: if kvm { own.lambda } else { 0.0 }, seed };
-    let adapted = memory_from_videos(&pol, videos, task, &acfg, cfg.clips.unwrap_or(DEMO_CLIPS), None, &mut |_| {}, &AtomicBool::new(false))?;
+    let adapted = memory_from_videos(&pol, videos, task, &acfg, cfg.clips.unwrap_or(model.wam.clips_per_video()), None, &mut |_| {}, &AtomicBool::new(false))?;
     Ok(adapted.ok_or_else(never_cancelled)?.fast)
 }
 

@@ -49,13 +49,14 @@ fn a_trial_is_reproducible_from_its_seed() {
     let two = |m: Method| run_trial(&load_method(&dir, m).unwrap(), &cfg, TrialKey { method: m, demos: 2, ..key }).unwrap().memory_bytes;
     assert_eq!(two(Method::Icl), 2 * icl);
     assert_eq!(two(Method::WamTtt), a.memory_bytes);
-    // --clips reaches the memory: 4 clips of the video write another memory than the default
-    // 16, the same size; 16 named is the default.
+    // --clips reaches the memory: by default a video writes as many clips as meta-training
+    // wrote from each paired video (the shipped wam: 4); 16 write another memory, the same size.
+    assert_eq!(m.wam.clips_per_video(), 4);
     let with_clips = |c: Option<usize>| run_trial(&m, &EvalConfig { clips: c, ..cfg.clone() }, key).unwrap();
-    let four = with_clips(Some(4));
-    assert_ne!(four.memory_digest, a.memory_digest, "4 clips write the same memory as 16");
-    assert_eq!(four.memory_bytes, a.memory_bytes);
-    assert_eq!(with_clips(Some(16)).memory_digest, a.memory_digest);
+    let sixteen = with_clips(Some(16));
+    assert_ne!(sixteen.memory_digest, a.memory_digest, "16 clips write the same memory as 4");
+    assert_eq!(sixteen.memory_bytes, a.memory_bytes);
+    assert_eq!(with_clips(Some(4)).memory_digest, a.memory_digest);
     let empty = tempfile::tempdir().unwrap();
     assert!(load_method(empty.path(), Method::NoKvm).err().unwrap().to_string().contains("not trained yet"));
 }

@@ -32,6 +32,9 @@ fn shipped_models_load_and_fit_together() {
     let inner = wam.inner.expect("the shipped WAM records its inner loop");
     assert_eq!((inner.eta, inner.lambda, inner.vg, inner.human_clips), (1.0, 10.0, wam_core::model::meta::VgGrad::Off, 4));
     assert_eq!((wam.adapt_config().eta, wam.adapt_config().lambda), (1.0, 10.0));
+    // and a demo writes as many clips into a memory as each paired video did there; a model
+    // meta-trained without spread clips, or not at all, takes 16.
+    assert_eq!((wam.clips_per_video(), pre.clips_per_video()), (4, wam_core::model::pipeline::DEMO_CLIPS));
     assert_ne!(no_kvm.fingerprint, wam.fingerprint);
     assert_eq!((pre.stage.as_str(), wam.stage.as_str()), ("pretrain", "meta-train"));
     // Meta-trained from a policy pretrained with the variant at the TTT blocks (results §12–§13),

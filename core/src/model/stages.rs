@@ -48,6 +48,14 @@ impl TrainedWam {
         self.inner.map(|m| super::adapt::AdaptConfig { steps: m.steps, eta: m.eta, lambda: m.lambda, seed: 0 }).unwrap_or(paper)
     }
 
+    /// Clips each human video writes into a test-time memory by default: as many as
+    /// meta-training's inner loop wrote from each paired video when it spread its clips over
+    /// the video (the same evenly spread cut, so the memory is written from what it was
+    /// trained on; results §17: 4 for the shipped `wam`), else [`super::pipeline::DEMO_CLIPS`].
+    pub fn clips_per_video(&self) -> usize {
+        self.inner.map(|m| m.human_clips).filter(|&n| n > 0).unwrap_or(super::pipeline::DEMO_CLIPS)
+    }
+
     /// Fresh weights from a seed.
     pub fn new(cfg: WamConfig, device: &Device, seed: u64, ae_fingerprint: &str) -> Result<TrainedWam> {
         let varmap = VarMap::new();

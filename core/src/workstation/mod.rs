@@ -147,8 +147,9 @@ impl Model {
 pub struct Options {
     /// Euler steps of the sampler.
     pub ode_steps: usize,
-    /// Clips per demo at most, for adaptation.
-    pub max_clips: usize,
+    /// Clips per demo at most, for adaptation (`None`: the model's own,
+    /// [`crate::model::stages::TrainedWam::clips_per_video`]).
+    pub max_clips: Option<usize>,
     /// Where camera recordings are saved.
     pub recordings: PathBuf,
 }
@@ -157,7 +158,7 @@ impl Options {
     /// Defaults, with recordings beside the library folder.
     pub fn for_library(library: &Path) -> Options {
         let recordings = library.parent().map(|p| p.join("recordings")).unwrap_or_else(|| PathBuf::from("recordings"));
-        Options { ode_steps: 8, max_clips: pipeline::DEMO_CLIPS, recordings }
+        Options { ode_steps: 8, max_clips: None, recordings }
     }
 }
 
@@ -664,7 +665,7 @@ impl Workstation {
                 &videos,
                 req.task,
                 &req.cfg,
-                sh.options.max_clips,
+                sh.options.max_clips.unwrap_or(sh.model.wam.clips_per_video()),
                 start.as_ref().map(|m| m.fast.as_slice()),
                 &mut |e| match e {
                     PipelineEvent::Encoding { video, videos } => sh.emit(Event::AdaptEncoding { demo: video, demos: videos }),
