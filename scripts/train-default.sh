@@ -2,10 +2,10 @@
 # Reproduces the model files shipped in assets/ on a 2-core CPU, in order: the data, the frame
 # autoencoder, the pretrained WAM, the meta-trained WAM and the baselines. Every step is seeded.
 # Wall times measured on this machine (2 cores) are in the comments; about 4 h in all.
-# Usage: scripts/train-default.sh [PRETRAIN_STEPS] [META_STEPS]
+# Usage: scripts/train-default.sh [PRETRAIN_STEPS] [META_STEPS]   (defaults 12000 and 600)
 set -euo pipefail
 cd "$(dirname "$0")/.."
-PRE=${1:-6000}
+PRE=${1:-12000}
 META=${2:-600}
 W=scripts/wam
 mkdir -p out data
@@ -15,9 +15,11 @@ $W train-ae --data data/ae --steps 2500 --warmup 100 --seed 0 --out assets/ae.sa
   --log out/ae-train.jsonl --samples docs/ae_samples.png
 # 576 robot + 576 paired human episodes (24 per task × variant × setting), 5 min.
 [ -f data/train/manifest.json ] || $W datagen --episodes 24 --seed 20000 --out data/train
-# Pretraining: proprioception standardised from the data (heights relative to the table top),
-# 6000 steps of batch 16, 30 min.
-$W pretrain --data data/train --steps "$PRE" --seed 0 --out assets/wam-pretrain.safetensors --log out/pretrain.jsonl
+# Pretraining (`wam-pretrain`, the no-ttt and no-meta baselines): proprioception standardised
+# from the data (heights relative to the table top), 12 000 steps of batch 16 with half the
+# examples from the first 16 steps of their episode: the recipe of wam's backbone below without
+# its variant vectors (docs/results.md §17), 0.19 s a step, 38 min.
+$W pretrain --data data/train --steps "$PRE" --early-frac 0.5 --seed 0 --out assets/wam-pretrain.safetensors --log out/pretrain.jsonl
 # The method, `wam` (docs/results.md §12–§16): first a policy pretrained with the variant where
 # a memory's read-out enters (`--variant-at-ttt`: a learned vector per task × variant added to the
 # video tokens after each TTT block; privileged labels in pretraining only — the paper's
