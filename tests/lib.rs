@@ -69,7 +69,7 @@ pub fn seeded_memory(fp: &str, task: &str, seed: u64, n: usize) -> wam_core::mem
         instruction: format!("do {task}"),
         variant: Some("left".into()),
         model_fingerprint: fp.into(),
-        ttt: AdaptConfig { steps: 1, eta: 0.01, lambda: 0.04, seed },
+        ttt: AdaptConfig { steps: 1, eta: 0.01, lambda: 0.04, seed, vg_weight: 1.0 },
         loss_before: Some(1.0 + seed as f64),
         loss_after: Some(0.5 + seed as f64),
         sources: vec![],

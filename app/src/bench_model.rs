@@ -14,7 +14,7 @@ use serde_json::{json, Map, Value};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
 use std::time::Instant;
-use wam_core::model::adapt::{adapt, memory_stats};
+use wam_core::model::adapt::{adapt, memory_stats, AdaptConfig};
 use wam_core::model::ae::{AeConfig, TrainedAe};
 use wam_core::model::candle_core::{Device, Tensor};
 use wam_core::model::meta::{meta_loss, second_order_enabled, MetaConfig, VgGrad};
@@ -223,16 +223,19 @@ fn measure(o: &ModelBench) -> Result<Value> {
     };
     let clips = vids.dim(0)?;
     if has_ttt {
-        // The inner loop alone on the encoded clips (what the issue-12 target measures).
+        // The inner loop alone on the encoded clips (what the issue-12 target measures), with
+        // the paper's objective L_vg + λ L_KVM whatever the model's own, so that the figure
+        // stays the same work across models and builds.
+        let paper_objective = AdaptConfig { vg_weight: 1.0, ..acfg };
         let t = time(o.reps, &mut || {
-            mem = adapt(w, &vids, &g, &acfg, None, &mut |_| {}, &AtomicBool::new(false))?.0;
+            mem = adapt(w, &vids, &g, &paper_objective, None, &mut |_| {}, &AtomicBool::new(false))?.0;
             Ok(())
         })?;
         // KV pass (to the last TTT block) + L_vg at W₀ (forward, backward) + L_vg at W₁.
         let vg = forward_flops(&c, clips, lv, lf, 0, true);
         put(&mut out, "adapt_10s", t, 4.0 * vg);
         out.insert("adapt_clips".into(), json!(clips));
-        out.insert("adapt_config".into(), json!(acfg));
+        out.insert("adapt_config".into(), json!(paper_objective));
         let s = memory_stats(w, &vids, &g, &mem)?;
         out.insert("memory_change".into(), json!(s.change));
         out.insert("memory_residual_share".into(), json!(s.residual_share));

@@ -9,7 +9,7 @@ use std::io::Write;
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
-use wam_core::eval::{bar_chart, load_method, mean_ci, run_trial, EvalConfig, Loaded, Method, TrialKey, TrialResult};
+use wam_core::eval::{bar_chart, load_method, mean_ci, run_trial, EvalConfig, Loaded, Method, MethodRecord, RunRecord, TrialKey, TrialResult};
 use wam_core::sim::{Setting, Task};
 use wam_core::workstation::asset_path;
 
@@ -58,11 +58,19 @@ pub struct EvalArgs {
     /// Inner step size η (default: each model's meta-training η, else the paper's 0.01).
     #[arg(long)]
     eta: Option<f64>,
+    /// KVM weight λ of the memory methods that use it (default: each model's meta-training λ,
+    /// else the paper's 0.04).
+    #[arg(long)]
+    lambda: Option<f64>,
     /// Clips each human video writes into a memory, evenly spread over it (the memory methods
     /// only; default: as many as the model's meta-training wrote from each paired video, 4 for
     /// the shipped wam, else 16, what a 10 s video holds).
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
     clips: Option<u64>,
+    /// Weight of L_vg in the test-time inner objective w L_vg + λ L_KVM (default 1, the
+    /// paper's; 0: the KVM write alone, as `meta-train --vg off` writes).
+    #[arg(long)]
+    vg_weight: Option<f64>,
     /// Folder with the checkpoints (wam.safetensors, wam-pretrain.safetensors, ae.safetensors, …).
     #[arg(long)]
     models: Option<PathBuf>,
@@ -110,7 +118,18 @@ pub fn eval(mut a: EvalArgs) -> Result<()> {
     if a.execute == 0 || a.execute > 8 || a.samples == 0 {
         anyhow::bail!("--execute wants 1 to 8 actions of each chunk and --samples at least 1 (got {} and {})", a.execute, a.samples);
     }
-    let cfg = EvalConfig { seed: a.seed, max_steps: a.max_steps, execute: a.execute, ode_steps: 8, samples: a.samples, steps: a.steps, eta: a.eta, clips: a.clips.map(|c| c as usize) };
+    let cfg = EvalConfig {
+        seed: a.seed,
+        max_steps: a.max_steps,
+        execute: a.execute,
+        ode_steps: 8,
+        samples: a.samples,
+        steps: a.steps,
+        eta: a.eta,
+        lambda: a.lambda,
+        clips: a.clips.map(|c| c as usize),
+        vg_weight: a.vg_weight,
+    };
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
 
     // Which methods can run here; the others are reported as missing, with why.
@@ -129,16 +148,18 @@ pub fn eval(mut a: EvalArgs) -> Result<()> {
         bail!("none of the methods can run: {}", missing.iter().map(|(_, w)| w.as_str()).collect::<Vec<_>>().join("; "));
     }
 
-    // Resume: every trial already in trials.jsonl with the same configuration is kept.
+    // Resume: every trial already in trials.jsonl is kept when it was run with the same
+    // settings, checkpoints and memory inner loops (config.json records them).
     let jsonl = a.out.join("trials.jsonl");
     let cfg_path = a.out.join("config.json");
-    let cfg_json = serde_json::to_string(&cfg)?;
+    let mut record = RunRecord { config: cfg.clone(), methods: loaded.iter().map(|(m, l, _)| (*m, MethodRecord::of(*m, &l.wam, &cfg))).collect() };
     let mut done: Vec<TrialResult> = Vec::new();
     if jsonl.exists() {
-        let same = std::fs::read_to_string(&cfg_path).map(|c| c == cfg_json).unwrap_or(false);
-        if !same {
-            bail!("{} holds trials of another configuration; choose another --out or remove it", a.out.display());
-        }
+        let old: Option<RunRecord> = std::fs::read_to_string(&cfg_path).ok().and_then(|c| serde_json::from_str(&c).ok());
+        let Some(old) = old else {
+            bail!("{} holds trials without a readable config.json (or from before runs recorded their checkpoints); choose another --out or remove it", a.out.display());
+        };
+        record = old.resume_with(&record).map_err(|why| anyhow::anyhow!("{} holds trials that cannot be resumed by this run: {why}; choose another --out or remove it", a.out.display()))?;
         for (i, line) in std::fs::read_to_string(&jsonl)?.lines().enumerate() {
             // A line cut by a kill is dropped (and rerun), never misread.
             match serde_json::from_str::<TrialResult>(line) {
@@ -147,7 +168,7 @@ pub fn eval(mut a: EvalArgs) -> Result<()> {
             }
         }
     }
-    std::fs::write(&cfg_path, &cfg_json)?;
+    std::fs::write(&cfg_path, serde_json::to_string_pretty(&record)?)?;
     let have: HashSet<TrialKey> = done.iter().map(|t| t.key).collect();
     let mut todo = Vec::new();
     for (m, _, _) in &loaded {
@@ -236,7 +257,7 @@ fn report(a: &EvalArgs, cfg: &EvalConfig, all: &[TrialResult], missing: &[(Metho
     let mut md = String::new();
     md += "# Evaluation report\n\n";
     md += &format!(
-        "Command: `wam eval --methods {} --tasks {} --settings {} --trials {} --seed {} --demos {} --steps {}{}{}{}{}{}`  \n",
+        "Command: `wam eval --methods {} --tasks {} --settings {} --trials {} --seed {} --demos {} --steps {}{}{}{}{}{}{}{}`  \n",
         a.methods,
         a.tasks,
         a.settings,
@@ -246,7 +267,9 @@ fn report(a: &EvalArgs, cfg: &EvalConfig, all: &[TrialResult], missing: &[(Metho
         a.steps,
         a.max_steps.map(|m| format!(" --max-steps {m}")).unwrap_or_default(),
         a.eta.map(|e| format!(" --eta {e}")).unwrap_or_default(),
+        a.lambda.map(|l| format!(" --lambda {l}")).unwrap_or_default(),
         a.clips.map(|c| format!(" --clips {c}")).unwrap_or_default(),
+        a.vg_weight.map(|w| format!(" --vg-weight {w}")).unwrap_or_default(),
         if a.swap { " --swap" } else { "" },
         if a.quick { " --quick" } else { "" }
     );

@@ -754,6 +754,10 @@ pub struct OpenLoopArgs {
     /// Test-time adaptation: KVM weight λ (default: the model's meta-training λ).
     #[arg(long)]
     lambda: Option<f64>,
+    /// Test-time adaptation: weight of L_vg in the inner objective w L_vg + λ L_KVM (default
+    /// 1, the paper's; 0: the KVM write alone).
+    #[arg(long)]
+    vg_weight: Option<f64>,
     /// Print JSON.
     #[arg(long)]
     json: bool,
@@ -849,7 +853,7 @@ pub fn open_loop(a: OpenLoopArgs) -> Result<()> {
             let p = PairedDataset::open(&a.data).with_context(|| format!("reading {} (a paired dataset)", a.data.display()))?;
             let pairs = encode_pairs(&p, &ae, &dev)?;
             let own = model.adapt_config();
-            let cfg = AdaptConfig { steps: a.steps, eta: a.eta.unwrap_or(own.eta), lambda: a.lambda.unwrap_or(own.lambda), seed: a.seed };
+            let cfg = AdaptConfig { steps: a.steps, eta: a.eta.unwrap_or(own.eta), lambda: a.lambda.unwrap_or(own.lambda), seed: a.seed, vg_weight: a.vg_weight.unwrap_or(own.vg_weight) };
             let kinds: &[MemoryArg] = if which == MemoryArg::Contrast { &[MemoryArg::Paired, MemoryArg::Other] } else { std::slice::from_ref(&a.memory) };
             let mut cache: BTreeMap<usize, Vec<FastWeights>> = BTreeMap::new();
             let mut paired_demos = BTreeMap::new();

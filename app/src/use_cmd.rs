@@ -106,6 +106,10 @@ pub struct AdaptArgs {
     /// KVM weight λ (default: the model's meta-training λ, else the paper's 0.04).
     #[arg(long)]
     lambda: Option<f64>,
+    /// Weight of L_vg in the inner objective w L_vg + λ L_KVM (default 1, the paper's; 0: the
+    /// KVM write alone).
+    #[arg(long)]
+    vg_weight: Option<f64>,
     /// Clips per video at most, evenly spread over it (default: as many as the model's
     /// meta-training wrote from each paired video, 4 for the shipped wam; else 16).
     #[arg(long)]
@@ -164,9 +168,9 @@ pub fn adapt(a: AdaptArgs) -> Result<()> {
         println!("continuing from memory {c}");
     }
     let own = ws.adapt_config();
-    let (eta, lambda) = (a.eta.unwrap_or(own.eta), a.lambda.unwrap_or(own.lambda));
-    let req = AdaptRequest { demos: vec![], task: a.task, variant, cfg: AdaptConfig { steps: a.steps, eta, lambda, seed: a.seed }, continue_current: a.continue_from.is_some() };
-    println!("adapting (N = {}, η = {eta}, λ = {lambda})", a.steps);
+    let (eta, lambda, vg_weight) = (a.eta.unwrap_or(own.eta), a.lambda.unwrap_or(own.lambda), a.vg_weight.unwrap_or(own.vg_weight));
+    let req = AdaptRequest { demos: vec![], task: a.task, variant, cfg: AdaptConfig { steps: a.steps, eta, lambda, seed: a.seed, vg_weight }, continue_current: a.continue_from.is_some() };
+    println!("adapting (N = {}, η = {eta}, λ = {lambda}, L_vg weight {vg_weight})", a.steps);
     ws.adapt(req)?;
     follow(&rx, &mut |e| match e {
         Event::AdaptEncoding { demo, demos } => println!("  encoding video {}/{demos}", demo + 1),

@@ -166,7 +166,7 @@ fn one() -> usize {
 }
 
 /// Settings of a run.
-#[derive(Debug, Clone, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EvalConfig {
     /// Seed of the test seed range: trial i uses scene seed `seed + i` (the same scene and
     /// variant for every method, so methods are compared on identical trials).
@@ -184,11 +184,18 @@ pub struct EvalConfig {
     pub steps: usize,
     /// Step size η (`None`: each model's meta-training η).
     pub eta: Option<f64>,
+    /// KVM weight λ (`None`: each model's meta-training λ; `no-kvm` and `lora` always 0).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lambda: Option<f64>,
     /// Clips each human video writes into a memory, evenly spread over it (`None`: each
     /// model's own, [`TrainedWam::clips_per_video`]). Not serialised when unset, so runs made
     /// before it existed resume (those with a model meta-trained on spread clips then used 16).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub clips: Option<usize>,
+    /// Weight of L_vg in the test-time inner objective (`None`: each model's,
+    /// [`AdaptConfig::vg_weight`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub vg_weight: Option<f64>,
 }
 
 /// A finished trial.
@@ -257,10 +264,93 @@ pub fn load_method(dir: &Path, m: Method) -> Result<Loaded, EvalError> {
 /// term (`no-kvm`), and the trial's scene seed as the inner loop's noise seed.
 pub fn trial_memory(model: &Loaded, cfg: &EvalConfig, kvm: bool, task: Task, videos: &[Vec<crate::sim::world::Image>], seed: u64) -> Result<Vec<FastWeights>, EvalError> {
     let pol = Policy { wam: &model.wam.wam, ae: &model.ae, fast: None, context: None, stride: model.wam.wam.cfg.frame_stride, ode_steps: cfg.ode_steps, goal: 0, samples: 1 };
-    let own = model.wam.adapt_config();
-    let acfg = AdaptConfig { steps: cfg.steps, eta: cfg.eta.unwrap_or(own.eta), lambda: if kvm { own.lambda } else { 0.0 }, seed };
-    let adapted = memory_from_videos(&pol, videos, task, &acfg, cfg.clips.unwrap_or(model.wam.clips_per_video()), None, &mut |_| {}, &AtomicBool::new(false))?;
+    let (acfg, clips) = trial_inner_loop(&model.wam, cfg, kvm);
+    let adapted = memory_from_videos(&pol, videos, task, &AdaptConfig { seed, ..acfg }, clips, None, &mut |_| {}, &AtomicBool::new(false))?;
     Ok(adapted.ok_or_else(never_cancelled)?.fast)
+}
+
+/// The inner loop (seed 0; each trial uses its scene seed) and the clips per video a memory
+/// method's trials write their memories with: the model's own unless `cfg` overrides them.
+pub fn trial_inner_loop(wam: &TrainedWam, cfg: &EvalConfig, kvm: bool) -> (AdaptConfig, usize) {
+    let own = wam.adapt_config();
+    let acfg =
+        AdaptConfig { steps: cfg.steps, eta: cfg.eta.unwrap_or(own.eta), lambda: if kvm { cfg.lambda.unwrap_or(own.lambda) } else { 0.0 }, seed: 0, vg_weight: cfg.vg_weight.unwrap_or(own.vg_weight) };
+    (acfg, cfg.clips.unwrap_or(wam.clips_per_video()))
+}
+
+/// What a method's trials in a run came from: its checkpoint and, for a memory method, the
+/// inner loop and clip count its memories were written with. Two runs with equal
+/// [`EvalConfig`]s still differ when a checkpoint was retrained or a model default changed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MethodRecord {
+    /// The checkpoint's fingerprint.
+    pub checkpoint: String,
+    /// The test-time inner loop (memory methods).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub inner: Option<AdaptConfig>,
+    /// Clips per human video (memory methods).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub clips: Option<usize>,
+}
+
+impl MethodRecord {
+    /// The record of a loaded method under `cfg`.
+    pub fn of(m: Method, wam: &TrainedWam, cfg: &EvalConfig) -> MethodRecord {
+        let checkpoint = wam.fingerprint.clone().unwrap_or_default();
+        match m.recipe().1 {
+            Uses::Memory { kvm } => {
+                let (inner, clips) = trial_inner_loop(wam, cfg, kvm);
+                MethodRecord { checkpoint, inner: Some(inner), clips: Some(clips) }
+            }
+            _ => MethodRecord { checkpoint, inner: None, clips: None },
+        }
+    }
+}
+
+/// A run's `config.json`: its settings and what each method's trials came from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunRecord {
+    /// The run's settings.
+    pub config: EvalConfig,
+    /// Per method.
+    pub methods: std::collections::BTreeMap<Method, MethodRecord>,
+}
+
+impl RunRecord {
+    /// Whether the trials recorded under `self` can be resumed by a run recorded as `new`:
+    /// the settings are the same and so is every method both ran. On success, the record of
+    /// the resumed run (methods of either); else why not.
+    pub fn resume_with(&self, new: &RunRecord) -> Result<RunRecord, String> {
+        if self.config != new.config {
+            return Err("its trials were run with other settings".into());
+        }
+        let mut methods = self.methods.clone();
+        for (m, r) in &new.methods {
+            match self.methods.get(m) {
+                Some(old) if old != r => {
+                    return Err(format!(
+                        "its {} trials came from {} (checkpoint {}), this run's would come from {} (checkpoint {})",
+                        m.name(),
+                        describe(old),
+                        old.checkpoint,
+                        describe(r),
+                        r.checkpoint
+                    ))
+                }
+                _ => {
+                    methods.insert(*m, r.clone());
+                }
+            }
+        }
+        Ok(RunRecord { config: new.config.clone(), methods })
+    }
+}
+
+fn describe(r: &MethodRecord) -> String {
+    match (&r.inner, r.clips) {
+        (Some(i), Some(c)) => format!("N = {}, η = {}, λ = {}, L_vg weight {}, {c} clips a video", i.steps, i.eta, i.lambda, i.vg_weight),
+        _ => "no memory".into(),
+    }
 }
 
 // Trials are never cancelled: the pipeline's flag stays down, so its `None` cannot come back.

@@ -29,7 +29,7 @@ fn the_steering_classifier_names_the_variant_every_expert_performed() {
 #[test]
 fn a_trial_is_reproducible_from_its_seed() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets");
-    let cfg = EvalConfig { seed: 500, max_steps: Some(8), execute: 4, ode_steps: 4, samples: 1, steps: 1, eta: Some(0.01), clips: None };
+    let cfg = EvalConfig { seed: 500, max_steps: Some(8), execute: 4, ode_steps: 4, samples: 1, steps: 1, eta: Some(0.01), lambda: None, clips: None, vg_weight: None };
     let m = load_method(&dir, Method::WamTtt).unwrap();
     let key = TrialKey { method: Method::WamTtt, task: Task::SwapPlace, setting: Setting::New, index: 3, demos: 1, swap: false };
     let a = run_trial(&m, &cfg, key).unwrap();
@@ -57,6 +57,11 @@ fn a_trial_is_reproducible_from_its_seed() {
     assert_ne!(sixteen.memory_digest, a.memory_digest, "16 clips write the same memory as 4");
     assert_eq!(sixteen.memory_bytes, a.memory_bytes);
     assert_eq!(with_clips(Some(4)).memory_digest, a.memory_digest);
+    // The memory is written with the paper's objective L_vg + λ L_KVM; --vg-weight reaches it.
+    assert_eq!(m.wam.adapt_config().vg_weight, 1.0);
+    let with_vg = |w: Option<f64>| run_trial(&m, &EvalConfig { vg_weight: w, ..cfg.clone() }, key).unwrap().memory_digest;
+    assert_eq!(with_vg(Some(1.0)), a.memory_digest);
+    assert_ne!(with_vg(Some(0.0)), a.memory_digest, "L_vg's step changes nothing");
     let empty = tempfile::tempdir().unwrap();
     assert!(load_method(empty.path(), Method::NoKvm).err().unwrap().to_string().contains("not trained yet"));
 }
@@ -65,12 +70,14 @@ fn a_trial_is_reproducible_from_its_seed() {
 fn wam_eval_quick_writes_a_well_formed_report_and_resumes() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("eval");
-    let run = || {
+    let run_with = |extra: &[&str]| {
         Command::new(wam_bin())
             .args(["eval", "--quick", "--methods", "no-ttt,wam-ttt,icl,lora", "--tasks", "deliver-drink,stamp-paper", "--demos", "1,2", "--out", out.to_str().unwrap()])
+            .args(extra)
             .output()
             .unwrap()
     };
+    let run = || run_with(&[]);
     let o = run();
     let (so, se) = (String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
     assert!(o.status.success(), "{so}\n{se}");
@@ -115,6 +122,15 @@ fn wam_eval_quick_writes_a_well_formed_report_and_resumes() {
     let so = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success() && so.contains("skipping icl"), "{so}");
     assert!(std::fs::read_to_string(out2.join("report.md")).unwrap().contains("**icl** not run"));
+    // Trials of a checkpoint that has since been replaced are not mixed with the new one's:
+    // the resumed run is refused, naming the method and both checkpoints.
+    std::fs::copy(assets.join("wam-oracle.safetensors"), models.join("wam-pretrain.safetensors")).unwrap();
+    let o = Command::new(wam_bin()).args(["eval", "--quick", "--methods", "no-ttt", "--tasks", "swap-place", "--models", models.to_str().unwrap(), "--out", out2.to_str().unwrap()]).output().unwrap();
+    let se = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && se.contains("cannot be resumed") && se.contains("no-ttt trials came from"), "{se}");
+    // And so is a run with other settings.
+    let o = run_with(&["--vg-weight", "0"]);
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("other settings"), "{}", String::from_utf8_lossy(&o.stderr));
     // Bad demo counts are refused.
     let o = Command::new(wam_bin()).args(["eval", "--quick", "--demos", "0", "--out", out2.to_str().unwrap()]).output().unwrap();
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("--demos"));

@@ -34,7 +34,7 @@ fn outputs() -> serde_json::Value {
     let goal = Tensor::new(&[2u32], &dev).unwrap();
     let clips = randn(&[4, c.video_tokens(), c.token_dim()], &mut r, &dev).unwrap();
     let g4 = Tensor::new(&[2u32; 4], &dev).unwrap();
-    let cfg = AdaptConfig { steps: 1, eta: 0.01, lambda: 0.04, seed: 3 };
+    let cfg = AdaptConfig { steps: 1, eta: 0.01, lambda: 0.04, seed: 3, vg_weight: 1.0 };
     let (mem, trace) = adapt(w, &clips, &g4, &cfg, None, &mut |_| {}, &AtomicBool::new(false)).unwrap();
     let (video, actions) = sample(w, &ctx, None, Some(&state), &goal, Mode::Policy, Some(&mem), 8, &mut rand_chacha::ChaCha8Rng::seed_from_u64(7)).unwrap();
     // The adapted memory's change from W_init: what one step wrote (W itself is mostly W_init).

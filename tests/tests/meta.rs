@@ -157,3 +157,33 @@ fn spread_human_clips_make_one_memory_per_example() {
     let ragged = s.human.narrow(1, 0, WamConfig::tiny().video_tokens() - 1).unwrap();
     assert!(inner_adapt(&w, &ragged, &s.goal, &cfg(VgGrad::Off), &mut ChaCha8Rng::seed_from_u64(3)).is_err());
 }
+
+#[test]
+fn a_test_time_step_without_l_vg_writes_what_meta_trainings_vg_off_step_writes() {
+    // The memory a model meta-trained with `--vg off` learned to read is W_init − η λ ∇ Σ L_KVM;
+    // the test-time inner loop without L_vg (`AdaptConfig { vg_weight: 0 }`) must write that,
+    // from the same clips, and with L_vg in the objective it writes something else.
+    use std::sync::atomic::AtomicBool;
+    use wam_core::model::adapt::{adapt, AdaptConfig};
+    use wam_core::model::meta::inner_adapt;
+    let s = setup();
+    let w = Wam::new(WamConfig::tiny(), VarBuilder::from_varmap(&s.vm, DType::F64, &Device::Cpu)).unwrap();
+    let c = WamConfig::tiny();
+    // Example 0's two clips: meta-training's context [1, 2·Lv, ·], test time's videos [2, Lv, ·].
+    let clips = Tensor::cat(&[&s.human.narrow(0, 0, 1).unwrap(), &s.video.narrow(0, 0, 1).unwrap()], 0).unwrap();
+    let context = clips.reshape((1, 2 * c.video_tokens(), c.token_dim())).unwrap();
+    let goal = s.goal.narrow(0, 0, 1).unwrap();
+    let meta = MetaConfig { human_clips: 2, ..cfg(VgGrad::Off) };
+    let (trained, ..) = inner_adapt(&w, &context, &goal, &meta, &mut ChaCha8Rng::seed_from_u64(3)).unwrap();
+    let flat = |m: &[wam_core::model::ttt::FastWeights]| -> Vec<f64> { m.iter().flat_map(|f| f.tensors().into_iter().flat_map(|t| t.flatten_all().unwrap().to_vec1::<f64>().unwrap())).collect() };
+    let goals = Tensor::cat(&[&goal, &goal], 0).unwrap();
+    let at_test = |vg_weight: f64| {
+        let acfg = AdaptConfig { steps: 1, eta: meta.eta, lambda: meta.lambda, seed: 4, vg_weight };
+        flat(&adapt(&w, &clips, &goals, &acfg, None, &mut |_| {}, &AtomicBool::new(false)).unwrap().0)
+    };
+    let (a, b) = (flat(&trained), at_test(0.0));
+    let d = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
+    assert!(a.len() == b.len() && d < 1e-9, "the test-time KVM step differs from meta-training's by {d}");
+    let with_vg = at_test(1.0);
+    assert!(with_vg.iter().zip(&b).any(|(x, y)| (x - y).abs() > 1e-6), "L_vg's step changed nothing");
+}

@@ -161,7 +161,7 @@ fn one_test_time_step_lowers_the_objective_and_changes_only_fast_weights() {
         v
     };
     let before = snapshot(&vm);
-    let cfg = AdaptConfig { steps: 1, eta: 0.01, lambda: 0.04, seed: 15 };
+    let cfg = AdaptConfig { steps: 1, eta: 0.01, lambda: 0.04, seed: 15, vg_weight: 1.0 };
     let mut seen = Vec::new();
     let (mem, trace) = adapt(&w, &d.video, &d.goal, &cfg, None, &mut |s| seen.push(*s), &AtomicBool::new(false)).unwrap();
     assert_eq!(trace.len(), 2);

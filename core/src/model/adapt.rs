@@ -22,12 +22,31 @@ pub struct AdaptConfig {
     pub lambda: f64,
     /// Seed of the diffusion times and noise of L_vg.
     pub seed: u64,
+    /// Weight of L_vg in the objective the step descends (the paper's eq. 7: 1). At 0 the
+    /// step is the KVM write alone, what meta-training's `--vg off` inner loop writes (L_vg
+    /// is still evaluated for the trace). Memory files from before this field have 1.
+    #[serde(default = "one")]
+    pub vg_weight: f64,
+}
+
+fn one() -> f64 {
+    1.0
 }
 
 impl AdaptConfig {
-    /// The paper's test-time inner loop: N = 1, η = 0.01, λ = 0.04 (a model meta-trained with
-    /// other values carries its own, [`super::stages::TrainedWam::adapt_defaults`]).
-    pub const PAPER: AdaptConfig = AdaptConfig { steps: 1, eta: 0.01, lambda: 0.04, seed: 0 };
+    /// The paper's test-time inner loop: N = 1, η = 0.01, λ = 0.04, L_vg + λ L_KVM (a model
+    /// meta-trained with other values carries its own, [`super::stages::TrainedWam::adapt_config`]).
+    pub const PAPER: AdaptConfig = AdaptConfig { steps: 1, eta: 0.01, lambda: 0.04, seed: 0, vg_weight: 1.0 };
+
+    /// The objective the step descends: w L_vg + λ Σ L_KVM (w = [`AdaptConfig::vg_weight`]).
+    pub fn objective(&self, lvg: &Tensor, kvm: &Tensor) -> Result<Tensor> {
+        let k = (kvm * self.lambda)?;
+        if self.vg_weight == 0.0 {
+            Ok(k)
+        } else {
+            (lvg * self.vg_weight)? + k
+        }
+    }
 }
 
 /// Losses of one adaptation step, before the update.
@@ -39,7 +58,7 @@ pub struct AdaptStep {
     pub loss_vg: f64,
     /// Σ_ℓ L_KVM^(ℓ).
     pub loss_kvm: f64,
-    /// L_vg + λ Σ L_KVM.
+    /// The objective the step descends ([`AdaptConfig::objective`]): w L_vg + λ Σ L_KVM.
     pub total: f64,
 }
 
@@ -123,7 +142,7 @@ pub fn adapt(
         // The same noise at every step: the trace is one objective at successive W.
         let seed = cfg.seed;
         let (lvg, kvm) = adapt_losses_with(wam, videos, goal, &kv, &fw, seed)?;
-        let total = (&lvg + (&kvm * cfg.lambda)?)?;
+        let total = cfg.objective(&lvg, &kvm)?;
         let s = AdaptStep {
             step,
             loss_vg: lvg.to_dtype(candle_core::DType::F64)?.to_scalar::<f64>()?,

@@ -41,11 +41,14 @@ pub struct TrainedWam {
 
 impl TrainedWam {
     /// The test-time inner loop by default: meta-training's steps N, step size η and KVM
-    /// weight λ, so a memory is written the way the model learned to read it; else the
-    /// paper's test-time values ([`super::adapt::AdaptConfig::PAPER`]). Seed 0.
+    /// weight λ, so a memory is written the way the model learned to read it, with the
+    /// paper's L_vg term (weight 1) in it; else the paper's test-time values
+    /// ([`super::adapt::AdaptConfig::PAPER`]). Seed 0. L_vg stays for a model meta-trained
+    /// with `--vg off`: dropping it at test time made the shipped `wam` steer less on
+    /// validation (docs/results.md §18).
     pub fn adapt_config(&self) -> super::adapt::AdaptConfig {
         let paper = super::adapt::AdaptConfig::PAPER;
-        self.inner.map(|m| super::adapt::AdaptConfig { steps: m.steps, eta: m.eta, lambda: m.lambda, seed: 0 }).unwrap_or(paper)
+        self.inner.map(|m| super::adapt::AdaptConfig { steps: m.steps, eta: m.eta, lambda: m.lambda, seed: 0, vg_weight: 1.0 }).unwrap_or(paper)
     }
 
     /// Clips each human video writes into a test-time memory by default: as many as

@@ -101,7 +101,16 @@ pub(crate) fn draw(f: &mut Frame, app: &App, area: Rect) {
         Line::from(vec![Span::raw("task      "), Span::styled(app.task.name(), Style::new().bold()), Span::raw("  (t)")]),
         Line::from(format!("          {}", app.task.instruction())).dim(),
         Line::from(format!("shown     {shown}  (v)")),
-        Line::from(format!("TTT       N = {} (n/N)   η = {} (e/E)   λ = {} (l/L)   the model's N = {}, η = {}, λ = {}", st.cfg.steps, st.cfg.eta, st.cfg.lambda, own.steps, own.eta, own.lambda)),
+        Line::from(format!(
+            "TTT       N = {} (n/N)   η = {} (e/E)   λ = {} (l/L)   the model's N = {}, η = {}, λ = {}; objective {}",
+            st.cfg.steps,
+            st.cfg.eta,
+            st.cfg.lambda,
+            own.steps,
+            own.eta,
+            own.lambda,
+            if st.cfg.vg_weight == 1.0 { "L_vg + λ L_KVM".to_string() } else { format!("{} L_vg + λ L_KVM", st.cfg.vg_weight) }
+        )),
         Line::from(format!(
             "demos     {} of {n_demos} ({frames} frames; u on 1 Demos includes/excludes)   start from {}  (m)",
             used.len(),
