@@ -35,10 +35,12 @@ $W pretrain --oracle --variant-at-ttt --data data/train --steps 12000 --early-fr
 $W meta-train --data data/train --init out/wam-variant-at-ttt.safetensors --steps 3000 --seed 0 \
   --eta 1 --lambda 10 --vg off --human-clips 4 --qk-norm --early-frac 0.5 --lr 1e-4 --ttt-lr-scale 10 \
   --out assets/wam.safetensors --log out/meta-train.jsonl
-# The no-kvm baseline (paper Table 2): meta-training from wam-pretrain with λ = 0 (not yet on
-# wam's recipe above; the shipped file is older still: README). 9 min.
-$W meta-train --data data/train --init assets/wam-pretrain.safetensors --steps "$META" --seed 0 \
-  --eta 0.1 --lambda 0 --out assets/wam-no-kvm.safetensors --log out/meta-train-no-kvm.jsonl
+# The no-kvm baseline (paper Table 2, λ = 0): wam's meta-training above, from the same policy, with
+# the KVM term dropped, so the inner step is the L_vg step alone (`--vg first-order`; with
+# `--vg off` and λ = 0 it would write nothing, results §14's N0). 3 000 steps, 1.1 s a step, 55 min.
+$W meta-train --data data/train --init out/wam-variant-at-ttt.safetensors --steps 3000 --seed 0 \
+  --eta 1 --lambda 0 --vg first-order --human-clips 4 --qk-norm --early-frac 0.5 --lr 1e-4 --ttt-lr-scale 10 \
+  --out assets/wam-no-kvm.safetensors --log out/meta-train-no-kvm.jsonl
 # The oracle diagnostic (the variant in the goal; not a method of the paper): pretrained from
 # scratch with one goal per task × variant and half the examples from the first 16 steps of
 # their episode, where three of the five tasks are decided (a 600-step fine-tune of

@@ -765,6 +765,10 @@ pub struct OpenLoopArgs {
     /// frames do not yet show the variant.
     #[arg(long)]
     before: Option<usize>,
+    /// Only examples at this step or later: where the variants decided after the first grasp
+    /// (deliver-drink's pad, transfer-bottle's box, stamp-paper's mark) differ.
+    #[arg(long)]
+    after: Option<usize>,
     /// For a model whose goal names the variant (`oracle`): give each example the goal of its
     /// own variant (`shown`) or of another variant of its task (`other`). shown < other means
     /// the model reads the variant from its goal.
@@ -837,7 +841,7 @@ pub fn open_loop(a: OpenLoopArgs) -> Result<()> {
     if model.ae_fingerprint != ae.fingerprint.clone().unwrap_or_default() {
         anyhow::bail!("{} was trained on autoencoder {}, not {}; pass the matching --ae", a.model.display(), model.ae_fingerprint, a.ae.display());
     }
-    let spec = SampleSpec { before: a.before, ..SampleSpec::uniform(model.wam.cfg.frame_stride) };
+    let spec = SampleSpec { before: a.before, after: a.after, ..SampleSpec::uniform(model.wam.cfg.frame_stride) };
     let keep = |e: &wam_core::model::samples::EncodedEpisode| a.setting.as_ref().is_none_or(|s| &e.setting == s) && a.task.as_ref().is_none_or(|t| &e.task == t);
     let (eps, memories): (Vec<_>, Vec<Vec<Option<Vec<FastWeights>>>>) = match a.memory {
         MemoryArg::None => {

@@ -396,6 +396,9 @@ fn examples_can_be_drawn_from_the_start_of_episodes() {
     let uniform = steps(SampleSpec::uniform(2));
     assert!(uniform.iter().filter(|t| **t < 8.0).count() < 120, "a uniform draw lands in the first 8 of 50 steps about 16 % of the time");
     assert!(steps(SampleSpec { before: Some(8), ..SampleSpec::uniform(2) }).iter().all(|t| *t < 8.0));
+    let late = steps(SampleSpec { after: Some(30), ..SampleSpec::uniform(2) });
+    assert!(late.iter().all(|t| *t >= 30.0) && late.iter().any(|t| *t < 35.0) && late.iter().any(|t| *t >= 45.0), "{late:?}");
+    assert!(steps(SampleSpec { after: Some(20), before: Some(24), ..SampleSpec::uniform(2) }).iter().all(|t| (20.0..24.0).contains(t)));
     let early = steps(SampleSpec { early_frac: 0.5, early_steps: 8, ..SampleSpec::uniform(2) });
     let share = early.iter().filter(|t| **t < 8.0).count() as f64 / early.len() as f64;
     assert!((0.5..0.7).contains(&share), "half early, plus the uniform half's own 16 %: {share}");

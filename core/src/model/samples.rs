@@ -21,6 +21,11 @@ pub struct SampleSpec {
     /// episode is where the variant is not yet visible in the robot's own frames.
     #[serde(default)]
     pub before: Option<usize>,
+    /// Only examples at this step or later (`None`: from the start). Late in an episode is
+    /// where the variants that are decided after the first grasp (which pad, which box, which
+    /// mark) differ.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub after: Option<usize>,
     /// Fraction of examples drawn from an episode's first `early_steps` steps instead of
     /// uniformly (0: uniform). Where the variant decides the motion from the first action
     /// (which object, which hand), those steps are where variant information — a memory, a
@@ -35,7 +40,7 @@ pub struct SampleSpec {
 impl SampleSpec {
     /// Examples `frame_stride` apart, drawn uniformly over whole episodes.
     pub fn uniform(frame_stride: usize) -> SampleSpec {
-        SampleSpec { frame_stride, before: None, early_frac: 0.0, early_steps: 0 }
+        SampleSpec { frame_stride, before: None, after: None, early_frac: 0.0, early_steps: 0 }
     }
 }
 
@@ -369,7 +374,7 @@ pub fn draw_batch(robot: &[EncodedEpisode], human: Option<HumanSide>, cfg: &WamC
         let ep = &robot[ei];
         let end = spec.before.map_or(ep.len(), |b| b.clamp(1, ep.len()));
         let end = if spec.early_frac > 0.0 && rng.gen_bool(spec.early_frac.min(1.0)) { end.min(spec.early_steps.max(1)) } else { end };
-        let t = rng.gen_range(0..end);
+        let t = rng.gen_range(spec.after.map_or(0, |a| a.min(end - 1))..end);
         vids.push(video_tokens(ep, t, cfg, spec.frame_stride)?);
         states.extend(cfg.normalize_state(&ep.states[t], ep.table_h).into_iter().take(cfg.state_dim));
         acts.extend(action_chunk(ep, t, cfg));
