@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Reproduces the model files shipped in assets/ on a 2-core CPU, in order: the data, the frame
 # autoencoder, the pretrained WAM, the meta-trained WAM and the baselines. Every step is seeded.
-# Wall times measured on this machine (2 cores) are in the comments; about 4 h in all.
+# Wall times measured on this machine (2 cores) are in the comments; about 4.5 h in all.
 # Usage: scripts/train-default.sh [PRETRAIN_STEPS] [META_STEPS]   (defaults 12000 and 600)
 set -euo pipefail
 cd "$(dirname "$0")/.."

@@ -22,10 +22,11 @@ fn shipped_models_load_and_fit_together() {
     let afp = ae.fingerprint.clone().unwrap();
     assert_eq!(pre.ae_fingerprint, afp);
     assert_eq!(wam.ae_fingerprint, afp);
-    // The no-kvm baseline was meta-trained from the previous pretrained model (raw
-    // proprioception) and not retrained with the standardised one: the same model otherwise.
-    let same_but_raw_state = wam_core::model::wam::WamConfig { state_norm: None, ..pre.wam.cfg.clone() };
-    assert_eq!((no_kvm.ae_fingerprint.as_str(), no_kvm.stage.as_str(), &no_kvm.wam.cfg), (afp.as_str(), "meta-train", &same_but_raw_state));
+    // The no-kvm baseline is wam's meta-training with λ = 0, so its inner step is the L_vg step
+    // alone (first-order): the same model and inner loop otherwise (results §20).
+    assert_eq!((no_kvm.ae_fingerprint.as_str(), no_kvm.stage.as_str(), &no_kvm.wam.cfg), (afp.as_str(), "meta-train", &wam.wam.cfg));
+    let nk = no_kvm.inner.expect("no-kvm records its inner loop");
+    assert_eq!((nk.eta, nk.lambda, nk.vg, nk.human_clips), (1.0, 0.0, wam_core::model::meta::VgGrad::FirstOrder, 4));
     assert!(wam.wam.cfg.state_norm.is_some(), "the shipped WAM standardises its proprioception");
     // The shipped WAM records the inner loop it was meta-trained with (η 1, λ 10, no L_vg
     // step, 4 clips spread over the paired video); test time uses it.
