@@ -108,7 +108,7 @@ use wam_core::data::lerobot::Dataset;
 use wam_core::data::paired::PairedDataset;
 use wam_core::model::ae::TrainedAe;
 use wam_core::model::meta::{MetaConfig, VgGrad};
-use wam_core::model::samples::{encode_dataset, encode_pairs, SampleSpec};
+use wam_core::model::samples::{encode_dataset, encode_pairs, EncodedEpisode, SampleSpec};
 use wam_core::model::stages::{optimizer, train_stage, StageData, TrainedWam, WamStep};
 use wam_core::model::ttt::FastKind;
 use wam_core::model::wam::{state_on_table, StateNorm, WamConfig};
@@ -156,9 +156,15 @@ pub struct StageArgs {
     /// of the five tasks, and a uniform draw rarely lands there.
     #[arg(long, default_value_t = 0.0)]
     early_frac: f64,
-    /// The window of `--early-frac`, in control steps.
+    /// The window of `--early-frac` and `--decision-frac`, in control steps.
     #[arg(long, default_value_t = 16)]
     early_steps: usize,
+    /// Fraction of training examples drawn from the `--early-steps` steps from the step where
+    /// their episode's variant parts from the task's other variants (found in the data; 0:
+    /// none). Three variants are chosen after the first grasp — deliver-drink's pad, transfer-
+    /// bottle's box, stamp-paper's mark — where uniform draws rarely land either.
+    #[arg(long, default_value_t = 0.0)]
+    decision_frac: f64,
     /// Learning-rate factor of the TTT branch's slow weights (θ_K, θ_V, θ_Q, θ_O, W_init)
     /// against the rest of the WAM: a branch attached to a converged model can learn fast
     /// while the model around it moves slowly.
@@ -483,13 +489,19 @@ fn run_stage(a: &StageArgs, stage: &str, model: &mut TrainedWam, data: StageData
     if !(0.0..=1.0).contains(&a.early_frac) {
         anyhow::bail!("--early-frac wants a fraction between 0 and 1, got {}", a.early_frac);
     }
+    if !(0.0..=1.0).contains(&a.decision_frac) || a.early_frac + a.decision_frac > 1.0 {
+        anyhow::bail!("--decision-frac wants a fraction between 0 and 1 - --early-frac, got {} with --early-frac {}", a.decision_frac, a.early_frac);
+    }
+    if a.decision_frac > 0.0 {
+        println!("decision steps (where a variant parts from its task's others): {}", decision_steps(data.robot()));
+    }
     if let Some(s) = a.frame_stride.map(|s| s as usize) {
         if a.resume.is_some() && s != model.wam.cfg.frame_stride {
             anyhow::bail!("the run being resumed was trained with --frame-stride {}; a resumed run keeps it", model.wam.cfg.frame_stride);
         }
         model.wam.cfg.frame_stride = s;
     }
-    let spec = SampleSpec { early_frac: a.early_frac, early_steps: a.early_steps, ..SampleSpec::uniform(model.wam.cfg.frame_stride) };
+    let spec = SampleSpec { early_frac: a.early_frac, early_steps: a.early_steps, decision_frac: a.decision_frac, ..SampleSpec::uniform(model.wam.cfg.frame_stride) };
     if model.stage != stage {
         model.stage = stage.into();
         model.step = 0;
@@ -557,6 +569,12 @@ fn run_stage(a: &StageArgs, stage: &str, model: &mut TrainedWam, data: StageData
         println!("{stage}: inner Σ L_KVM at the last step: {:.4} at W_0 → {:.4} after the inner step", s.inner_kvm, s.inner_kvm_after);
     }
     Ok(())
+}
+
+/// `task variant step, …` for each task × variant of the episodes, in order.
+fn decision_steps(eps: &[EncodedEpisode]) -> String {
+    let steps: BTreeMap<(&str, &str), usize> = eps.iter().map(|e| ((e.task.as_str(), e.variant.as_str()), e.decision_step)).collect();
+    steps.iter().map(|((t, v), s)| format!("{t} {v} {s}")).collect::<Vec<_>>().join(", ")
 }
 
 /// `--ttt-blocks`: distinct block indices of the model, in block order.

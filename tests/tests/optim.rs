@@ -58,6 +58,7 @@ fn episodes(cfg: &WamConfig) -> Vec<EncodedEpisode> {
                 setting: "orig".into(),
                 table_h: 0.75,
                 seed: None,
+                decision_step: 0,
             }
         })
         .collect()

@@ -335,6 +335,7 @@ fn recorded(latents: Tensor, states: Vec<Vec<f32>>, actions: Vec<Vec<f32>>) -> w
         setting: "orig".into(),
         table_h: 0.75,
         seed: None,
+        decision_step: 0,
     }
 }
 
@@ -403,6 +404,58 @@ fn examples_can_be_drawn_from_the_start_of_episodes() {
     let share = early.iter().filter(|t| **t < 8.0).count() as f64 / early.len() as f64;
     assert!((0.5..0.7).contains(&share), "half early, plus the uniform half's own 16 %: {share}");
     assert!(early.iter().any(|t| *t >= 8.0));
+}
+
+#[test]
+fn examples_can_be_drawn_where_the_variants_part() {
+    use wam_core::model::samples::{draw_batch, mark_decision_steps, EncodedEpisode, SampleSpec};
+    let cfg = WamConfig::tiny();
+    let mut r = ChaCha8Rng::seed_from_u64(5);
+    // deliver-drink: `left` moves on dx from the start; `center` and `right` move alike on dy
+    // until step 20, where `right` turns to dx. Two noisy episodes each.
+    let act = |v: usize, t: usize, e: usize| -> Vec<f32> {
+        let mut a = vec![0.01 * ((t * 3 + e * 5) as f32).sin(); cfg.action_dim];
+        match v {
+            0 => a[0] += 1.0,
+            1 => a[1] += 1.0,
+            _ if t < 20 => a[1] += 1.0,
+            _ => a[0] += 1.0,
+        }
+        a
+    };
+    let mut eps: Vec<EncodedEpisode> = (0..6)
+        .map(|i| {
+            let (v, e) = (i / 2, i % 2);
+            let latents = randn(&[50, cfg.latent_grid, cfg.latent_grid, cfg.latent_channels], &mut r, &Device::Cpu).unwrap();
+            let mut ep = recorded(latents, (0..50).map(|t| vec![t as f32, 0.0, 0.75]).collect(), (0..50).map(|t| act(v, t, e)).collect());
+            ep.variant = ["left", "center", "right"][v].into();
+            ep
+        })
+        .collect();
+    mark_decision_steps(&mut eps);
+    let steps: Vec<usize> = eps.iter().map(|e| e.decision_step).collect();
+    assert_eq!(steps, [0, 0, 20, 20, 20, 20], "left parts at once; center and right part at 20, the latest of their partings");
+    let drawn = |eps: &[EncodedEpisode], spec: SampleSpec| -> Vec<(usize, f32)> {
+        let b = draw_batch(eps, None, &cfg, &spec, 400, &mut ChaCha8Rng::seed_from_u64(6)).unwrap();
+        b.episodes.iter().copied().zip(b.state.to_vec2::<f32>().unwrap().iter().map(|s| s[0])).collect()
+    };
+    let all = drawn(&eps, SampleSpec { decision_frac: 1.0, early_steps: 8, ..SampleSpec::uniform(2) });
+    assert!(
+        all.iter().all(|(e, t)| {
+            let d = steps[*e] as f32;
+            (d..d + 8.0).contains(t)
+        }),
+        "every draw in its episode's window"
+    );
+    let half = drawn(&eps, SampleSpec { early_frac: 0.25, decision_frac: 0.5, early_steps: 8, ..SampleSpec::uniform(2) });
+    let late = half.iter().filter(|(e, t)| steps[*e] == 20 && (20.0..28.0).contains(t)).count() as f64;
+    let of = half.iter().filter(|(e, _)| steps[*e] == 20).count() as f64;
+    assert!((0.5..0.65).contains(&(late / of)), "half the draws in the window, plus the uniform quarter's 4 %: {}", late / of);
+    // Without a decision fraction, decision steps change no draw.
+    let plain = SampleSpec { early_frac: 0.5, early_steps: 8, ..SampleSpec::uniform(2) };
+    let marked = drawn(&eps, plain);
+    eps.iter_mut().for_each(|e| e.decision_step = 0);
+    assert_eq!(marked, drawn(&eps, plain));
 }
 
 #[test]

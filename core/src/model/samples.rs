@@ -35,12 +35,22 @@ pub struct SampleSpec {
     /// The window of `early_frac`.
     #[serde(default)]
     pub early_steps: usize,
+    /// Fraction of examples drawn from the `early_steps` steps from their episode's
+    /// [`EncodedEpisode::decision_step`] on (0: none; `early_frac + decision_frac` ≤ 1). Three
+    /// variants are chosen after the first grasp (which pad, which box, which mark), in windows
+    /// that are a small share of uniform draws too.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub decision_frac: f64,
+}
+
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
 }
 
 impl SampleSpec {
     /// Examples `frame_stride` apart, drawn uniformly over whole episodes.
     pub fn uniform(frame_stride: usize) -> SampleSpec {
-        SampleSpec { frame_stride, before: None, after: None, early_frac: 0.0, early_steps: 0 }
+        SampleSpec { frame_stride, before: None, after: None, early_frac: 0.0, early_steps: 0, decision_frac: 0.0 }
     }
 }
 
@@ -66,6 +76,9 @@ pub struct EncodedEpisode {
     /// The scene's seed, if the dataset records it: a robot episode and its paired human one
     /// share it, and so do the variants' episodes of one scene.
     pub seed: Option<u64>,
+    /// The step by which its variant's motion has parted from every other variant's of its
+    /// task (0: from the first action), as [`mark_decision_steps`] finds it in the dataset.
+    pub decision_step: usize,
 }
 
 impl EncodedEpisode {
@@ -190,9 +203,62 @@ pub fn encode_dataset(ds: &Dataset, ae: &TrainedAe, device: &Device) -> Result<V
             table_h: info.as_ref().and_then(|i| table_height(&i.layout_json)).unwrap_or(0.75),
             seed: info.as_ref().map(|i| i.seed),
             variant: info.map(|i| i.variant).unwrap_or_default(),
+            decision_step: 0,
         });
     }
+    mark_decision_steps(&mut out);
     Ok(out)
+}
+
+/// How far apart two variants' mean actions must be, in the task's action standard deviations
+/// on some dimension, to count as parted: the dataset's expert parts by more than 1 std
+/// where the plans differ, and episodes of one variant agree to well under 0.5 elsewhere.
+const PARTED_STDS: f32 = 0.5;
+
+/// Sets each recorded episode's [`EncodedEpisode::decision_step`]: per task, the mean action
+/// trajectory of each variant over its episodes; a variant's decision step is the latest, over
+/// the task's other variants, of the first step at which the two means part. Deliver-drink's
+/// `center` parts from `left` at the first action (another hand) and from `right` 27 steps in
+/// (another pad), so its decision step is the pad's. Episodes without actions keep 0.
+pub fn mark_decision_steps(eps: &mut [EncodedEpisode]) {
+    use std::collections::BTreeMap;
+    let mut tasks: BTreeMap<String, BTreeMap<String, Vec<usize>>> = BTreeMap::new();
+    for (i, e) in eps.iter().enumerate() {
+        if e.actions.as_ref().is_some_and(|a| !a.is_empty()) {
+            tasks.entry(e.task.clone()).or_default().entry(e.variant.clone()).or_default().push(i);
+        }
+    }
+    for variants in tasks.values() {
+        let all: Vec<&Vec<f32>> = variants.values().flatten().flat_map(|&i| eps[i].actions.iter().flatten()).collect();
+        let dim = all.first().map_or(0, |a| a.len());
+        let count = all.len() as f32;
+        let mean: Vec<f32> = (0..dim).map(|k| all.iter().map(|a| a[k]).sum::<f32>() / count).collect();
+        let std: Vec<f32> = (0..dim).map(|k| (all.iter().map(|a| (a[k] - mean[k]).powi(2)).sum::<f32>() / count).sqrt().max(1e-6)).collect();
+        // Per variant, the mean action at each step over the episodes that reach it.
+        let means: BTreeMap<&String, Vec<Vec<f32>>> = variants
+            .iter()
+            .map(|(v, idx)| {
+                let len = idx.iter().map(|&i| eps[i].len()).max().unwrap_or(0);
+                let m = (0..len)
+                    .map(|t| {
+                        let at: Vec<&Vec<f32>> = idx.iter().filter_map(|&i| eps[i].actions.as_ref().and_then(|a| a.get(t))).collect();
+                        (0..dim).map(|k| at.iter().map(|a| a[k]).sum::<f32>() / at.len() as f32).collect()
+                    })
+                    .collect();
+                (v, m)
+            })
+            .collect();
+        for (v, idx) in variants {
+            let parts = means.iter().filter(|(u, _)| *u != &v).map(|(_, mu)| {
+                let mv = &means[v];
+                (0..mv.len().min(mu.len())).find(|&t| (0..dim).any(|k| (mv[t][k] - mu[t][k]).abs() / std[k] > PARTED_STDS)).unwrap_or(0)
+            });
+            let step = parts.max().unwrap_or(0);
+            for &i in idx {
+                eps[i].decision_step = step;
+            }
+        }
+    }
 }
 
 /// The table-top height recorded in an episode's scene layout.
@@ -373,8 +439,17 @@ pub fn draw_batch(robot: &[EncodedEpisode], human: Option<HumanSide>, cfg: &WamC
         episodes.push(ei);
         let ep = &robot[ei];
         let end = spec.before.map_or(ep.len(), |b| b.clamp(1, ep.len()));
-        let end = if spec.early_frac > 0.0 && rng.gen_bool(spec.early_frac.min(1.0)) { end.min(spec.early_steps.max(1)) } else { end };
-        let t = rng.gen_range(spec.after.map_or(0, |a| a.min(end - 1))..end);
+        // A draw with neither fraction consumes no randomness for the decision window, so runs
+        // without it draw what they drew before it existed.
+        let (from, end) = if spec.early_frac > 0.0 && rng.gen_bool(spec.early_frac.min(1.0)) {
+            (0, end.min(spec.early_steps.max(1)))
+        } else if spec.decision_frac > 0.0 && rng.gen_bool((spec.decision_frac / (1.0 - spec.early_frac)).min(1.0)) {
+            let from = ep.decision_step.min(end - 1);
+            (from, (from + spec.early_steps.max(1)).min(end))
+        } else {
+            (0, end)
+        };
+        let t = rng.gen_range(spec.after.map_or(from, |a| a.clamp(from, end - 1))..end);
         vids.push(video_tokens(ep, t, cfg, spec.frame_stride)?);
         states.extend(cfg.normalize_state(&ep.states[t], ep.table_h).into_iter().take(cfg.state_dim));
         acts.extend(action_chunk(ep, t, cfg));

@@ -187,6 +187,16 @@ pub enum StageData<'a> {
     InContext(&'a EncodedPairs, usize),
 }
 
+impl StageData<'_> {
+    /// The robot episodes the stage draws its examples from.
+    pub fn robot(&self) -> &[EncodedEpisode] {
+        match self {
+            StageData::Robot(eps) => eps,
+            StageData::Paired(p, _) | StageData::Cotrain(p) | StageData::InContext(p, _) => &p.robot,
+        }
+    }
+}
+
 /// The optimiser of a model's training stage: AdamW over every variable, the TTT branch's
 /// slow weights (`…ttt.*`) at `ttt_lr_scale` × the learning rate.
 pub fn optimizer(model: &TrainedWam, opts: &TrainOptions, ttt_lr_scale: f64) -> Result<Adam> {
