@@ -784,7 +784,8 @@ pub struct OpenLoopArgs {
     #[arg(long)]
     before: Option<usize>,
     /// Only examples at this step or later: where the variants decided after the first grasp
-    /// (deliver-drink's pad, transfer-bottle's box, stamp-paper's mark) differ.
+    /// (deliver-drink's pad, transfer-bottle's box, stamp-paper's mark) differ. The variant
+    /// probe then reads the memories on the clip at this step.
     #[arg(long)]
     after: Option<usize>,
     /// For a model whose goal names the variant (`oracle`): give each example the goal of its
@@ -796,20 +797,23 @@ pub struct OpenLoopArgs {
 
 /// Per task, whether the paired memories hold their demos' variants (see
 /// [`wam_core::model::adapt::VariantProbe`]): the write half of steering, read on the first
-/// clip of the task's first robot episode.
+/// clip of the task's first robot episode, or with `at` on its clip at that step (a memory is
+/// read with the queries of the frames it is read at, so its variant part can differ there).
 fn print_variant_probe(
     wam: &wam_core::model::wam::Wam,
     pairs: &wam_core::model::samples::EncodedPairs,
     human_meta: &wam_core::data::lerobot::Dataset,
     memories: &BTreeMap<usize, Vec<wam_core::model::ttt::FastWeights>>,
     robot: &[wam_core::model::samples::EncodedEpisode],
+    at: Option<usize>,
 ) -> Result<()> {
     let frame_stride = wam.cfg.frame_stride;
     use wam_core::model::adapt::{variant_probe, ProbeDemo};
     use wam_core::model::candle_core::Tensor;
     use wam_core::model::samples::video_clips;
     let tasks: std::collections::BTreeSet<&str> = robot.iter().map(|r| r.task.as_str()).collect();
-    println!("variant probe (leave-one-out nearest centroid, each scene centred; shares of the TTT blocks' outputs on one robot clip):");
+    let on = at.map_or("its first clip".to_string(), |t| format!("its clip at step {t}"));
+    println!("variant probe (leave-one-out nearest centroid, each scene centred; shares of the TTT blocks' outputs on one robot episode, {on}):");
     for task in tasks {
         let Some(r) = robot.iter().find(|r| r.task == task) else { continue };
         // The task's demos, each with the indices of its variant and scene (setting, seed).
@@ -828,7 +832,10 @@ fn print_variant_probe(
             let scene = format!("{}/{seed}", e.setting);
             demos.push(ProbeDemo { variant: index(&mut variants, &e.variant), group: index(&mut scenes, &scene), video, memory: w.clone() });
         }
-        let clip = video_clips(&r.latents, &wam.cfg, frame_stride, 1)?;
+        let clip = match at {
+            Some(t) => wam_core::model::samples::video_tokens(r, t.min(r.len() - 1), &wam.cfg, frame_stride)?,
+            None => video_clips(&r.latents, &wam.cfg, frame_stride, 1)?,
+        };
         let goal = Tensor::new(&[r.goal], clip.device())?;
         let p = variant_probe(wam, &clip, &goal, &demos)?;
         println!(
@@ -929,7 +936,7 @@ pub fn open_loop(a: OpenLoopArgs) -> Result<()> {
                     println!("  other memories from the robot episode's own scene: {} of {}", others.0, others.1);
                 }
                 if !paired_demos.is_empty() {
-                    print_variant_probe(&model.wam, &pairs, &p.human, &paired_demos, &eps)?;
+                    print_variant_probe(&model.wam, &pairs, &p.human, &paired_demos, &eps, a.after)?;
                 }
             }
             (eps, mems)
