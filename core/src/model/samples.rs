@@ -211,8 +211,9 @@ pub fn encode_dataset(ds: &Dataset, ae: &TrainedAe, device: &Device) -> Result<V
 }
 
 /// How far apart two variants' mean actions must be, in the task's action standard deviations
-/// on some dimension, to count as parted: the dataset's expert parts by more than 1 std
-/// where the plans differ, and episodes of one variant agree to well under 0.5 elsewhere.
+/// on some dimension, to count as parted. In `data/train` (48 episodes a variant) the two
+/// halves of one variant's episodes differ by at most 0.09–0.45 at any step, and the variants of
+/// a task by up to 3–3.7 where their plans differ.
 const PARTED_STDS: f32 = 0.5;
 
 /// Sets each recorded episode's [`EncodedEpisode::decision_step`]: per task, the mean action
@@ -439,7 +440,7 @@ pub fn draw_batch(robot: &[EncodedEpisode], human: Option<HumanSide>, cfg: &WamC
         episodes.push(ei);
         let ep = &robot[ei];
         let end = spec.before.map_or(ep.len(), |b| b.clamp(1, ep.len()));
-        // A draw with neither fraction consumes no randomness for the decision window, so runs
+        // Without a decision fraction no randomness goes to the decision window, so runs
         // without it draw what they drew before it existed.
         let (from, end) = if spec.early_frac > 0.0 && rng.gen_bool(spec.early_frac.min(1.0)) {
             (0, end.min(spec.early_steps.max(1)))
