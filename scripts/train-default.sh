@@ -2,11 +2,10 @@
 # Reproduces the model files shipped in assets/ on a 2-core CPU, in order: the data, the frame
 # autoencoder, the pretrained WAM, the meta-trained WAM and the baselines. Every step is seeded.
 # Wall times measured on this machine (2 cores) are in the comments; about 5 h in all.
-# Usage: scripts/train-default.sh [PRETRAIN_STEPS] [META_STEPS]   (defaults 12000 and 600)
+# Usage: scripts/train-default.sh [PRETRAIN_STEPS]   (wam-pretrain's steps; default 12000)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PRE=${1:-12000}
-META=${2:-600}
 W=scripts/wam
 mkdir -p out data
 [ -f data/ae/manifest.json ] || $W datagen --episodes 2 --seed 500 --out data/ae
@@ -52,13 +51,10 @@ $W meta-train --data data/train --init out/wam-variant-at-ttt.safetensors --step
 $W pretrain --oracle --data data/train --steps 12000 --early-frac 0.5 --seed 0 \
   --out assets/wam-oracle.safetensors --log out/train-oracle.jsonl
 # The paper's other baselines, from wam-pretrain with wam's meta-training settings: 3 000 steps,
-# half the examples from the first 16 steps, the WAM at 1e-4 (docs/results.md §22). cotrain
-# 14 min (0.28 s a step), icl 35 min (0.71 s a step).
-for m in cotrain icl; do
+# half the examples from the first 16 steps, the WAM at 1e-4 (lora's adapter, in the TTT branch,
+# 10× faster; docs/results.md §22). cotrain 14 min (0.28 s a step), icl 35 min (0.71 s a step),
+# lora 17 min (0.33 s a step).
+for m in cotrain icl lora; do
   $W train-baseline $m --data data/train --init assets/wam-pretrain.safetensors --steps 3000 --seed 0 \
     --early-frac 0.5 --lr 1e-4 --ttt-lr-scale 10 --out assets/wam-$m.safetensors --log out/train-$m.jsonl
 done
-# lora: the shipped file is a 600-step fine-tune of the previous wam-pretrain (session 2's data),
-# which this line on today's wam-pretrain does not reproduce; it moves to the recipe above next.
-$W train-baseline lora --data data/train --init assets/wam-pretrain.safetensors --steps "$META" --seed 0 \
-  --out assets/wam-lora.safetensors --log out/train-lora.jsonl

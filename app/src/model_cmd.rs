@@ -295,7 +295,7 @@ fn positive_gain(s: &str) -> std::result::Result<f64, String> {
 ///   the goal (one goal per task × variant, each starting from its task's embedding); the
 ///   ceiling that steering by a human video aims for.
 ///
-/// Example: `wam train-baseline icl --data data/paired --init assets/wam-pretrain.safetensors --steps 600 --out assets/wam-icl.safetensors`
+/// Example: `wam train-baseline icl --data data/train --init assets/wam-pretrain.safetensors --steps 3000 --early-frac 0.5 --lr 1e-4 --out assets/wam-icl.safetensors`
 #[derive(Args, Debug)]
 pub struct TrainBaselineArgs {
     /// The baseline.

@@ -51,13 +51,20 @@ fn shipped_models_load_and_fit_together() {
     assert_eq!((oracle.ae_fingerprint.as_str(), oracle.stage.as_str()), (afp.as_str(), "pretrain"));
     assert!(oracle.wam.cfg.variant_goals && !oracle.wam.cfg.variant_at_ttt);
     assert_eq!(oracle.wam.cfg.goals, wam_core::model::samples::variant_goal_count());
-    // cotrain and icl are trained from the shipped wam-pretrain (results §22): its model, with
-    // icl's clips in context.
+    // cotrain, icl and lora are trained from the shipped wam-pretrain (results §22): its model,
+    // with icl's clips in context, and lora's rank-4 adapters in place of the TTT memory,
+    // written at test time as in its meta-training (η 0.1, no KVM term, the L_vg step).
     let cotrain = TrainedWam::load(&asset("wam-cotrain.safetensors"), &dev).expect("assets/wam-cotrain.safetensors");
     assert_eq!((cotrain.ae_fingerprint.as_str(), cotrain.stage.as_str(), &cotrain.wam.cfg), (afp.as_str(), "cotrain", &pre.wam.cfg));
     let icl = TrainedWam::load(&asset("wam-icl.safetensors"), &dev).expect("assets/wam-icl.safetensors");
     assert_eq!((icl.ae_fingerprint.as_str(), icl.stage.as_str()), (afp.as_str(), "icl-train"));
     assert_eq!(icl.wam.cfg, wam_core::model::wam::WamConfig { icl_clips: 2, ..pre.wam.cfg.clone() });
+    let lora = TrainedWam::load(&asset("wam-lora.safetensors"), &dev).expect("assets/wam-lora.safetensors");
+    let mut adapter = pre.wam.cfg.ttt.clone().unwrap();
+    (adapter.0.kind, adapter.0.fast_hidden) = (wam_core::model::ttt::FastKind::LowRank, 4);
+    assert_eq!((lora.ae_fingerprint.as_str(), &lora.wam.cfg), (afp.as_str(), &wam_core::model::wam::WamConfig { ttt: Some(adapter), ..pre.wam.cfg.clone() }));
+    let li = lora.inner.expect("lora records its inner loop");
+    assert_eq!((li.eta, li.lambda, li.vg), (0.1, 0.0, wam_core::model::meta::VgGrad::FirstOrder));
     // One policy call on a real frame gives finite actions within the robot's limits.
     let spec = SceneSpec { task: Task::DeliverDrink, setting: Setting::New, embodiment: Embodiment::Robot, seed: 3, resolution: ae.ae.cfg.resolution as u32 };
     let mut world = World::new(spec).unwrap();
