@@ -230,11 +230,10 @@ pub fn mark_decision_steps(eps: &mut [EncodedEpisode]) {
         }
     }
     for variants in tasks.values() {
-        let all: Vec<&Vec<f32>> = variants.values().flatten().flat_map(|&i| eps[i].actions.iter().flatten()).collect();
+        let all: Vec<Vec<f32>> = variants.values().flatten().flat_map(|&i| eps[i].actions.iter().flatten().cloned()).collect();
         let dim = all.first().map_or(0, |a| a.len());
-        let count = all.len() as f32;
-        let mean: Vec<f32> = (0..dim).map(|k| all.iter().map(|a| a[k]).sum::<f32>() / count).collect();
-        let std: Vec<f32> = (0..dim).map(|k| (all.iter().map(|a| (a[k] - mean[k]).powi(2)).sum::<f32>() / count).sqrt().max(1e-6)).collect();
+        // The per-dimension statistics proprioception is standardised with, of the task's actions.
+        let std = super::wam::StateNorm::of(&all, dim).std;
         // Per variant, the mean action at each step over the episodes that reach it.
         let means: BTreeMap<&String, Vec<Vec<f32>>> = variants
             .iter()
