@@ -113,7 +113,7 @@ fn sim(steps: usize, frames: usize, episodes: usize, json: bool) -> Result<()> {
     let workers = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
     let tasks: Vec<Task> = Task::ALL.iter().copied().cycle().take(episodes.max(1)).collect::<std::collections::BTreeSet<_>>().into_iter().collect();
     let per = episodes.max(1).div_ceil(tasks.iter().map(|t| t.variants().len()).sum::<usize>());
-    let cfg = DatagenConfig { tasks, variants: vec![], settings: vec![Setting::Orig], episodes: per, seed: 1000, resolution: DEFAULT_RESOLUTION, action_noise: 0.0, workers };
+    let cfg = DatagenConfig { tasks, variants: vec![], settings: vec![Setting::Orig], episodes: per, seed: 1000, resolution: DEFAULT_RESOLUTION, action_noise: 0.0, lossless: false, workers };
     let m = paired::generate(&cfg, &dir, &mut |_| {}, &AtomicBool::new(false)).context("datagen benchmark")?;
     let _ = std::fs::remove_dir_all(&dir);
 

@@ -200,7 +200,7 @@ fn measure(o: &ModelBench) -> Result<Value> {
             let spec = SceneSpec { task: Task::DeliverDrink, setting: Setting::New, embodiment: Embodiment::Human, seed: 7, resolution: DEFAULT_RESOLUTION };
             let ep = human_episode(spec, 0, 7, RecordOptions::default()).map_err(|e| anyhow::anyhow!("{e}"))?;
             let frames: Vec<_> = ep.steps.into_iter().filter_map(|s| s.image).collect();
-            let pol = Policy { wam: w, ae, fast: None, context: None, stride: c.frame_stride, ode_steps: 8, goal: 0, samples: 1 };
+            let pol = Policy { wam: w, ae, fast: None, context: None, stride: c.frame_stride, ode_steps: 8, goal: 0, samples: 1, temperature: 1.0 };
             let videos = [frames];
             if has_ttt {
                 let t = time(o.reps, &mut || {
@@ -244,7 +244,7 @@ fn measure(o: &ModelBench) -> Result<Value> {
         Some(a) => a,
         None => TrainedAe::new(AeConfig::cpu_small(), &dev, 0)?.frozen(&dev)?,
     };
-    let policy = Policy { wam: w, ae: &ae, fast: has_ttt.then(|| mem.clone()), context: None, stride: c.frame_stride, ode_steps: 8, goal: 0, samples: 1 };
+    let policy = Policy { wam: w, ae: &ae, fast: has_ttt.then(|| mem.clone()), context: None, stride: c.frame_stride, ode_steps: 8, goal: 0, samples: 1, temperature: 1.0 };
     let frame = randn(&[c.latent_grid, c.latent_grid, c.latent_channels], &mut r, &dev)?;
     let history = vec![frame; 8];
     let st: Vec<f32> = vec![0.0; c.state_dim];
@@ -258,7 +258,7 @@ fn measure(o: &ModelBench) -> Result<Value> {
     let st1 = state.narrow(0, 0, 1)?;
     let g1 = Tensor::new(&[0u32], &dev)?;
     let t = time(o.reps, &mut || {
-        sample(w, &ctx, None, Some(&st1), &g1, Mode::Policy, policy.fast.as_deref(), 8, &mut r)?;
+        sample(w, &ctx, None, Some(&st1), &g1, Mode::Policy, policy.fast.as_deref(), 8, 1.0, &mut r)?;
         Ok(())
     })?;
     put(&mut out, "policy_sample_only", t, 8.0 * forward_flops(&c, 1, lv, lf, la, has_ttt));
@@ -278,7 +278,7 @@ fn measure(o: &ModelBench) -> Result<Value> {
         if c.icl_clips > 0 {
             let human = randn(&[1, n * c.icl_clips * lv, c.token_dim()], &mut r, &dev)?;
             let p = time(o.reps, &mut || {
-                sample(w, &ctx, Some(&human), Some(&st1), &g1, Mode::Policy, None, 8, &mut r)?;
+                sample(w, &ctx, Some(&human), Some(&st1), &g1, Mode::Policy, None, 8, 1.0, &mut r)?;
                 Ok(())
             })?;
             curve.push(json!({"demos": n, "memory_kib": c.context_bytes(n * c.icl_clips * lv) as f64 / 1024.0, "policy_step_ms": p * 1e3}));
@@ -291,7 +291,7 @@ fn measure(o: &ModelBench) -> Result<Value> {
                 Ok(())
             })?;
             let p = time(o.reps, &mut || {
-                sample(w, &ctx, None, Some(&st1), &g1, Mode::Policy, Some(&m), 8, &mut r)?;
+                sample(w, &ctx, None, Some(&st1), &g1, Mode::Policy, Some(&m), 8, 1.0, &mut r)?;
                 Ok(())
             })?;
             curve.push(json!({"demos": n, "adapt_ms": a * 1e3, "memory_kib": m.iter().map(|f| f.bytes()).sum::<usize>() as f64 / 1024.0, "policy_step_ms": p * 1e3}));

@@ -42,6 +42,10 @@ pub struct DatagenArgs {
     /// completes are kept. 0: clean demonstrations.
     #[arg(long, default_value_t = 0.0)]
     action_noise: f64,
+    /// Store the frames losslessly (FFV1 in .mkv, about 13× larger) instead of as H.264 .mp4,
+    /// so that training sees the frames the simulator renders at rollout.
+    #[arg(long)]
+    lossless: bool,
     /// Worker threads (default: all cores).
     #[arg(long)]
     workers: Option<usize>,
@@ -74,6 +78,7 @@ pub fn datagen(a: DatagenArgs) -> Result<()> {
         seed: a.seed,
         resolution: a.resolution,
         action_noise: a.action_noise,
+        lossless: a.lossless,
         workers: a.workers.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)),
     };
     let bar = ProgressBar::new(0);

@@ -52,6 +52,10 @@ pub struct EvalArgs {
     /// Action chunks sampled and averaged per policy call (one batched pass).
     #[arg(long, default_value_t = 1)]
     samples: usize,
+    /// Scale of the sampler's starting noise (1: a draw from the learned distribution; 0: the
+    /// flow from the noise's centre, one deterministic chunk per call).
+    #[arg(long, default_value_t = 1.0)]
+    temperature: f64,
     /// Inner TTT steps N.
     #[arg(long, default_value_t = 1)]
     steps: usize,
@@ -81,6 +85,12 @@ pub struct EvalArgs {
     /// every pair tells whether the performed variant follows the human video.
     #[arg(long)]
     swap: bool,
+    /// A diagnostic, not the benchmark: the scripted expert of the shown variant acts for the
+    /// first this many control steps before the policy takes over. A rollout that does the task
+    /// from there but not from the start fails by compounding error before that step; one that
+    /// still performs the wrong variant fails at the decision itself.
+    #[arg(long)]
+    expert_prefix: Option<usize>,
     /// A reduced run fit for CI: every task, `new` only, 1 trial, 12-step rollouts.
     #[arg(long)]
     quick: bool,
@@ -115,6 +125,9 @@ pub fn eval(mut a: EvalArgs) -> Result<()> {
         .split(',')
         .map(|d| d.trim().parse::<usize>().ok().filter(|n| *n > 0).ok_or_else(|| anyhow::anyhow!("--demos wants counts ≥ 1 separated by commas, got {:?}", a.demos)))
         .collect::<Result<_>>()?;
+    if !(a.temperature.is_finite() && (0.0..=2.0).contains(&a.temperature)) {
+        anyhow::bail!("--temperature wants a noise scale between 0 and 2, got {}", a.temperature);
+    }
     if a.execute == 0 || a.execute > 8 || a.samples == 0 {
         anyhow::bail!("--execute wants 1 to 8 actions of each chunk and --samples at least 1 (got {} and {})", a.execute, a.samples);
     }
@@ -124,11 +137,13 @@ pub fn eval(mut a: EvalArgs) -> Result<()> {
         execute: a.execute,
         ode_steps: 8,
         samples: a.samples,
+        temperature: a.temperature,
         steps: a.steps,
         eta: a.eta,
         lambda: a.lambda,
         clips: a.clips.map(|c| c as usize),
         vg_weight: a.vg_weight,
+        expert_prefix: a.expert_prefix,
     };
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
 
@@ -257,7 +272,7 @@ fn report(a: &EvalArgs, cfg: &EvalConfig, all: &[TrialResult], missing: &[(Metho
     let mut md = String::new();
     md += "# Evaluation report\n\n";
     md += &format!(
-        "Command: `wam eval --methods {} --tasks {} --settings {} --trials {} --seed {} --demos {} --steps {}{}{}{}{}{}{}{}`  \n",
+        "Command: `wam eval --methods {} --tasks {} --settings {} --trials {} --seed {} --demos {} --steps {}{}{}{}{}{}{}{}{}{}{}`  \n",
         a.methods,
         a.tasks,
         a.settings,
@@ -271,8 +286,14 @@ fn report(a: &EvalArgs, cfg: &EvalConfig, all: &[TrialResult], missing: &[(Metho
         a.clips.map(|c| format!(" --clips {c}")).unwrap_or_default(),
         a.vg_weight.map(|w| format!(" --vg-weight {w}")).unwrap_or_default(),
         if a.swap { " --swap" } else { "" },
+        a.expert_prefix.map(|n| format!(" --expert-prefix {n}")).unwrap_or_default(),
+        if a.samples != 1 { format!(" --samples {}", a.samples) } else { String::new() },
+        if a.temperature != 1.0 { format!(" --temperature {}", a.temperature) } else { String::new() },
         if a.quick { " --quick" } else { "" }
     );
+    if let Some(n) = a.expert_prefix {
+        md += &format!("**A diagnostic run, not the benchmark:** the scripted expert of the shown variant acted for the first {n} control steps of every rollout.\n\n");
+    }
     md += &format!(
         "{} trials ({} with {} human video(s) per trial in the tables below), wall time of this invocation {:.0} s on this machine ({} workers). Test scene seeds {}…{}.\n\n",
         all.len(),

@@ -739,12 +739,20 @@ pub struct OpenLoopArgs {
     /// Only episodes of this task.
     #[arg(long)]
     task: Option<String>,
+    /// Only episodes of this variant (with --task): whether the memory steers towards each
+    /// variant, or the policy prefers one whatever it reads.
+    #[arg(long, requires = "task")]
+    variant: Option<String>,
     /// Examples (episode, step) drawn.
     #[arg(long, default_value_t = 512)]
     examples: usize,
     /// Euler steps of the sampler.
     #[arg(long, default_value_t = 8)]
     ode_steps: usize,
+    /// Scale of the sampler's starting noise (1: a draw from the learned distribution; 0: the
+    /// flow from the noise's centre, one deterministic chunk).
+    #[arg(long, default_value_t = 1.0)]
+    temperature: f64,
     /// Score the mean of this many sampled chunks per example (1: one sample, as the policy
     /// acts); the difference shows how much of the error is the sampler's randomness.
     #[arg(long, default_value_t = 1)]
@@ -776,6 +784,10 @@ pub struct OpenLoopArgs {
     /// 1, the paper's; 0: the KVM write alone).
     #[arg(long)]
     vg_weight: Option<f64>,
+    /// Test-time adaptation: clips each human video writes into its memory, evenly spread over
+    /// it (default: the model's own, as `wam eval`, `wam adapt` and the workstation write them).
+    #[arg(long)]
+    clips: Option<usize>,
     /// Print JSON.
     #[arg(long)]
     json: bool,
@@ -867,7 +879,9 @@ pub fn open_loop(a: OpenLoopArgs) -> Result<()> {
         anyhow::bail!("{} was trained on autoencoder {}, not {}; pass the matching --ae", a.model.display(), model.ae_fingerprint, a.ae.display());
     }
     let spec = SampleSpec { before: a.before, after: a.after, ..SampleSpec::uniform(model.wam.cfg.frame_stride) };
-    let keep = |e: &wam_core::model::samples::EncodedEpisode| a.setting.as_ref().is_none_or(|s| &e.setting == s) && a.task.as_ref().is_none_or(|t| &e.task == t);
+    let keep = |e: &wam_core::model::samples::EncodedEpisode| {
+        a.setting.as_ref().is_none_or(|s| &e.setting == s) && a.task.as_ref().is_none_or(|t| &e.task == t) && a.variant.as_ref().is_none_or(|v| &e.variant == v)
+    };
     let (eps, memories): (Vec<_>, Vec<Vec<Option<Vec<FastWeights>>>>) = match a.memory {
         MemoryArg::None => {
             let ds = Dataset::open(&a.data.join("robot")).or_else(|_| Dataset::open(&a.data)).with_context(|| format!("reading {}", a.data.display()))?;
@@ -882,6 +896,10 @@ pub fn open_loop(a: OpenLoopArgs) -> Result<()> {
             let p = PairedDataset::open(&a.data).with_context(|| format!("reading {} (a paired dataset)", a.data.display()))?;
             let pairs = encode_pairs(&p, &ae, &dev)?;
             let own = model.adapt_config();
+            let n_clips = a.clips.unwrap_or(model.clips_per_video());
+            if n_clips == 0 {
+                anyhow::bail!("--clips must be at least 1");
+            }
             let cfg = AdaptConfig { steps: a.steps, eta: a.eta.unwrap_or(own.eta), lambda: a.lambda.unwrap_or(own.lambda), seed: a.seed, vg_weight: a.vg_weight.unwrap_or(own.vg_weight) };
             let kinds: &[MemoryArg] = if which == MemoryArg::Contrast { &[MemoryArg::Paired, MemoryArg::Other] } else { std::slice::from_ref(&a.memory) };
             let mut cache: BTreeMap<usize, Vec<FastWeights>> = BTreeMap::new();
@@ -912,7 +930,7 @@ pub fn open_loop(a: OpenLoopArgs) -> Result<()> {
                     }
                     if let std::collections::btree_map::Entry::Vacant(slot) = cache.entry(hi) {
                         let h = &pairs.human[hi];
-                        let clips = video_clips(&h.latents, &model.wam.cfg, model.wam.cfg.frame_stride, 16)?;
+                        let clips = video_clips(&h.latents, &model.wam.cfg, model.wam.cfg.frame_stride, n_clips)?;
                         let goal = Tensor::new(vec![h.goal; clips.dim(0)?].as_slice(), &dev)?;
                         slot.insert(adapt(&model.wam, &clips, &goal, &cfg, None, &mut |_| {}, &AtomicBool::new(false))?.0);
                     }
@@ -925,7 +943,7 @@ pub fn open_loop(a: OpenLoopArgs) -> Result<()> {
             }
             if !a.json {
                 println!(
-                    "adapted {} memories (N = {}, η = {}, λ = {}) on {} human videos",
+                    "adapted {} memories (N = {}, η = {}, λ = {}, {n_clips} clips a video) on {} human videos",
                     cache.len(),
                     cfg.steps,
                     cfg.eta,
@@ -963,7 +981,7 @@ pub fn open_loop(a: OpenLoopArgs) -> Result<()> {
         if a.average > 1 {
             anyhow::bail!("--memory contrast scores one sample per example (the same noise under both memories); leave --average at 1");
         }
-        let c = open_loop_contrast(&model.wam, &eps, &spec, a.examples, a.ode_steps, &|e| ma[e].clone(), &|e| mb[e].clone(), a.seed)?;
+        let c = open_loop_contrast(&model.wam, &eps, &spec, a.examples, a.ode_steps, a.temperature, &|e| ma[e].clone(), &|e| mb[e].clone(), a.seed)?;
         if a.json {
             println!("{}", serde_json::to_string_pretty(&c)?);
             return Ok(());
@@ -978,7 +996,7 @@ pub fn open_loop(a: OpenLoopArgs) -> Result<()> {
         println!("  (moved: Σ (chunk_paired − chunk_other)² on the same scale; 0 = the memory changes nothing)");
         return Ok(());
     }
-    let r = open_loop_with(&model.wam, &eps, &spec, a.examples, a.ode_steps, a.average, &|e| memories[0][e].clone(), a.seed)?;
+    let r = open_loop_with(&model.wam, &eps, &spec, a.examples, a.ode_steps, a.temperature, a.average, &|e| memories[0][e].clone(), a.seed)?;
     if a.json {
         println!("{}", serde_json::to_string_pretty(&r)?);
         return Ok(());

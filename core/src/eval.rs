@@ -11,7 +11,7 @@ use crate::model::policy::{rollout, Policy};
 use crate::model::samples::goal_index;
 use crate::model::stages::TrainedWam;
 use crate::model::ttt::FastWeights;
-use crate::sim::expert::{human_episode, RecordOptions};
+use crate::sim::expert::{human_episode, robot_episode, RecordOptions};
 use crate::sim::rubric::{score, Frame};
 use crate::sim::scene::Layout;
 use crate::sim::{Embodiment, SceneSpec, Setting, Task};
@@ -165,6 +165,10 @@ fn one() -> usize {
     1
 }
 
+fn unit() -> f64 {
+    1.0
+}
+
 /// Settings of a run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EvalConfig {
@@ -180,6 +184,9 @@ pub struct EvalConfig {
     /// Action chunks sampled and averaged per policy call.
     #[serde(default = "one")]
     pub samples: usize,
+    /// Scale of the sampler's starting noise (1: a draw from the learned distribution).
+    #[serde(default = "unit")]
+    pub temperature: f64,
     /// TTT inner steps N and step size η.
     pub steps: usize,
     /// Step size η (`None`: each model's meta-training η).
@@ -196,6 +203,11 @@ pub struct EvalConfig {
     /// [`AdaptConfig::vg_weight`]).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub vg_weight: Option<f64>,
+    /// A diagnostic, not the benchmark: the scripted expert of the shown variant acts for the
+    /// first this many control steps, then the policy takes over (a rollout that then does the
+    /// task fails by compounding error before that step, not at the decision after it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub expert_prefix: Option<usize>,
 }
 
 /// A finished trial.
@@ -211,6 +223,10 @@ pub struct TrialResult {
     pub performed: Option<String>,
     /// Rubric progress in [0, 1].
     pub progress: f64,
+    /// The control step at which each of the shown variant's milestones was reached, in the
+    /// rubric's order (`None`: never): where a rollout that fell short stopped.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub reached_at: Vec<Option<usize>>,
     /// Adaptation time (s), 0 for methods that do not adapt.
     pub adapt_s: f64,
     /// Bytes of what the method keeps from the videos at test time: the fast weights, or for
@@ -263,7 +279,7 @@ pub fn load_method(dir: &Path, m: Method) -> Result<Loaded, EvalError> {
 /// with the model's own inner loop (η, λ) unless `cfg` overrides η, λ = 0 without the KVM
 /// term (`no-kvm`), and the trial's scene seed as the inner loop's noise seed.
 pub fn trial_memory(model: &Loaded, cfg: &EvalConfig, kvm: bool, task: Task, videos: &[Vec<crate::sim::world::Image>], seed: u64) -> Result<Vec<FastWeights>, EvalError> {
-    let pol = Policy { wam: &model.wam.wam, ae: &model.ae, fast: None, context: None, stride: model.wam.wam.cfg.frame_stride, ode_steps: cfg.ode_steps, goal: 0, samples: 1 };
+    let pol = Policy { wam: &model.wam.wam, ae: &model.ae, fast: None, context: None, stride: model.wam.wam.cfg.frame_stride, ode_steps: cfg.ode_steps, goal: 0, samples: 1, temperature: 1.0 };
     let (acfg, clips) = trial_inner_loop(&model.wam, cfg, kvm);
     let adapted = memory_from_videos(&pol, videos, task, &AdaptConfig { seed, ..acfg }, clips, None, &mut |_| {}, &AtomicBool::new(false))?;
     Ok(adapted.ok_or_else(never_cancelled)?.fast)
@@ -374,6 +390,7 @@ pub fn run_trial(model: &Loaded, cfg: &EvalConfig, key: TrialKey) -> Result<Tria
         ode_steps: cfg.ode_steps,
         goal: goal_index(wcfg, key.task.name(), shown),
         samples: cfg.samples,
+        temperature: cfg.temperature,
     };
     let t0 = std::time::Instant::now();
     let mut memory_bytes = 0;
@@ -413,7 +430,11 @@ pub fn run_trial(model: &Loaded, cfg: &EvalConfig, key: TrialKey) -> Result<Tria
     let adapt_s = t0.elapsed().as_secs_f64();
     let spec = SceneSpec { task: key.task, setting: key.setting, embodiment: Embodiment::Robot, seed, resolution: res };
     let t1 = std::time::Instant::now();
-    let r = rollout(&pol, spec, shown, cfg.max_steps.unwrap_or(key.task.horizon()), cfg.execute, seed, false, &mut |_| {}, &AtomicBool::new(false))?;
+    let prefix: Vec<[f32; crate::sim::world::ACTION_DIM]> = match cfg.expert_prefix {
+        Some(n) if n > 0 => robot_episode(spec, shown, RecordOptions { render: false, max_steps: n, action_noise: 0.0 })?.steps.iter().filter_map(|s| s.action).collect(),
+        _ => Vec::new(),
+    };
+    let r = rollout(&pol, spec, shown, cfg.max_steps.unwrap_or(key.task.horizon()), cfg.execute, &prefix, seed, false, &mut |_| {}, &AtomicBool::new(false))?;
     let layout = Layout::sample(key.task, key.setting, seed);
     let performed = performed_variant(&layout, &r.rubric_frames);
     let v = key.task.variants();
@@ -423,6 +444,7 @@ pub fn run_trial(model: &Loaded, cfg: &EvalConfig, key: TrialKey) -> Result<Tria
         shown: v[shown].into(),
         performed: performed.map(|p| v[p].to_string()),
         progress: r.score.progress,
+        reached_at: r.score.milestones.iter().map(|m| m.reached_at).collect(),
         adapt_s,
         memory_bytes,
         memory_digest,

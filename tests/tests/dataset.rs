@@ -15,6 +15,7 @@ fn small(out: &std::path::Path) -> paired::Manifest {
         seed: 40,
         resolution: 48,
         action_noise: 0.0,
+        lossless: false,
         workers: 2,
     };
     paired::generate(&cfg, out, &mut |_| {}, &AtomicBool::new(false)).unwrap()
@@ -81,6 +82,34 @@ fn datagen_round_trips_through_the_reader() {
 }
 
 #[test]
+fn a_lossless_dataset_stores_the_rendered_frames_exactly() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("paired");
+    let cfg = DatagenConfig {
+        tasks: vec![Task::TableBussing],
+        variants: vec!["cup".into()],
+        settings: vec![Setting::New],
+        episodes: 1,
+        seed: 3,
+        resolution: 48,
+        action_noise: 0.0,
+        lossless: true,
+        workers: 1,
+    };
+    paired::generate(&cfg, &out, &mut |_| {}, &AtomicBool::new(false)).unwrap();
+    let p = PairedDataset::open(&out).unwrap();
+    assert!(out.join(format!("robot/videos/{IMAGE_KEY}/chunk-000/file-000.mkv")).exists());
+    let o = RecordOptions { render: true, max_steps: 400, action_noise: 0.0 };
+    let spec = SceneSpec { task: Task::TableBussing, setting: Setting::New, embodiment: Embodiment::Robot, seed: p.robot.episodes[0].info.as_ref().unwrap().seed, resolution: 48 };
+    let want = robot_episode(spec, 0, o).unwrap();
+    let frames = p.robot.frames(0, IMAGE_KEY).unwrap();
+    assert_eq!(frames.len(), want.steps.len());
+    for (g, w) in frames.iter().zip(&want.steps) {
+        assert!(g.rgb == w.image.as_ref().unwrap().rgb, "a lossless dataset's frames are the renders, bit for bit");
+    }
+}
+
+#[test]
 fn reader_refuses_broken_datasets_with_clear_errors() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("paired");
@@ -112,7 +141,7 @@ fn reader_refuses_broken_datasets_with_clear_errors() {
 
     // Writing over an existing dataset is refused.
     let e = paired::generate(
-        &DatagenConfig { tasks: vec![Task::SwapPlace], variants: vec![], settings: vec![Setting::Orig], episodes: 1, seed: 0, resolution: 32, action_noise: 0.0, workers: 1 },
+        &DatagenConfig { tasks: vec![Task::SwapPlace], variants: vec![], settings: vec![Setting::Orig], episodes: 1, seed: 0, resolution: 32, action_noise: 0.0, lossless: false, workers: 1 },
         &out,
         &mut |_| {},
         &AtomicBool::new(false),
@@ -121,7 +150,17 @@ fn reader_refuses_broken_datasets_with_clear_errors() {
     assert!(matches!(e, DataError::Exists(_)), "{e}");
     // An unknown variant name is refused before anything runs.
     let e = paired::generate(
-        &DatagenConfig { tasks: vec![Task::SwapPlace], variants: vec!["far-box".into()], settings: vec![Setting::Orig], episodes: 1, seed: 0, resolution: 32, action_noise: 0.0, workers: 1 },
+        &DatagenConfig {
+            tasks: vec![Task::SwapPlace],
+            variants: vec!["far-box".into()],
+            settings: vec![Setting::Orig],
+            episodes: 1,
+            seed: 0,
+            resolution: 32,
+            action_noise: 0.0,
+            lossless: false,
+            workers: 1,
+        },
         &dir.path().join("other"),
         &mut |_| {},
         &AtomicBool::new(false),

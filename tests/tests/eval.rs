@@ -29,7 +29,20 @@ fn the_steering_classifier_names_the_variant_every_expert_performed() {
 #[test]
 fn a_trial_is_reproducible_from_its_seed() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets");
-    let cfg = EvalConfig { seed: 500, max_steps: Some(8), execute: 4, ode_steps: 4, samples: 1, steps: 1, eta: Some(0.01), lambda: None, clips: None, vg_weight: None };
+    let cfg = EvalConfig {
+        seed: 500,
+        max_steps: Some(8),
+        execute: 4,
+        ode_steps: 4,
+        samples: 1,
+        temperature: 1.0,
+        steps: 1,
+        eta: Some(0.01),
+        lambda: None,
+        clips: None,
+        vg_weight: None,
+        expert_prefix: None,
+    };
     let m = load_method(&dir, Method::WamTtt).unwrap();
     let key = TrialKey { method: Method::WamTtt, task: Task::SwapPlace, setting: Setting::New, index: 3, demos: 1, swap: false };
     let a = run_trial(&m, &cfg, key).unwrap();
@@ -62,6 +75,12 @@ fn a_trial_is_reproducible_from_its_seed() {
     let with_vg = |w: Option<f64>| run_trial(&m, &EvalConfig { vg_weight: w, ..cfg.clone() }, key).unwrap().memory_digest;
     assert_eq!(with_vg(Some(1.0)), a.memory_digest);
     assert_ne!(with_vg(Some(0.0)), a.memory_digest, "L_vg's step changes nothing");
+    // --expert-prefix hands the first steps to the scripted expert: with all of them its
+    // rollout is the expert's, which completes the shown variant.
+    let expert = EvalConfig { max_steps: None, expert_prefix: Some(Task::TableBussing.horizon()), ..cfg.clone() };
+    let nt = load_method(&dir, Method::NoTtt).unwrap();
+    let t = run_trial(&nt, &expert, TrialKey { method: Method::NoTtt, task: Task::TableBussing, ..key }).unwrap();
+    assert_eq!((t.progress, t.performed.as_deref()), (1.0, Some(t.shown.as_str())), "{t:?}");
     let empty = tempfile::tempdir().unwrap();
     assert!(load_method(empty.path(), Method::NoKvm).err().unwrap().to_string().contains("not trained yet"));
 }
@@ -103,6 +122,18 @@ fn wam_eval_quick_writes_a_well_formed_report_and_resumes() {
     assert_eq!(json["trials"].as_object().unwrap().len(), 16);
     let t = &json["trials"]["wam-ttt/deliver-drink/new/d1/0000"];
     assert!(t["progress"].as_f64().unwrap() >= 0.0 && t["shown"].is_string());
+    // Each trial says where its rollout stopped: a step or null per milestone of the shown
+    // variant's rubric, whose reached weights are its progress.
+    for line in std::fs::read_to_string(out.join("trials.jsonl")).unwrap().lines() {
+        let t: serde_json::Value = serde_json::from_str(line).unwrap();
+        let task: Task = t["key"]["task"].as_str().unwrap().parse().unwrap();
+        let shown = task.variants().iter().position(|v| *v == t["shown"].as_str().unwrap()).unwrap();
+        let rules = wam_core::sim::tasks::rubric(task, shown);
+        let reached = t["reached_at"].as_array().unwrap();
+        assert_eq!(reached.len(), rules.len(), "{line}");
+        let w: f64 = reached.iter().zip(&rules).filter(|(r, _)| r.is_u64()).map(|(_, r)| r.weight).sum();
+        assert!((w - t["progress"].as_f64().unwrap()).abs() < 1e-9, "{line}");
+    }
     assert!(std::fs::metadata(out.join("chart.png")).unwrap().len() > 1000);
     // Run again: nothing left to do, the same report.
     let o = run();

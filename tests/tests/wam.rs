@@ -49,6 +49,26 @@ fn input<'a>(d: &'a Data, t: &'a Tensor, mode: Mode) -> WamInput<'a> {
 }
 
 #[test]
+fn the_sampler_temperature_scales_its_starting_noise() {
+    use wam_core::model::wam::sample;
+    let (_, w) = model(3, true);
+    let c = w.cfg.clone();
+    let d = data(4);
+    let ctx = d.video.narrow(1, 0, c.context_frames * c.tokens_per_frame()).unwrap();
+    let run = |temperature: f64, seed: u64| {
+        let (v, a) = sample(&w, &ctx, None, Some(&d.state), &d.goal, Mode::Policy, None, 3, temperature, &mut ChaCha8Rng::seed_from_u64(seed)).unwrap();
+        (flat(&v), flat(&a.unwrap()))
+    };
+    // At 0 the flow starts at the noise's centre: one chunk whatever the seed; at 1 seeds differ.
+    assert_eq!(run(0.0, 1), run(0.0, 2));
+    assert_ne!(run(1.0, 1), run(1.0, 2));
+    // Between them a smaller temperature lands nearer the deterministic chunk.
+    let dist = |x: &(Vec<f32>, Vec<f32>), y: &(Vec<f32>, Vec<f32>)| x.1.iter().zip(&y.1).map(|(a, b)| (a - b).powi(2)).sum::<f32>();
+    let centre = run(0.0, 1);
+    assert!(dist(&run(0.3, 1), &centre) < dist(&run(1.0, 1), &centre));
+}
+
+#[test]
 fn shapes_in_both_modes_and_patchify_round_trip() {
     let (_, w) = model(0, false);
     let c = w.cfg.clone();
@@ -355,7 +375,7 @@ fn open_loop_scores_an_untrained_policy_as_worse_than_the_mean_action() {
             recorded(randn(&[t, 8, 8, 8], &mut r, &Device::Cpu).unwrap(), vec![vec![0.0; 10]; t], acts)
         })
         .collect();
-    let o = open_loop(&w, &eps, &SampleSpec::uniform(2), 40, 4, 1, None, 0).unwrap();
+    let o = open_loop(&w, &eps, &SampleSpec::uniform(2), 40, 4, 1.0, 1, None, 0).unwrap();
     assert_eq!(o.examples, 40);
     // Zero-initialised output heads predict no velocity: the "chunk" is the sampler's noise,
     // whose error is the noise plus the actions' own spread — worse than the mean everywhere.
@@ -369,11 +389,11 @@ fn open_loop_scores_an_untrained_policy_as_worse_than_the_mean_action() {
     wam_core::model::seeded_init(&vm, 1, |_, _| 0.2).unwrap();
     let w0 = w.init_fast(1).unwrap();
     let other: Vec<FastWeights> = w0.iter().map(|f| FastWeights { w1: (&f.w1 * 3.0).unwrap(), w2: f.w2.clone() }).collect();
-    let same = open_loop_contrast(&w, &eps, &SampleSpec::uniform(2), 12, 2, &|_| Some(w0.clone()), &|_| Some(w0.clone()), 5).unwrap();
+    let same = open_loop_contrast(&w, &eps, &SampleSpec::uniform(2), 12, 2, 1.0, &|_| Some(w0.clone()), &|_| Some(w0.clone()), 5).unwrap();
     assert_eq!(same.moved, [0.0; 5]);
     assert_eq!(same.a, same.b);
-    assert_eq!(same.a, open_loop_with(&w, &eps, &SampleSpec::uniform(2), 12, 2, 1, &|_| Some(w0.clone()), 5).unwrap());
-    let apart = open_loop_contrast(&w, &eps, &SampleSpec::uniform(2), 12, 2, &|_| Some(w0.clone()), &|e| Some(if e == 0 { w0.clone() } else { other.clone() }), 5).unwrap();
+    assert_eq!(same.a, open_loop_with(&w, &eps, &SampleSpec::uniform(2), 12, 2, 1.0, 1, &|_| Some(w0.clone()), 5).unwrap());
+    let apart = open_loop_contrast(&w, &eps, &SampleSpec::uniform(2), 12, 2, 1.0, &|_| Some(w0.clone()), &|e| Some(if e == 0 { w0.clone() } else { other.clone() }), 5).unwrap();
     assert!(apart.moved.iter().all(|m| *m > 0.0), "{apart:?}");
     assert_eq!(apart.a, same.a);
 }
@@ -505,7 +525,7 @@ fn a_demo_is_encoded_only_where_its_clips_read_it_and_the_clips_are_the_same() {
     // 16 clips of 4 frames read at most 64 of the 300 frames, sorted, each once.
     assert!(!used.is_empty() && used.len() <= clips * 4, "{} frames used", used.len());
     assert!(used.windows(2).all(|w| w[0] < w[1]));
-    let pol = Policy { wam: &wam.wam, ae: &ae, fast: None, context: None, stride, ode_steps: 2, goal: 0, samples: 1 };
+    let pol = Policy { wam: &wam.wam, ae: &ae, fast: None, context: None, stride, ode_steps: 2, goal: 0, samples: 1, temperature: 1.0 };
     let all = pol.encode_all(&frames).unwrap();
     let want = video_clips(&all, &cfg, stride, clips).unwrap();
     let got = pol.demo_clips(&frames, stride, clips).unwrap();

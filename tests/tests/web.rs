@@ -222,7 +222,17 @@ async fn a_recorded_episode_replays_in_the_viewer() {
     use wam_core::data::paired::{generate, DatagenConfig, PairedDataset};
     use wam_core::sim::{Setting, Task};
     let dir = tempfile::tempdir().unwrap();
-    let cfg = DatagenConfig { tasks: vec![Task::StampPaper], variants: vec!["left-mark".into()], settings: vec![Setting::New], episodes: 1, seed: 11, resolution: 64, action_noise: 0.0, workers: 1 };
+    let cfg = DatagenConfig {
+        tasks: vec![Task::StampPaper],
+        variants: vec!["left-mark".into()],
+        settings: vec![Setting::New],
+        episodes: 1,
+        seed: 11,
+        resolution: 64,
+        action_noise: 0.0,
+        lossless: false,
+        workers: 1,
+    };
     generate(&cfg, &dir.path().join("d"), &mut |_| {}, &std::sync::atomic::AtomicBool::new(false)).unwrap();
     let ds = PairedDataset::open(&dir.path().join("d")).unwrap();
     let r = wam_core::data::replay::replay_episode(&ds.robot, 0).unwrap();

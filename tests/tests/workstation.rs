@@ -311,7 +311,7 @@ fn the_workstation_eval_and_bench_write_the_same_memory_from_one_video() {
     let assets = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../assets");
     let loaded = load_method(&assets, Method::WamTtt).unwrap();
     let frames = ws.session().demos[0].frames();
-    let ecfg = EvalConfig { seed: 0, max_steps: None, execute: 4, ode_steps: 8, samples: 1, steps: 1, eta: None, lambda: None, clips: None, vg_weight: None };
+    let ecfg = EvalConfig { seed: 0, max_steps: None, execute: 4, ode_steps: 8, samples: 1, temperature: 1.0, steps: 1, eta: None, lambda: None, clips: None, vg_weight: None, expert_prefix: None };
     let from_eval = weights_digest(&trial_memory(&loaded, &ecfg, true, Task::DeliverDrink, std::slice::from_ref(&frames), 0).unwrap()).unwrap();
     assert_eq!(from_eval, from_ws, "eval and the workstation wrote different memories");
     // Another video writes another memory (the digest is not constant).
@@ -336,7 +336,17 @@ fn a_replay_and_a_shown_scene_are_jobs_that_nothing_interleaves_with() {
     use wam_core::data::replay::replay_episode;
     use wam_core::workstation::Job;
     let dir = tempfile::tempdir().unwrap();
-    let cfg = DatagenConfig { tasks: vec![Task::StampPaper], variants: vec!["left-mark".into()], settings: vec![Setting::New], episodes: 1, seed: 11, resolution: 64, action_noise: 0.0, workers: 1 };
+    let cfg = DatagenConfig {
+        tasks: vec![Task::StampPaper],
+        variants: vec!["left-mark".into()],
+        settings: vec![Setting::New],
+        episodes: 1,
+        seed: 11,
+        resolution: 64,
+        action_noise: 0.0,
+        lossless: false,
+        workers: 1,
+    };
     generate(&cfg, &dir.path().join("d"), &mut |_| {}, &std::sync::atomic::AtomicBool::new(false)).unwrap();
     let ds = PairedDataset::open(&dir.path().join("d")).unwrap();
     let ws = open(dir.path());

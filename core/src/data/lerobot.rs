@@ -36,6 +36,8 @@ pub const CODEBASE_VERSION: &str = "v3.0";
 pub const DATA_PATH: &str = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet";
 /// Path template of video files.
 pub const VIDEO_PATH: &str = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4";
+/// Path template of lossless video files (FFV1 in Matroska, see [`DatasetSpec::lossless`]).
+pub const VIDEO_PATH_LOSSLESS: &str = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mkv";
 /// Path of the episodes table (one file: chunk 0, file 0).
 pub const EPISODES_PATH: &str = "meta/episodes/chunk-000/file-000.parquet";
 /// The camera key of the egocentric camera.
@@ -60,6 +62,21 @@ pub struct DatasetSpec {
     pub action_dim: Option<usize>,
     /// Camera frame size (width, height).
     pub image_size: (u32, u32),
+    /// Store the frames losslessly (FFV1, .mkv) instead of as H.264 (.mp4, LeRobot's usual): at
+    /// 64×64 H.264 changes pixels by 3.6 of 255 on average (up to ~120 at edges and small
+    /// objects' colours), so a policy trained on it sees other frames than the simulator renders.
+    pub lossless: bool,
+}
+
+impl DatasetSpec {
+    /// The path template its videos are written to.
+    pub fn video_path(&self) -> &'static str {
+        if self.lossless {
+            VIDEO_PATH_LOSSLESS
+        } else {
+            VIDEO_PATH
+        }
+    }
 }
 
 /// Our scene metadata of an episode (extra `wam/*` columns of the episodes table).
@@ -196,7 +213,7 @@ impl DatasetWriter {
         if root.exists() && std::fs::read_dir(root).map_err(io(root))?.next().is_some() {
             return Err(DataError::Exists(root.into()));
         }
-        let vpath = root.join(fill(VIDEO_PATH, IMAGE_KEY, 0, 0));
+        let vpath = root.join(fill(spec.video_path(), IMAGE_KEY, 0, 0));
         let vdir = vpath.parent().unwrap_or(root);
         std::fs::create_dir_all(vdir).map_err(io(vdir))?;
         let video = VideoWriter::create(&vpath, spec.image_size.0, spec.image_size.1, spec.fps as f64)?;
@@ -363,7 +380,7 @@ fn info_json(spec: &DatasetSpec, episodes: usize, frames: usize, tasks: usize) -
     features.insert(
         IMAGE_KEY.into(),
         json!({"dtype": "video", "shape": [h, w, 3], "names": ["height", "width", "channels"],
-               "info": {"video.height": h, "video.width": w, "video.codec": "h264", "video.pix_fmt": "yuv420p",
+               "info": {"video.height": h, "video.width": w, "video.codec": if spec.lossless { "ffv1" } else { "h264" }, "video.pix_fmt": if spec.lossless { "bgr0" } else { "yuv420p" },
                         "video.is_depth_map": false, "video.fps": spec.fps, "video.channels": 3, "has_audio": false}}),
     );
     features.insert("observation.state".into(), json!({"dtype": "float32", "shape": [spec.state_dim], "names": spec.state_names}));
@@ -386,7 +403,7 @@ fn info_json(spec: &DatasetSpec, episodes: usize, frames: usize, tasks: usize) -
         "fps": spec.fps,
         "splits": {"train": format!("0:{episodes}")},
         "data_path": DATA_PATH,
-        "video_path": VIDEO_PATH,
+        "video_path": spec.video_path(),
         "features": Value::Object(features),
     })
 }

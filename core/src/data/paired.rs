@@ -50,6 +50,9 @@ pub struct DatagenConfig {
     /// Noise on the robot expert's executed motion (see [`RecordOptions::action_noise`]).
     #[serde(default)]
     pub action_noise: f64,
+    /// Store the frames losslessly ([`DatasetSpec::lossless`]).
+    #[serde(default)]
+    pub lossless: bool,
     /// Worker threads.
     pub workers: usize,
 }
@@ -105,7 +108,7 @@ impl PairedDataset {
     }
 }
 
-fn spec_for(emb: Embodiment, res: u32) -> DatasetSpec {
+fn spec_for(emb: Embodiment, res: u32, lossless: bool) -> DatasetSpec {
     DatasetSpec {
         fps: CONTROL_HZ,
         robot_type: match emb {
@@ -119,6 +122,7 @@ fn spec_for(emb: Embodiment, res: u32) -> DatasetSpec {
             Embodiment::Human => None,
         },
         image_size: (res, res),
+        lossless,
     }
 }
 
@@ -207,8 +211,8 @@ pub fn generate(cfg: &DatagenConfig, out: &Path, on_progress: &mut dyn FnMut(Dat
         }
     }
     let total = jobs.len();
-    let mut robot_w = DatasetWriter::create(&out.join("robot"), spec_for(Embodiment::Robot, cfg.resolution))?;
-    let mut human_w = DatasetWriter::create(&out.join("human"), spec_for(Embodiment::Human, cfg.resolution))?;
+    let mut robot_w = DatasetWriter::create(&out.join("robot"), spec_for(Embodiment::Robot, cfg.resolution, cfg.lossless))?;
+    let mut human_w = DatasetWriter::create(&out.join("human"), spec_for(Embodiment::Human, cfg.resolution, cfg.lossless))?;
 
     // Workers fill jobs in any order; the writer writes them in job order, so the dataset is the
     // same whatever the number of workers.

@@ -34,9 +34,19 @@ pub struct OpenLoop {
 /// `average` > 1 each chunk is the mean of that many samples (an estimate of the conditional
 /// mean): the gap to one sample is the error the sampler's randomness adds.
 #[allow(clippy::too_many_arguments)]
-pub fn open_loop(wam: &Wam, eps: &[EncodedEpisode], spec: &SampleSpec, examples: usize, ode_steps: usize, average: usize, fast: Option<&[FastWeights]>, seed: u64) -> Result<OpenLoop> {
+pub fn open_loop(
+    wam: &Wam,
+    eps: &[EncodedEpisode],
+    spec: &SampleSpec,
+    examples: usize,
+    ode_steps: usize,
+    temperature: f64,
+    average: usize,
+    fast: Option<&[FastWeights]>,
+    seed: u64,
+) -> Result<OpenLoop> {
     let one = fast.map(|f| f.to_vec());
-    open_loop_with(wam, eps, spec, examples, ode_steps, average, &|_| one.clone(), seed)
+    open_loop_with(wam, eps, spec, examples, ode_steps, temperature, average, &|_| one.clone(), seed)
 }
 
 /// [`open_loop`] with a memory per robot episode: `memory(episode)` (e.g. adapted on a human
@@ -48,11 +58,12 @@ pub fn open_loop_with(
     spec: &SampleSpec,
     examples: usize,
     ode_steps: usize,
+    temperature: f64,
     average: usize,
     memory: &dyn Fn(usize) -> Option<Vec<FastWeights>>,
     seed: u64,
 ) -> Result<OpenLoop> {
-    let (pred, truth) = predict(wam, eps, spec, examples, ode_steps, average, &[memory], seed)?;
+    let (pred, truth) = predict(wam, eps, spec, examples, ode_steps, temperature, average, &[memory], seed)?;
     Ok(score(wam, examples, &pred[0], &truth))
 }
 
@@ -78,11 +89,12 @@ pub fn open_loop_contrast(
     spec: &SampleSpec,
     examples: usize,
     ode_steps: usize,
+    temperature: f64,
     a: &dyn Fn(usize) -> Option<Vec<FastWeights>>,
     b: &dyn Fn(usize) -> Option<Vec<FastWeights>>,
     seed: u64,
 ) -> Result<MemoryContrast> {
-    let (pred, truth) = predict(wam, eps, spec, examples, ode_steps, 1, &[a, b], seed)?;
+    let (pred, truth) = predict(wam, eps, spec, examples, ode_steps, temperature, 1, &[a, b], seed)?;
     let moved = per_dim(wam, &truth, |i| (pred[0][i] as f64 - pred[1][i] as f64).powi(2), false);
     Ok(MemoryContrast { a: score(wam, examples, &pred[0], &truth), b: score(wam, examples, &pred[1], &truth), moved })
 }
@@ -117,6 +129,7 @@ fn predict(
     spec: &SampleSpec,
     examples: usize,
     ode_steps: usize,
+    temperature: f64,
     average: usize,
     memories: &[&dyn Fn(usize) -> Option<Vec<FastWeights>>],
     seed: u64,
@@ -138,7 +151,7 @@ fn predict(
             let mut r = noise.clone();
             let mut acts: Option<candle_core::Tensor> = None;
             for _ in 0..average.max(1) {
-                let (_, a) = sample(wam, &context, None, Some(&batch.state), &batch.goal, Mode::Policy, fast.as_deref(), ode_steps, &mut r)?;
+                let (_, a) = sample(wam, &context, None, Some(&batch.state), &batch.goal, Mode::Policy, fast.as_deref(), ode_steps, temperature, &mut r)?;
                 let a = a.ok_or_else(|| candle_core::Error::Msg("no actions sampled".into()))?;
                 acts = Some(match acts {
                     Some(s) => (s + a)?,

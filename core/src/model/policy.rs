@@ -75,6 +75,8 @@ pub struct Policy<'a> {
     /// Action chunks sampled per call (one batched pass) and averaged: an estimate of the
     /// conditional mean chunk, with less of the sampler's noise than one draw (1: one draw).
     pub samples: usize,
+    /// Scale of the sampler's starting noise (1: a draw from the learned distribution).
+    pub temperature: f64,
 }
 
 impl Policy<'_> {
@@ -149,7 +151,7 @@ impl Policy<'_> {
         let st = rep(&Tensor::from_vec(cfg.normalize_state(state, table_h), (1, cfg.state_dim), &dev)?)?;
         let goal = Tensor::new(vec![self.goal; k].as_slice(), &dev)?;
         let human = self.context.as_ref().map(rep).transpose()?;
-        let (fut, acts) = sample(self.wam, &ctx, human.as_ref(), Some(&st), &goal, Mode::Policy, self.fast.as_deref(), self.ode_steps, rng)?;
+        let (fut, acts) = sample(self.wam, &ctx, human.as_ref(), Some(&st), &goal, Mode::Policy, self.fast.as_deref(), self.ode_steps, self.temperature, rng)?;
         // The imagined frames are the first sample's (an average of videos is a blur).
         let lat = unpatchify(&fut.narrow(0, 0, 1)?, cfg.future_frames, cfg.latent_grid, cfg.patch)?.squeeze(0)?;
         let imagined = self.decode(&lat)?;
@@ -211,7 +213,9 @@ pub enum RolloutEvent<'a> {
 
 /// Runs the policy closed-loop in a fresh scene: every `execute` steps a new chunk is sampled
 /// and its first `execute` actions run. Scored against `variant`; `on_event` hears every step
-/// and milestone as they happen; `cancel` stops it at the next step.
+/// and milestone as they happen; `cancel` stops it at the next step. The first `prefix.len()`
+/// steps execute `prefix` instead (a diagnostic: the scripted expert's actions, which the
+/// policy sees as its history before it takes over; empty for a plain rollout).
 #[allow(clippy::too_many_arguments)]
 pub fn rollout(
     policy: &Policy,
@@ -219,6 +223,7 @@ pub fn rollout(
     variant: usize,
     max_steps: usize,
     execute: usize,
+    prefix: &[[f32; ACTION_DIM]],
     seed: u64,
     record: bool,
     on_event: &mut dyn FnMut(RolloutEvent),
@@ -247,11 +252,15 @@ pub fn rollout(
             let s = tracker.score();
             on_event(RolloutEvent::Milestone { step: steps, name: &s.milestones[i].name, progress: s.progress });
         }
-        if plan.is_empty() {
-            let (chunk, _) = policy.act(&history, &world.proprio(), world.layout().table_h, &mut rng)?;
-            plan = chunk.into_iter().take(execute.max(1)).rev().collect();
-        }
-        let mut a = plan.pop().unwrap_or([0.0; ACTION_DIM]);
+        let mut a = if let Some(p) = prefix.get(steps) {
+            p.map(f64::from)
+        } else {
+            if plan.is_empty() {
+                let (chunk, _) = policy.act(&history, &world.proprio(), world.layout().table_h, &mut rng)?;
+                plan = chunk.into_iter().take(execute.max(1)).rev().collect();
+            }
+            plan.pop().unwrap_or([0.0; ACTION_DIM])
+        };
         // Gripper hysteresis: a sampled command only opens below 0.3 or closes above 0.7, so
         // one noisy sample near 0.5 does not drop what the hand holds.
         for (h, g) in grip.iter_mut().enumerate() {

@@ -678,14 +678,25 @@ pub fn sample(
     mode: Mode,
     fast: Option<&[FastWeights]>,
     steps: usize,
+    temperature: f64,
     rng: &mut impl rand::Rng,
 ) -> Result<(Tensor, Option<Tensor>)> {
     let cfg = &wam.cfg;
     let (b, _, td) = context.dims3()?;
     let lf = cfg.future_frames * cfg.tokens_per_frame();
-    let mut x = randn(&[b, lf, td], rng, context.device())?.to_dtype(context.dtype())?;
+    // The starting noise, scaled by the temperature (1: a draw from the learned distribution;
+    // below 1 the flow starts nearer its centre and lands nearer the likeliest chunk).
+    let start = |shape: &[usize], rng: &mut _| -> Result<Tensor> {
+        let z = randn(shape, rng, context.device())?.to_dtype(context.dtype())?;
+        if temperature == 1.0 {
+            Ok(z)
+        } else {
+            z.affine(temperature, 0.0)
+        }
+    };
+    let mut x = start(&[b, lf, td], rng)?;
     let mut a = match mode {
-        Mode::Policy => Some(randn(&[b, cfg.chunk, cfg.action_dim], rng, context.device())?.to_dtype(context.dtype())?),
+        Mode::Policy => Some(start(&[b, cfg.chunk, cfg.action_dim], rng)?),
         Mode::VideoGen => None,
     };
     let n = steps.max(1);

@@ -371,6 +371,7 @@ impl Shared {
             ode_steps: self.options.ode_steps,
             goal: goal_of(task.name()),
             samples: 1,
+            temperature: 1.0,
         }
     }
 
@@ -785,6 +786,7 @@ impl Workstation {
                 live,
                 req.max_steps,
                 req.execute,
+                &[],
                 req.seed,
                 false,
                 &mut |e| match e {
