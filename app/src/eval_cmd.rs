@@ -52,6 +52,9 @@ pub struct EvalArgs {
     /// Action chunks sampled and averaged per policy call (one batched pass).
     #[arg(long, default_value_t = 1)]
     samples: usize,
+    /// Euler steps of the sampler per policy call.
+    #[arg(long, default_value_t = 8)]
+    ode_steps: usize,
     /// Scale of the sampler's starting noise (1: a draw from the learned distribution; 0: the
     /// flow from the noise's centre, one deterministic chunk per call).
     #[arg(long, default_value_t = 1.0)]
@@ -128,14 +131,14 @@ pub fn eval(mut a: EvalArgs) -> Result<()> {
     if !(a.temperature.is_finite() && (0.0..=2.0).contains(&a.temperature)) {
         anyhow::bail!("--temperature wants a noise scale between 0 and 2, got {}", a.temperature);
     }
-    if a.execute == 0 || a.execute > 8 || a.samples == 0 {
-        anyhow::bail!("--execute wants 1 to 8 actions of each chunk and --samples at least 1 (got {} and {})", a.execute, a.samples);
+    if a.execute == 0 || a.execute > 8 || a.samples == 0 || a.ode_steps == 0 {
+        anyhow::bail!("--execute wants 1 to 8 actions of each chunk, --samples and --ode-steps at least 1 (got {}, {} and {})", a.execute, a.samples, a.ode_steps);
     }
     let cfg = EvalConfig {
         seed: a.seed,
         max_steps: a.max_steps,
         execute: a.execute,
-        ode_steps: 8,
+        ode_steps: a.ode_steps,
         samples: a.samples,
         temperature: a.temperature,
         steps: a.steps,
@@ -272,7 +275,7 @@ fn report(a: &EvalArgs, cfg: &EvalConfig, all: &[TrialResult], missing: &[(Metho
     let mut md = String::new();
     md += "# Evaluation report\n\n";
     md += &format!(
-        "Command: `wam eval --methods {} --tasks {} --settings {} --trials {} --seed {} --demos {} --steps {}{}{}{}{}{}{}{}{}{}{}`  \n",
+        "Command: `wam eval --methods {} --tasks {} --settings {} --trials {} --seed {} --demos {} --steps {}{}{}{}{}{}{}{}{}{}{}{}`  \n",
         a.methods,
         a.tasks,
         a.settings,
@@ -288,6 +291,7 @@ fn report(a: &EvalArgs, cfg: &EvalConfig, all: &[TrialResult], missing: &[(Metho
         if a.swap { " --swap" } else { "" },
         a.expert_prefix.map(|n| format!(" --expert-prefix {n}")).unwrap_or_default(),
         if a.samples != 1 { format!(" --samples {}", a.samples) } else { String::new() },
+        if a.ode_steps != 8 { format!(" --ode-steps {}", a.ode_steps) } else { String::new() },
         if a.temperature != 1.0 { format!(" --temperature {}", a.temperature) } else { String::new() },
         if a.quick { " --quick" } else { "" }
     );

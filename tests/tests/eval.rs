@@ -165,4 +165,9 @@ fn wam_eval_quick_writes_a_well_formed_report_and_resumes() {
     // Bad demo counts are refused.
     let o = Command::new(wam_bin()).args(["eval", "--quick", "--demos", "0", "--out", out2.to_str().unwrap()]).output().unwrap();
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("--demos"));
+    // So are a sampler without Euler steps and a temperature out of range.
+    for bad in [["--ode-steps", "0"], ["--temperature", "5"]] {
+        let o = Command::new(wam_bin()).args(["eval", "--quick"]).args(bad).args(["--out", out2.to_str().unwrap()]).output().unwrap();
+        assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains(bad[0]), "{}", String::from_utf8_lossy(&o.stderr));
+    }
 }
