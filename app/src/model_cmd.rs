@@ -872,6 +872,13 @@ pub fn open_loop(a: OpenLoopArgs) -> Result<()> {
     use wam_core::model::openloop::{open_loop_contrast, open_loop_with, DIMS};
     use wam_core::model::samples::video_clips;
     use wam_core::model::ttt::FastWeights;
+    if !(a.temperature.is_finite() && (0.0..=2.0).contains(&a.temperature)) {
+        anyhow::bail!("--temperature wants a noise scale between 0 and 2, got {}", a.temperature);
+    }
+    if let (Some(t), Some(v)) = (&a.task, &a.variant) {
+        let task: wam_core::sim::Task = t.parse()?;
+        task.variant(v).map_err(|e| anyhow::anyhow!("{e} (--variant)"))?;
+    }
     let dev = Device::Cpu;
     let ae = TrainedAe::load(&a.ae, &dev).with_context(|| format!("loading the autoencoder {}", a.ae.display()))?.frozen(&dev)?;
     let model = TrainedWam::load(&a.model, &dev).with_context(|| format!("loading {}", a.model.display()))?.frozen()?;

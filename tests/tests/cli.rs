@@ -209,6 +209,14 @@ fn datagen_then_inspect() {
     assert!(ok, "{err}");
     let (ok, out, err) = wam(&["open-loop", "--model", pre.to_str().unwrap(), "--ae", ae, "--data", two.to_str().unwrap(), "--memory", "contrast", "--examples", "4"]);
     assert!(ok && out.contains("other memories from the robot episode's own scene: 4 of 4"), "{out}{err}");
+    // Memories are written from the model's own clip count (16 for one never meta-trained)
+    // unless --clips says otherwise; --variant keeps one variant's episodes, and names bad ones.
+    assert!(out.contains("16 clips a video") && out.contains("from 4 episodes"), "{out}");
+    let contrast = ["open-loop", "--model", pre.to_str().unwrap(), "--ae", ae, "--data", two.to_str().unwrap(), "--memory", "contrast", "--examples", "4", "--task", "swap-place"];
+    let (ok, out, err) = wam(&[&contrast[..], &["--variant", "red-first", "--clips", "2"]].concat());
+    assert!(ok && out.contains("2 clips a video") && out.contains("from 2 episodes"), "{out}{err}");
+    let (ok, _, err) = wam(&[&contrast[..], &["--variant", "purple-first"]].concat());
+    assert!(!ok && err.contains("purple-first") && err.contains("--variant"), "{err}");
 
     // Use the model: adapt on a human video, imagine, roll out.
     let demo = dir.path().join("human.mp4");
