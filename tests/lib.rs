@@ -47,6 +47,26 @@ pub fn human_video(dir: &std::path::Path, task: wam_core::sim::Task, variant: us
     path
 }
 
+/// A one-episode paired dataset (stamp-paper / left-mark, household, seed 11) written to
+/// `out`: a real recording for the replay tests.
+pub fn stamp_dataset(out: &std::path::Path) -> wam_core::data::paired::PairedDataset {
+    use wam_core::data::paired::{generate, DatagenConfig, PairedDataset};
+    use wam_core::sim::{Setting, Task};
+    let cfg = DatagenConfig {
+        tasks: vec![Task::StampPaper],
+        variants: vec!["left-mark".into()],
+        settings: vec![Setting::New],
+        episodes: 1,
+        seed: 11,
+        resolution: 64,
+        action_noise: 0.0,
+        lossless: false,
+        workers: 1,
+    };
+    generate(&cfg, out, &mut |_| {}, &std::sync::atomic::AtomicBool::new(false)).expect("datagen");
+    PairedDataset::open(out).expect("the dataset just written")
+}
+
 /// The shipped model (`assets/`).
 pub fn shipped_model() -> wam_core::workstation::Model {
     wam_core::workstation::Model::load_default().expect("the shipped model in assets/")

@@ -219,22 +219,8 @@ async fn exposing_the_viewer_needs_a_token_and_cross_origin_pages_are_refused() 
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_recorded_episode_replays_in_the_viewer() {
-    use wam_core::data::paired::{generate, DatagenConfig, PairedDataset};
-    use wam_core::sim::{Setting, Task};
     let dir = tempfile::tempdir().unwrap();
-    let cfg = DatagenConfig {
-        tasks: vec![Task::StampPaper],
-        variants: vec!["left-mark".into()],
-        settings: vec![Setting::New],
-        episodes: 1,
-        seed: 11,
-        resolution: 64,
-        action_noise: 0.0,
-        lossless: false,
-        workers: 1,
-    };
-    generate(&cfg, &dir.path().join("d"), &mut |_| {}, &std::sync::atomic::AtomicBool::new(false)).unwrap();
-    let ds = PairedDataset::open(&dir.path().join("d")).unwrap();
+    let ds = wam_tests::stamp_dataset(&dir.path().join("d"));
     let r = wam_core::data::replay::replay_episode(&ds.robot, 0).unwrap();
     let steps = r.poses.len();
     let (_ws, v) = start(dir.path());

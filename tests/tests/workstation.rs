@@ -332,23 +332,10 @@ fn the_workstation_eval_and_bench_write_the_same_memory_from_one_video() {
 /// stream through the session's events, refuse to interleave with a rollout, and cancel.
 #[test]
 fn a_replay_and_a_shown_scene_are_jobs_that_nothing_interleaves_with() {
-    use wam_core::data::paired::{generate, DatagenConfig, PairedDataset};
     use wam_core::data::replay::replay_episode;
     use wam_core::workstation::Job;
     let dir = tempfile::tempdir().unwrap();
-    let cfg = DatagenConfig {
-        tasks: vec![Task::StampPaper],
-        variants: vec!["left-mark".into()],
-        settings: vec![Setting::New],
-        episodes: 1,
-        seed: 11,
-        resolution: 64,
-        action_noise: 0.0,
-        lossless: false,
-        workers: 1,
-    };
-    generate(&cfg, &dir.path().join("d"), &mut |_| {}, &std::sync::atomic::AtomicBool::new(false)).unwrap();
-    let ds = PairedDataset::open(&dir.path().join("d")).unwrap();
+    let ds = wam_tests::stamp_dataset(&dir.path().join("d"));
     let ws = open(dir.path());
     let rx = ws.subscribe();
 
