@@ -361,7 +361,7 @@ fn recorded(latents: Tensor, states: Vec<Vec<f32>>, actions: Vec<Vec<f32>>) -> w
 
 #[test]
 fn open_loop_scores_an_untrained_policy_as_worse_than_the_mean_action() {
-    use wam_core::model::openloop::open_loop;
+    use wam_core::model::openloop::open_loop_with;
     use wam_core::model::samples::{EncodedEpisode, SampleSpec};
     let cfg = WamConfig { latent_channels: 8, latent_grid: 8, patch: 4, action_dim: 10, state_dim: 10, goals: 5, ..WamConfig::tiny() };
     let vm = VarMap::new();
@@ -375,7 +375,7 @@ fn open_loop_scores_an_untrained_policy_as_worse_than_the_mean_action() {
             recorded(randn(&[t, 8, 8, 8], &mut r, &Device::Cpu).unwrap(), vec![vec![0.0; 10]; t], acts)
         })
         .collect();
-    let o = open_loop(&w, &eps, &SampleSpec::uniform(2), 40, 4, 1.0, 1, None, 0).unwrap();
+    let o = open_loop_with(&w, &eps, &SampleSpec::uniform(2), 40, 4, 1.0, 1, &|_| None, 0).unwrap();
     assert_eq!(o.examples, 40);
     // Zero-initialised output heads predict no velocity: the "chunk" is the sampler's noise,
     // whose error is the noise plus the actions' own spread — worse than the mean everywhere.
@@ -383,9 +383,9 @@ fn open_loop_scores_an_untrained_policy_as_worse_than_the_mean_action() {
     assert!((0.0..=1.0).contains(&o.grip_sign_error));
 
     // Two memories on the same examples and noise: the same memory twice moves nothing and
-    // scores as open_loop does; memories that differ move the actions (all weights random, so
+    // scores as open_loop_with does; memories that differ move the actions (all weights random, so
     // the TTT branch and the action head are live).
-    use wam_core::model::openloop::{open_loop_contrast, open_loop_with};
+    use wam_core::model::openloop::open_loop_contrast;
     wam_core::model::seeded_init(&vm, 1, |_, _| 0.2).unwrap();
     let w0 = w.init_fast(1).unwrap();
     let other: Vec<FastWeights> = w0.iter().map(|f| FastWeights { w1: (&f.w1 * 3.0).unwrap(), w2: f.w2.clone() }).collect();

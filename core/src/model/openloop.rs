@@ -30,27 +30,11 @@ pub struct OpenLoop {
 }
 
 /// Samples `examples` (episode, step) examples from `eps` (seeded), runs the policy with
-/// `ode_steps` Euler steps (and the memory `fast`, if any) and scores its chunks. With
-/// `average` > 1 each chunk is the mean of that many samples (an estimate of the conditional
-/// mean): the gap to one sample is the error the sampler's randomness adds.
-#[allow(clippy::too_many_arguments)]
-pub fn open_loop(
-    wam: &Wam,
-    eps: &[EncodedEpisode],
-    spec: &SampleSpec,
-    examples: usize,
-    ode_steps: usize,
-    temperature: f64,
-    average: usize,
-    fast: Option<&[FastWeights]>,
-    seed: u64,
-) -> Result<OpenLoop> {
-    let one = fast.map(|f| f.to_vec());
-    open_loop_with(wam, eps, spec, examples, ode_steps, temperature, average, &|_| one.clone(), seed)
-}
-
-/// [`open_loop`] with a memory per robot episode: `memory(episode)` (e.g. adapted on a human
-/// video of the same variant, or of another one: whether the memory decides the variant).
+/// `ode_steps` Euler steps from noise scaled by `temperature`, each example reading the memory
+/// `memory(episode)` (none, or e.g. adapted on a human video of the same variant or of another
+/// one: whether the memory decides the variant), and scores its chunks. With `average` > 1
+/// each chunk is the mean of that many samples (an estimate of the conditional mean): the gap
+/// to one sample is the error the sampler's randomness adds.
 #[allow(clippy::too_many_arguments)]
 pub fn open_loop_with(
     wam: &Wam,
