@@ -19,7 +19,7 @@ use wam_core::model::ae::{AeConfig, TrainedAe};
 use wam_core::model::candle_core::{Device, Tensor};
 use wam_core::model::meta::{meta_loss, second_order_enabled, MetaConfig, VgGrad};
 use wam_core::model::pipeline::{memory_from_videos, videos_to_clips, weights_digest, DEMO_CLIPS};
-use wam_core::model::policy::{imagine, Policy};
+use wam_core::model::policy::{imagine, Combine, Policy};
 use wam_core::model::samples::goal_of;
 use wam_core::model::stages::TrainedWam;
 use wam_core::model::wam::{flow_loss, randn, sample, FlowBatch, Mode, WamConfig};
@@ -200,7 +200,7 @@ fn measure(o: &ModelBench) -> Result<Value> {
             let spec = SceneSpec { task: Task::DeliverDrink, setting: Setting::New, embodiment: Embodiment::Human, seed: 7, resolution: DEFAULT_RESOLUTION };
             let ep = human_episode(spec, 0, 7, RecordOptions::default()).map_err(|e| anyhow::anyhow!("{e}"))?;
             let frames: Vec<_> = ep.steps.into_iter().filter_map(|s| s.image).collect();
-            let pol = Policy { wam: w, ae, fast: None, context: None, stride: c.frame_stride, ode_steps: 8, goal: 0, samples: 1, temperature: 1.0 };
+            let pol = Policy { wam: w, ae, fast: None, context: None, stride: c.frame_stride, ode_steps: 8, goal: 0, samples: 1, combine: Combine::Mean, temperature: 1.0 };
             let videos = [frames];
             if has_ttt {
                 let t = time(o.reps, &mut || {
@@ -244,7 +244,7 @@ fn measure(o: &ModelBench) -> Result<Value> {
         Some(a) => a,
         None => TrainedAe::new(AeConfig::cpu_small(), &dev, 0)?.frozen(&dev)?,
     };
-    let policy = Policy { wam: w, ae: &ae, fast: has_ttt.then(|| mem.clone()), context: None, stride: c.frame_stride, ode_steps: 8, goal: 0, samples: 1, temperature: 1.0 };
+    let policy = Policy { wam: w, ae: &ae, fast: has_ttt.then(|| mem.clone()), context: None, stride: c.frame_stride, ode_steps: 8, goal: 0, samples: 1, combine: Combine::Mean, temperature: 1.0 };
     let frame = randn(&[c.latent_grid, c.latent_grid, c.latent_channels], &mut r, &dev)?;
     let history = vec![frame; 8];
     let st: Vec<f32> = vec![0.0; c.state_dim];

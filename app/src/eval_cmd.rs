@@ -10,6 +10,7 @@ use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 use wam_core::eval::{bar_chart, load_method, mean_ci, run_trial, EvalConfig, Loaded, Method, MethodRecord, RunRecord, TrialKey, TrialResult};
+use wam_core::model::policy::Combine;
 use wam_core::sim::{Setting, Task};
 use wam_core::workstation::asset_path;
 
@@ -49,9 +50,13 @@ pub struct EvalArgs {
     /// Actions of each sampled chunk (of 8) executed before the policy samples again.
     #[arg(long, default_value_t = 4)]
     execute: usize,
-    /// Action chunks sampled and averaged per policy call (one batched pass).
+    /// Action chunks sampled per policy call (one batched pass), made one by --combine.
     #[arg(long, default_value_t = 1)]
     samples: usize,
+    /// How the --samples draws become the chunk executed: `mean` (their average) or `medoid`
+    /// (the draw nearest their average: one real draw, its timing its own).
+    #[arg(long, default_value = "mean")]
+    combine: Combine,
     /// Euler steps of the sampler per policy call.
     #[arg(long, default_value_t = 8)]
     ode_steps: usize,
@@ -140,6 +145,7 @@ pub fn eval(mut a: EvalArgs) -> Result<()> {
         execute: a.execute,
         ode_steps: a.ode_steps,
         samples: a.samples,
+        combine: a.combine,
         temperature: a.temperature,
         steps: a.steps,
         eta: a.eta,
@@ -275,7 +281,7 @@ fn report(a: &EvalArgs, cfg: &EvalConfig, all: &[TrialResult], missing: &[(Metho
     let mut md = String::new();
     md += "# Evaluation report\n\n";
     md += &format!(
-        "Command: `wam eval --methods {} --tasks {} --settings {} --trials {} --seed {} --demos {} --steps {}{}{}{}{}{}{}{}{}{}{}{}`  \n",
+        "Command: `wam eval --methods {} --tasks {} --settings {} --trials {} --seed {} --demos {} --steps {}{}{}{}{}{}{}{}{}{}{}{}{}`  \n",
         a.methods,
         a.tasks,
         a.settings,
@@ -291,6 +297,7 @@ fn report(a: &EvalArgs, cfg: &EvalConfig, all: &[TrialResult], missing: &[(Metho
         if a.swap { " --swap" } else { "" },
         a.expert_prefix.map(|n| format!(" --expert-prefix {n}")).unwrap_or_default(),
         if a.samples != 1 { format!(" --samples {}", a.samples) } else { String::new() },
+        if a.combine != Combine::Mean { format!(" --combine {}", a.combine.name()) } else { String::new() },
         if a.ode_steps != 8 { format!(" --ode-steps {}", a.ode_steps) } else { String::new() },
         if a.temperature != 1.0 { format!(" --temperature {}", a.temperature) } else { String::new() },
         if a.quick { " --quick" } else { "" }

@@ -7,7 +7,7 @@
 use crate::model::adapt::AdaptConfig;
 use crate::model::ae::TrainedAe;
 use crate::model::pipeline::{memory_from_videos, videos_to_clips, weights_digest, DEMO_CLIPS};
-use crate::model::policy::{rollout, Policy};
+use crate::model::policy::{rollout, Combine, Policy};
 use crate::model::samples::goal_index;
 use crate::model::stages::TrainedWam;
 use crate::model::ttt::FastWeights;
@@ -181,9 +181,12 @@ pub struct EvalConfig {
     pub execute: usize,
     /// Euler steps.
     pub ode_steps: usize,
-    /// Action chunks sampled and averaged per policy call.
+    /// Action chunks sampled per policy call.
     #[serde(default = "one")]
     pub samples: usize,
+    /// How they become the chunk executed (absent in runs made before it existed: the mean).
+    #[serde(default)]
+    pub combine: Combine,
     /// Scale of the sampler's starting noise (1: a draw from the learned distribution).
     #[serde(default = "unit")]
     pub temperature: f64,
@@ -279,7 +282,18 @@ pub fn load_method(dir: &Path, m: Method) -> Result<Loaded, EvalError> {
 /// with the model's own inner loop (η, λ) unless `cfg` overrides η, λ = 0 without the KVM
 /// term (`no-kvm`), and the trial's scene seed as the inner loop's noise seed.
 pub fn trial_memory(model: &Loaded, cfg: &EvalConfig, kvm: bool, task: Task, videos: &[Vec<crate::sim::world::Image>], seed: u64) -> Result<Vec<FastWeights>, EvalError> {
-    let pol = Policy { wam: &model.wam.wam, ae: &model.ae, fast: None, context: None, stride: model.wam.wam.cfg.frame_stride, ode_steps: cfg.ode_steps, goal: 0, samples: 1, temperature: 1.0 };
+    let pol = Policy {
+        wam: &model.wam.wam,
+        ae: &model.ae,
+        fast: None,
+        context: None,
+        stride: model.wam.wam.cfg.frame_stride,
+        ode_steps: cfg.ode_steps,
+        goal: 0,
+        samples: 1,
+        combine: Combine::Mean,
+        temperature: 1.0,
+    };
     let (acfg, clips) = trial_inner_loop(&model.wam, cfg, kvm);
     let adapted = memory_from_videos(&pol, videos, task, &AdaptConfig { seed, ..acfg }, clips, None, &mut |_| {}, &AtomicBool::new(false))?;
     Ok(adapted.ok_or_else(never_cancelled)?.fast)
@@ -390,6 +404,7 @@ pub fn run_trial(model: &Loaded, cfg: &EvalConfig, key: TrialKey) -> Result<Tria
         ode_steps: cfg.ode_steps,
         goal: goal_index(wcfg, key.task.name(), shown),
         samples: cfg.samples,
+        combine: cfg.combine,
         temperature: cfg.temperature,
     };
     let t0 = std::time::Instant::now();

@@ -35,6 +35,7 @@ fn a_trial_is_reproducible_from_its_seed() {
         execute: 4,
         ode_steps: 4,
         samples: 1,
+        combine: wam_core::model::policy::Combine::Mean,
         temperature: 1.0,
         steps: 1,
         eta: Some(0.01),
@@ -159,14 +160,17 @@ fn wam_eval_quick_writes_a_well_formed_report_and_resumes() {
     let o = Command::new(wam_bin()).args(["eval", "--quick", "--methods", "no-ttt", "--tasks", "swap-place", "--models", models.to_str().unwrap(), "--out", out2.to_str().unwrap()]).output().unwrap();
     let se = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && se.contains("cannot be resumed") && se.contains("no-ttt trials came from"), "{se}");
-    // And so is a run with other settings.
-    let o = run_with(&["--vg-weight", "0"]);
-    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("other settings"), "{}", String::from_utf8_lossy(&o.stderr));
+    // And so is a run with other settings (the way draws are combined among them).
+    for other in [["--vg-weight", "0"], ["--combine", "medoid"]] {
+        let o = run_with(&other);
+        assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("other settings"), "{}", String::from_utf8_lossy(&o.stderr));
+    }
     // Bad demo counts are refused.
     let o = Command::new(wam_bin()).args(["eval", "--quick", "--demos", "0", "--out", out2.to_str().unwrap()]).output().unwrap();
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("--demos"));
-    // So are a sampler without Euler steps and a temperature out of range.
-    for bad in [["--ode-steps", "0"], ["--temperature", "5"]] {
+    // So are a sampler without Euler steps, a temperature out of range and an unknown way to
+    // combine draws.
+    for bad in [["--ode-steps", "0"], ["--temperature", "5"], ["--combine", "mode"]] {
         let o = Command::new(wam_bin()).args(["eval", "--quick"]).args(bad).args(["--out", out2.to_str().unwrap()]).output().unwrap();
         assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains(bad[0]), "{}", String::from_utf8_lossy(&o.stderr));
     }

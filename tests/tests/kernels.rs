@@ -90,6 +90,32 @@ fn fused_scaled_softmax_matches_the_composed_ops_in_value_and_gradient() {
 }
 
 #[test]
+fn fused_attention_matches_the_composed_ops_in_value_and_gradient() {
+    use wam_core::model::kernels::{attention, attention_composed};
+    let dev = Device::Cpu;
+    let mut r = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(9);
+    for (dtype, tol) in [(DType::F64, 1e-12), (DType::F32, 2e-5)] {
+        // The policy's shapes: 3 examples × 73 tokens (64 video + 9 action), 4 heads of 8, and
+        // one batch-1 call; logits large enough that the max subtraction matters.
+        for (b, l, heads, dh) in [(3, 73, 4, 8), (1, 9, 2, 4)] {
+            let qkv = Var::from_tensor(&wam_core::model::wam::randn(&[b, l, 3 * heads * dh], &mut r, &dev).unwrap().affine(3.0, 0.0).unwrap().to_dtype(dtype).unwrap()).unwrap();
+            let w = wam_core::model::wam::randn(&[b, l, heads * dh], &mut r, &dev).unwrap().to_dtype(dtype).unwrap();
+            let fused = attention(qkv.as_tensor(), heads).unwrap();
+            let composed = attention_composed(qkv.as_tensor(), heads).unwrap();
+            assert_eq!(fused.dims(), [b, l, heads * dh]);
+            assert!(max_diff(&flat(&fused), &flat(&composed)) < tol, "{dtype:?} {b}×{l} value");
+            let gf = (&fused * &w).unwrap().sum_all().unwrap().backward().unwrap().get(qkv.as_tensor()).cloned().unwrap();
+            let gc = (&composed * &w).unwrap().sum_all().unwrap().backward().unwrap().get(qkv.as_tensor()).cloned().unwrap();
+            assert_eq!(gf.dims(), qkv.dims());
+            assert!(max_diff(&flat(&gf), &flat(&gc)) < 10.0 * tol, "{dtype:?} {b}×{l} gradient");
+        }
+        // A width that does not split into the heads is refused, not misread.
+        let bad = Tensor::zeros((1, 4, 3 * 10), dtype, &dev).unwrap();
+        assert!(attention(&bad, 4).is_err());
+    }
+}
+
+#[test]
 fn fused_bias_add_and_gated_residual_match_the_composed_ops_in_value_and_gradients() {
     use wam_core::model::kernels::{bias_add, gated_add, sum_mid_keepdim};
     let dev = Device::Cpu;

@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 use wam_core::model::ae::TrainedAe;
 use wam_core::model::candle_core::Device;
-use wam_core::model::policy::Policy;
+use wam_core::model::policy::{Combine, Policy};
 use wam_core::model::stages::TrainedWam;
 use wam_core::sim::{Embodiment, SceneSpec, Setting, Task, World};
 
@@ -69,7 +69,7 @@ fn shipped_models_load_and_fit_together() {
     let spec = SceneSpec { task: Task::DeliverDrink, setting: Setting::New, embodiment: Embodiment::Robot, seed: 3, resolution: ae.ae.cfg.resolution as u32 };
     let mut world = World::new(spec).unwrap();
     let img = world.render().unwrap();
-    let pol = Policy { wam: &wam.wam, ae: &ae, fast: Some(wam.wam.init_fast(1).unwrap()), context: None, stride: 4, ode_steps: 4, goal: 2, samples: 1, temperature: 1.0 };
+    let pol = Policy { wam: &wam.wam, ae: &ae, fast: Some(wam.wam.init_fast(1).unwrap()), context: None, stride: 4, ode_steps: 4, goal: 2, samples: 1, combine: Combine::Mean, temperature: 1.0 };
     let hist = vec![pol.encode(&img).unwrap()];
     let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(0);
     let (chunk, imagined) = pol.act(&hist, &world.proprio(), world.layout().table_h, &mut rng).unwrap();

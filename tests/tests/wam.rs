@@ -511,7 +511,7 @@ fn the_variant_probe_finds_what_memories_hold_and_nothing_in_copies_of_w_init() 
 #[test]
 fn a_demo_is_encoded_only_where_its_clips_read_it_and_the_clips_are_the_same() {
     use wam_core::model::ae::{AeConfig, TrainedAe};
-    use wam_core::model::policy::Policy;
+    use wam_core::model::policy::{Combine, Policy};
     use wam_core::model::samples::{clip_frames, frame_indices, video_clips};
     use wam_core::model::stages::TrainedWam;
     use wam_core::sim::world::Image;
@@ -525,7 +525,7 @@ fn a_demo_is_encoded_only_where_its_clips_read_it_and_the_clips_are_the_same() {
     // 16 clips of 4 frames read at most 64 of the 300 frames, sorted, each once.
     assert!(!used.is_empty() && used.len() <= clips * 4, "{} frames used", used.len());
     assert!(used.windows(2).all(|w| w[0] < w[1]));
-    let pol = Policy { wam: &wam.wam, ae: &ae, fast: None, context: None, stride, ode_steps: 2, goal: 0, samples: 1, temperature: 1.0 };
+    let pol = Policy { wam: &wam.wam, ae: &ae, fast: None, context: None, stride, ode_steps: 2, goal: 0, samples: 1, combine: Combine::Mean, temperature: 1.0 };
     let all = pol.encode_all(&frames).unwrap();
     let want = video_clips(&all, &cfg, stride, clips).unwrap();
     let got = pol.demo_clips(&frames, stride, clips).unwrap();
@@ -543,4 +543,33 @@ fn a_demo_is_encoded_only_where_its_clips_read_it_and_the_clips_are_the_same() {
     // Too short a video for a single clip still gives its one clamped clip; an empty one an error.
     assert_eq!(pol.demo_clips(&frames[..3], stride, clips).unwrap().dim(0).unwrap(), 1);
     assert!(pol.demo_clips(&[], stride, clips).is_err());
+}
+
+#[test]
+fn the_medoid_of_draws_is_the_draw_nearest_their_mean() {
+    use wam_core::model::ae::{AeConfig, TrainedAe};
+    use wam_core::model::policy::{medoid_index, Combine, Policy};
+    use wam_core::model::stages::TrainedWam;
+    use wam_core::sim::world::Image;
+    let dev = Device::Cpu;
+    // Three chunks whose mean (11/3 in each entry) is nearest the middle one; on a tie the first.
+    let c = Tensor::new(&[[[0f32, 0.]], [[1., 1.]], [[10., 10.]]], &dev).unwrap();
+    assert_eq!(medoid_index(&c).unwrap(), 1);
+    assert_eq!(medoid_index(&Tensor::new(&[[[1f32]], [[-1.]]], &dev).unwrap()).unwrap(), 0);
+    // In a policy call: one draw is its own medoid; of four distinct draws the medoid is not
+    // their mean, and it does not depend on anything but the draws (same seed, same chunk).
+    let ae = TrainedAe::new(AeConfig { resolution: 16, latent: 4, channels: 2, width: 8 }, &dev, 5).unwrap().frozen(&dev).unwrap();
+    let cfg = WamConfig { context_frames: 2, future_frames: 2, ..WamConfig::tiny() };
+    let wam = TrainedWam::new(cfg.clone(), &dev, 6, "").unwrap();
+    let frame = Image { width: 16, height: 16, rgb: (0..16 * 16 * 3).map(|i| (i * 7 % 256) as u8).collect() };
+    let act = |samples: usize, combine: Combine, seed: u64| {
+        let pol = Policy { wam: &wam.wam, ae: &ae, fast: None, context: None, stride: 1, ode_steps: 2, goal: 0, samples, combine, temperature: 1.0 };
+        let hist = vec![pol.encode(&frame).unwrap(); 2];
+        pol.act(&hist, &vec![0.1; cfg.state_dim], 0.75, &mut ChaCha8Rng::seed_from_u64(seed)).unwrap().0
+    };
+    assert_eq!(act(1, Combine::Mean, 3), act(1, Combine::Medoid, 3));
+    let (mean, medoid) = (act(4, Combine::Mean, 3), act(4, Combine::Medoid, 3));
+    assert_ne!(mean, medoid);
+    assert_eq!(medoid, act(4, Combine::Medoid, 3));
+    assert_ne!(medoid, act(4, Combine::Medoid, 4));
 }

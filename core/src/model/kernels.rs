@@ -587,3 +587,220 @@ pub fn gated_add(z: &Tensor, y: &Tensor, gate: &Tensor) -> Result<Tensor> {
     }
     z.contiguous()?.apply_op3(&y.contiguous()?, &gate.contiguous()?, GatedAdd)
 }
+
+// ----- Joint multi-head attention -----
+//
+// softmax(s · Q Kᵀ) V for every (batch, head), read straight from the packed projections
+// `[B, L, 3D]` (q, k, v side by side, each H heads of dh) and written as `[B, L, D]` with the
+// heads side by side. Composed, candle splits, transposes and copies q, k and v into
+// `[B, H, L, dh]` (single-threaded copies), runs each of the B·H small products one after the
+// other on one core, and copies the result back (and as much again backward). Here each
+// (batch row, head) is one parallel task that runs its products as single-threaded GEMMs on
+// strided views. The backward pass recomputes the weights P (an L × L product per head, cheaper than
+// keeping them) and, with dO the output's gradient:
+//
+//   dV = Pᵀ dO,  dP = dO Vᵀ,  dS = s · P ⊙ (dP − Σ_j dP_j P_j),  dQ = dS K,  dK = dSᵀ Q
+//
+// It is not itself differentiable: second-order processes run the composed form.
+
+/// `dst = lhs · rhs` (`read_dst`: `dst += lhs · rhs`), `m × k` by `k × n`, each matrix given by
+/// its row and column strides; one thread (the caller is already a parallel task).
+///
+/// # Safety
+/// Every element the strides address must lie inside its slice.
+#[allow(clippy::too_many_arguments)]
+unsafe fn mm<T: 'static + Copy>(m: usize, n: usize, k: usize, dst: (*mut T, usize, usize), read_dst: bool, lhs: (*const T, usize, usize), rhs: (*const T, usize, usize), one: T) {
+    // gemm computes dst = α·dst + β·lhs·rhs (α read only when read_dst).
+    gemm::gemm(
+        m,
+        n,
+        k,
+        dst.0,
+        dst.2 as isize,
+        dst.1 as isize,
+        read_dst,
+        lhs.0,
+        lhs.2 as isize,
+        lhs.1 as isize,
+        rhs.0,
+        rhs.2 as isize,
+        rhs.1 as isize,
+        one,
+        one,
+        false,
+        false,
+        false,
+        gemm::Parallelism::None,
+    )
+}
+
+macro_rules! attention_impl {
+    ($fwd:ident, $bwd:ident, $t:ty) => {
+        /// The weights P `[L, L]` of head `h` of one batch row `x` `[L, 3D]`.
+        fn weights(x: &[$t], l: usize, d: usize, dh: usize, h: usize, s: $t, p: &mut [$t]) {
+            let (q, k) = (h * dh, d + h * dh);
+            // S = Q Kᵀ: Kᵀ's element (c, j) is k[j, c], so its rows step 1 and its columns 3D.
+            unsafe { mm(l, l, dh, (p.as_mut_ptr(), l, 1), false, (x[q..].as_ptr(), 3 * d, 1), (x[k..].as_ptr(), 1, 3 * d), 1 as $t) };
+            for r in p.chunks_mut(l) {
+                let m = r.iter().fold(<$t>::NEG_INFINITY, |a, &b| a.max(b));
+                let mut z = 0 as $t;
+                for v in r.iter_mut() {
+                    *v = (s * (*v - m)).exp();
+                    z += *v;
+                }
+                let inv = 1.0 / z;
+                r.iter_mut().for_each(|v| *v *= inv);
+            }
+        }
+
+        pub(super) fn $fwd(x: &[$t], l: usize, d: usize, heads: usize, s: $t) -> Vec<$t> {
+            let dh = d / heads;
+            let tasks = x.len() / (l * 3 * d) * heads;
+            // One task per (batch row, head), so a batch-1 call still spreads over the cores;
+            // each returns its head's O_h = P V `[L, dh]`, placed in O's columns below.
+            let parts: Vec<Vec<$t>> = (0..tasks)
+                .into_par_iter()
+                .map(|t| {
+                    let (x, h) = (&x[t / heads * l * 3 * d..][..l * 3 * d], t % heads);
+                    let mut p = vec![0 as $t; l * l];
+                    weights(x, l, d, dh, h, s, &mut p);
+                    let mut o = vec![0 as $t; l * dh];
+                    unsafe { mm(l, dh, l, (o.as_mut_ptr(), dh, 1), false, (p.as_ptr(), l, 1), (x[2 * d + h * dh..].as_ptr(), 3 * d, 1), 1 as $t) };
+                    o
+                })
+                .collect();
+            let mut out = vec![0 as $t; x.len() / 3];
+            for (t, o) in parts.iter().enumerate() {
+                let (row, h) = (t / heads, t % heads);
+                for (i, r) in o.chunks(dh).enumerate() {
+                    out[(row * l + i) * d + h * dh..][..dh].copy_from_slice(r);
+                }
+            }
+            out
+        }
+
+        pub(super) fn $bwd(x: &[$t], g: &[$t], l: usize, d: usize, heads: usize, s: $t) -> Vec<$t> {
+            let dh = d / heads;
+            let tasks = x.len() / (l * 3 * d) * heads;
+            // Per (batch row, head): dQ_h, dK_h, dV_h side by side `[L, 3·dh]`.
+            let parts: Vec<Vec<$t>> = (0..tasks)
+                .into_par_iter()
+                .map(|t| {
+                    let (row, h) = (t / heads, t % heads);
+                    let (x, g) = (&x[row * l * 3 * d..][..l * 3 * d], &g[row * l * d..][..l * d]);
+                    let (q, k, v) = (h * dh, d + h * dh, 2 * d + h * dh);
+                    let mut p = vec![0 as $t; l * l];
+                    let mut dp = vec![0 as $t; l * l];
+                    let mut dx = vec![0 as $t; l * 3 * dh];
+                    weights(x, l, d, dh, h, s, &mut p);
+                    unsafe {
+                        // dV = Pᵀ dO (Pᵀ: rows step 1, columns L).
+                        mm(l, dh, l, (dx[2 * dh..].as_mut_ptr(), 3 * dh, 1), false, (p.as_ptr(), 1, l), (g[h * dh..].as_ptr(), d, 1), 1 as $t);
+                        // dP = dO Vᵀ.
+                        mm(l, l, dh, (dp.as_mut_ptr(), l, 1), false, (g[h * dh..].as_ptr(), d, 1), (x[v..].as_ptr(), 1, 3 * d), 1 as $t);
+                    }
+                    for (dr, pr) in dp.chunks_mut(l).zip(p.chunks(l)) {
+                        let dot: $t = dr.iter().zip(pr).map(|(a, b)| a * b).sum();
+                        dr.iter_mut().zip(pr).for_each(|(a, &b)| *a = s * b * (*a - dot));
+                    }
+                    unsafe {
+                        // dQ = dS K, dK = dSᵀ Q.
+                        mm(l, dh, l, (dx.as_mut_ptr(), 3 * dh, 1), false, (dp.as_ptr(), l, 1), (x[k..].as_ptr(), 3 * d, 1), 1 as $t);
+                        mm(l, dh, l, (dx[dh..].as_mut_ptr(), 3 * dh, 1), false, (dp.as_ptr(), 1, l), (x[q..].as_ptr(), 3 * d, 1), 1 as $t);
+                    }
+                    dx
+                })
+                .collect();
+            let mut out = vec![0 as $t; x.len()];
+            for (t, dx) in parts.iter().enumerate() {
+                let (row, h) = (t / heads, t % heads);
+                for (i, r) in dx.chunks(3 * dh).enumerate() {
+                    for (part, r) in r.chunks(dh).enumerate() {
+                        out[(row * l + i) * 3 * d + part * d + h * dh..][..dh].copy_from_slice(r);
+                    }
+                }
+            }
+            out
+        }
+    };
+}
+
+mod attention_f32 {
+    use super::*;
+    attention_impl!(fwd, bwd, f32);
+}
+mod attention_f64 {
+    use super::*;
+    attention_impl!(fwd, bwd, f64);
+}
+
+/// The fused forward: qkv `[B, L, 3D]` → `[B, L, D]` (heads, scale).
+struct Attention(usize, f64);
+
+/// The fused input gradient: (qkv, dO) → dqkv (not differentiable).
+struct AttentionDx(usize, f64);
+
+fn dims_attention(l: &Layout, heads: usize, what: &str) -> Result<(usize, usize, usize)> {
+    let (b, n, d3) = l.shape().dims3()?;
+    if d3 % 3 != 0 || (d3 / 3) % heads != 0 {
+        candle_core::bail!("{what}: the last dimension {d3} is not 3 × a multiple of {heads} heads");
+    }
+    Ok((b, n, d3 / 3))
+}
+
+impl CustomOp1 for Attention {
+    fn name(&self) -> &'static str {
+        "wam-attention"
+    }
+    fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
+        let (b, l, d) = dims_attention(layout, self.0, self.name())?;
+        let out = match slices(storage, layout, self.name())? {
+            CpuSlice::F32(x) => CpuStorage::F32(attention_f32::fwd(x, l, d, self.0, self.1 as f32)),
+            CpuSlice::F64(x) => CpuStorage::F64(attention_f64::fwd(x, l, d, self.0, self.1)),
+        };
+        Ok((out, Shape::from((b, l, d))))
+    }
+    fn bwd(&self, x: &Tensor, _res: &Tensor, g: &Tensor) -> Result<Option<Tensor>> {
+        Ok(Some(x.apply_op2_no_bwd(&g.contiguous()?, &AttentionDx(self.0, self.1))?))
+    }
+}
+
+impl CustomOp2 for AttentionDx {
+    fn name(&self) -> &'static str {
+        "wam-attention-dx"
+    }
+    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<(CpuStorage, Shape)> {
+        let (b, l, d) = dims_attention(l1, self.0, self.name())?;
+        if l2.shape().dims() != [b, l, d] {
+            candle_core::bail!("{}: the output gradient is {:?}, not [{b}, {l}, {d}]", self.name(), l2.shape().dims());
+        }
+        let out = match (slices(s1, l1, self.name())?, slices(s2, l2, self.name())?) {
+            (CpuSlice::F32(x), CpuSlice::F32(g)) => CpuStorage::F32(attention_f32::bwd(x, g, l, d, self.0, self.1 as f32)),
+            (CpuSlice::F64(x), CpuSlice::F64(g)) => CpuStorage::F64(attention_f64::bwd(x, g, l, d, self.0, self.1)),
+            _ => candle_core::bail!("{}: mixed dtypes", self.name()),
+        };
+        Ok((out, l1.shape().clone()))
+    }
+}
+
+/// Multi-head attention softmax(Q Kᵀ / √dh) V over every token of `qkv` `[B, L, 3D]` (each
+/// token's q, k and v side by side, each `heads` heads of dh = D / heads) → `[B, L, D]`: fused,
+/// or composed from primitive ops when this process takes second-order gradients.
+pub fn attention(qkv: &Tensor, heads: usize) -> Result<Tensor> {
+    let (_, _, d3) = qkv.dims3()?;
+    let s = 1.0 / ((d3 / 3 / heads.max(1)) as f64).sqrt();
+    if super::meta::second_order_enabled() {
+        return attention_composed(qkv, heads);
+    }
+    qkv.contiguous()?.apply_op1(Attention(heads, s))
+}
+
+/// [`attention`] from primitive ops: the reference, and the second-order path.
+pub fn attention_composed(qkv: &Tensor, heads: usize) -> Result<Tensor> {
+    let (b, l, d3) = qkv.dims3()?;
+    let d = d3 / 3;
+    let split = |i: usize| -> Result<Tensor> { qkv.narrow(2, i * d, d)?.reshape((b, l, heads, d / heads))?.transpose(1, 2)?.contiguous() };
+    let (q, k, v) = (split(0)?, split(1)?, split(2)?);
+    let att = softmax_scaled(&q.matmul(&k.transpose(2, 3)?.contiguous()?)?, 1.0 / ((d / heads) as f64).sqrt())?;
+    att.matmul(&v)?.transpose(1, 2)?.contiguous()?.reshape((b, l, d))
+}

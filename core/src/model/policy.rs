@@ -15,6 +15,46 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::sync::atomic::{AtomicBool, Ordering};
 
+/// How a policy call's K sampled action chunks become the one it executes.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Combine {
+    /// Their mean: an estimate of the conditional mean chunk, with less of the sampler's noise
+    /// than one draw, but a blend of draws that disagree on *when* to act (results §24).
+    #[default]
+    Mean,
+    /// The draw nearest their mean (squared distance over the whole normalised chunk): one
+    /// real draw, its timing its own, with the outlying draws passed over.
+    Medoid,
+}
+
+impl Combine {
+    /// Its name on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Combine::Mean => "mean",
+            Combine::Medoid => "medoid",
+        }
+    }
+}
+
+impl std::str::FromStr for Combine {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s {
+            "mean" => Ok(Combine::Mean),
+            "medoid" => Ok(Combine::Medoid),
+            _ => Err(format!("unknown way to combine draws {s:?}: mean or medoid")),
+        }
+    }
+}
+
+/// Index of the chunk nearest the mean of `chunks` `[K, chunk, action_dim]` (the first on ties).
+pub fn medoid_index(chunks: &Tensor) -> Result<usize> {
+    let d = chunks.broadcast_sub(&chunks.mean_keepdim(0)?)?.sqr()?.flatten_from(1)?.sum(1)?.to_vec1::<f32>()?;
+    Ok(d.iter().enumerate().fold((0, f32::INFINITY), |best, (i, &v)| if v < best.1 { (i, v) } else { best }).0)
+}
+
 /// Why a rollout or a preview stopped.
 #[derive(Debug, thiserror::Error)]
 pub enum PolicyError {
@@ -72,9 +112,10 @@ pub struct Policy<'a> {
     pub ode_steps: usize,
     /// Goal index of the task.
     pub goal: u32,
-    /// Action chunks sampled per call (one batched pass) and averaged: an estimate of the
-    /// conditional mean chunk, with less of the sampler's noise than one draw (1: one draw).
+    /// Action chunks sampled per call (one batched pass), made one by `combine` (1: one draw).
     pub samples: usize,
+    /// How the `samples` draws become the chunk executed.
+    pub combine: Combine,
     /// Scale of the sampler's starting noise (1: a draw from the learned distribution).
     pub temperature: f64,
 }
@@ -152,10 +193,18 @@ impl Policy<'_> {
         let goal = Tensor::new(vec![self.goal; k].as_slice(), &dev)?;
         let human = self.context.as_ref().map(rep).transpose()?;
         let (fut, acts) = sample(self.wam, &ctx, human.as_ref(), Some(&st), &goal, Mode::Policy, self.fast.as_deref(), self.ode_steps, self.temperature, rng)?;
-        // The imagined frames are the first sample's (an average of videos is a blur).
-        let lat = unpatchify(&fut.narrow(0, 0, 1)?, cfg.future_frames, cfg.latent_grid, cfg.patch)?.squeeze(0)?;
+        let acts = acts.ok_or_else(|| candle_core::Error::Msg("no actions sampled".into()))?;
+        let (pick, a) = match self.combine {
+            Combine::Mean => (0, acts.mean(0)?.to_vec2::<f32>()?),
+            Combine::Medoid => {
+                let i = medoid_index(&acts)?;
+                (i, acts.get(i)?.to_vec2::<f32>()?)
+            }
+        };
+        // The imagined frames are one draw's: the executed one's, or the first when the chunk
+        // is a mean (an average of videos is a blur).
+        let lat = unpatchify(&fut.narrow(0, pick, 1)?, cfg.future_frames, cfg.latent_grid, cfg.patch)?.squeeze(0)?;
         let imagined = self.decode(&lat)?;
-        let a = acts.ok_or_else(|| candle_core::Error::Msg("no actions sampled".into()))?.mean(0)?.to_vec2::<f32>()?;
         let chunk = a
             .iter()
             .map(|row| {

@@ -308,33 +308,17 @@ impl Block {
         Ok(Block { heads: cfg.heads, video: Expert::new(cfg, vb.pp("video"))?, action: Expert::new(cfg, vb.pp("action"))?, ttt, variant_read })
     }
 
-    /// Joint attention over the concatenation of the streams' tokens.
+    /// Joint attention over the concatenation of the streams' tokens: each stream projects its
+    /// own q, k, v, attention runs over all of them ([`super::kernels::attention`]), and each
+    /// stream projects its own slice of the result.
     fn attention(&self, parts: &[(Tensor, &Expert)]) -> Result<Vec<Tensor>> {
-        let mut qs = Vec::new();
-        let mut ks = Vec::new();
-        let mut vs = Vec::new();
-        let mut lens = Vec::new();
-        for (h, e) in parts {
-            let qkv = e.qkv.forward(h)?;
-            let (b, l, d3) = qkv.dims3()?;
-            let d = d3 / 3;
-            let split = |i: usize| -> Result<Tensor> { qkv.narrow(2, i * d, d)?.reshape((b, l, self.heads, d / self.heads))?.transpose(1, 2)?.contiguous() };
-            qs.push(split(0)?);
-            ks.push(split(1)?);
-            vs.push(split(2)?);
-            lens.push(l);
-        }
-        let q = Tensor::cat(&qs, 2)?;
-        let k = Tensor::cat(&ks, 2)?;
-        let v = Tensor::cat(&vs, 2)?;
-        let hd = q.dim(D::Minus1)?;
-        let att = super::kernels::softmax_scaled(&q.matmul(&k.transpose(2, 3)?.contiguous()?)?, 1.0 / (hd as f64).sqrt())?;
-        let o = att.matmul(&v)?.transpose(1, 2)?.contiguous()?;
-        let (b, l, h, dh) = o.dims4()?;
-        let o = o.reshape((b, l, h * dh))?;
+        let qkv: Vec<Tensor> = parts.iter().map(|(h, e)| e.qkv.forward(h)).collect::<Result<_>>()?;
+        let qkv = if qkv.len() == 1 { qkv[0].clone() } else { Tensor::cat(&qkv, 1)? };
+        let o = super::kernels::attention(&qkv, self.heads)?;
         let mut out = Vec::new();
         let mut start = 0;
-        for ((_, e), len) in parts.iter().zip(lens) {
+        for (h, e) in parts {
+            let len = h.dim(1)?;
             // A contiguous slice: the projection then runs as one GEMM.
             out.push(e.proj.forward(&o.narrow(1, start, len)?.contiguous()?)?);
             start += len;

@@ -19,7 +19,7 @@ use crate::model::adapt::{memory_stats, AdaptConfig};
 use crate::model::ae::TrainedAe;
 use crate::model::checkpoint::CheckpointError;
 use crate::model::pipeline::{self, PipelineEvent};
-use crate::model::policy::{self, Policy, RolloutEvent};
+use crate::model::policy::{self, Combine, Policy, RolloutEvent};
 use crate::model::samples::goal_of;
 use crate::model::stages::TrainedWam;
 use crate::sim::describe::{describe, poses, PoseFrame, SceneDescription};
@@ -371,6 +371,7 @@ impl Shared {
             ode_steps: self.options.ode_steps,
             goal: goal_of(task.name()),
             samples: 1,
+            combine: Combine::Mean,
             temperature: 1.0,
         }
     }
