@@ -347,7 +347,7 @@ fn print_table(r: &Value) {
 
 /// The figures of another build's bench: `--json` if it has it, else its older text table.
 fn other_figures(exe: &Path, o: &ModelBench) -> Result<Value> {
-    let mut args: Vec<String> = vec!["bench".into(), "model".into(), "--batch".into(), o.batch.to_string(), "--reps".into(), o.reps.to_string()];
+    let mut args: Vec<String> = vec!["bench".into(), "model".into(), "--batch".into(), o.batch.to_string(), "--reps".into(), o.reps.to_string(), "--ae".into(), o.ae.display().to_string()];
     if let Some(p) = &o.model {
         args.push("--model".into());
         args.push(p.display().to_string());
@@ -401,7 +401,8 @@ fn compare(o: &ModelBench, other: &Path) -> Result<()> {
     let best = |vs: &[Value], k: &str| vs.iter().filter_map(|v| v.get(k).and_then(|x| x.as_f64())).fold(None, |a: Option<f64>, x| Some(a.map_or(x, |a| a.min(x))));
     let keys = ["policy_step_ms", "policy_sample_only_ms", "adapt_10s_ms", "preview_16_ms", "forward_b16_ms", "train_step_b16_ms", "meta_step_first_order_b16_ms", "meta_step_exact_b16_ms"];
     let mut table = Map::new();
-    println!("{:<32} {:>12} {:>12} {:>8}", format!("figure (best of {}, ms)", o.rounds), "this build", "other", "speed-up");
+    // With --json, stdout holds the JSON alone (the table goes to stderr), so it parses.
+    let mut text = format!("{:<32} {:>12} {:>12} {:>8}\n", format!("figure (best of {}, ms)", o.rounds), "this build", "other", "speed-up");
     for k in keys {
         let (a, b) = (best(&ours, k), best(&theirs, k));
         let fmt = |x: Option<f64>| x.map(|v| format!("{v:.1}")).unwrap_or_else(|| "-".into());
@@ -409,14 +410,18 @@ fn compare(o: &ModelBench, other: &Path) -> Result<()> {
             (Some(a), Some(b)) if a > 0.0 => Some(b / a),
             _ => None,
         };
-        println!("{k:<32} {:>12} {:>12} {:>8}", fmt(a), fmt(b), ratio.map(|r| format!("{r:.2}×")).unwrap_or_else(|| "-".into()));
+        text += &format!("{k:<32} {:>12} {:>12} {:>8}\n", fmt(a), fmt(b), ratio.map(|r| format!("{r:.2}×")).unwrap_or_else(|| "-".into()));
         table.insert(k.into(), json!({"this": a, "other": b, "speedup": ratio}));
     }
     if let Some(g) = best(&ours, "train_step_b16_gflops") {
-        println!("training step: {g:.1} GFLOP/s = {:.0} % of the 2-core AVX2 f32 peak (≈ 128 GFLOP/s)", g / 128.0 * 100.0);
+        text += &format!("training step: {g:.1} GFLOP/s = {:.0} % of the 2-core AVX2 f32 peak (≈ 128 GFLOP/s)\n", g / 128.0 * 100.0);
+        table.insert("train_step_b16_gflops".into(), json!(g));
     }
     if o.json {
+        eprint!("{text}");
         println!("{}", serde_json::to_string_pretty(&Value::Object(table))?);
+    } else {
+        print!("{text}");
     }
     Ok(())
 }

@@ -340,6 +340,34 @@ fn the_workstation_eval_and_bench_write_the_same_memory_from_one_video() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["memory_digest"].as_str(), Some(from_ws.as_str()), "bench model timed another memory");
+    // Against another build (here the same binary), --json prints the ratios as JSON alone.
+    let out = std::process::Command::new(wam_tests::wam_bin())
+        .args([
+            "bench",
+            "model",
+            "--model",
+            assets.join("wam.safetensors").to_str().unwrap(),
+            "--ae",
+            assets.join("ae.safetensors").to_str().unwrap(),
+            "--batch",
+            "2",
+            "--reps",
+            "1",
+            "--rounds",
+            "1",
+            "--json",
+            "--compare",
+        ])
+        .arg(wam_tests::wam_bin())
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("not JSON ({e}): {}", String::from_utf8_lossy(&out.stdout)));
+    for k in ["policy_step_ms", "adapt_10s_ms", "train_step_b16_ms"] {
+        let r = v[k]["speedup"].as_f64().unwrap_or_else(|| panic!("no speed-up for {k}: {v}"));
+        assert!(r.is_finite() && r > 0.0, "{k}: {r}");
+    }
+    assert!(String::from_utf8_lossy(&out.stderr).contains("figure (best of 1, ms)"));
 }
 
 /// Replaying a recorded episode and showing a scene are jobs like any other (issue 14): they
