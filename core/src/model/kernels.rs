@@ -603,14 +603,13 @@ pub fn gated_add(z: &Tensor, y: &Tensor, gate: &Tensor) -> Result<Tensor> {
 //
 // It is not itself differentiable: second-order processes run the composed form.
 
-/// `dst = lhs · rhs` (`read_dst`: `dst += lhs · rhs`), `m × k` by `k × n`, each matrix given by
-/// its row and column strides; one thread (the caller is already a parallel task).
+/// `dst = lhs · rhs`, `m × k` by `k × n`, each matrix given as (pointer, row stride, column
+/// stride); one thread (the caller is already a parallel task).
 ///
 /// # Safety
 /// Every element the strides address must lie inside its slice.
-#[allow(clippy::too_many_arguments)]
-unsafe fn mm<T: 'static + Copy>(m: usize, n: usize, k: usize, dst: (*mut T, usize, usize), read_dst: bool, lhs: (*const T, usize, usize), rhs: (*const T, usize, usize), one: T) {
-    // gemm computes dst = α·dst + β·lhs·rhs (α read only when read_dst).
+unsafe fn mm<T: 'static + Copy>(m: usize, n: usize, k: usize, dst: (*mut T, usize, usize), lhs: (*const T, usize, usize), rhs: (*const T, usize, usize), one: T) {
+    // gemm computes dst = α·dst + β·lhs·rhs, reading dst only when asked to (here never).
     gemm::gemm(
         m,
         n,
@@ -618,7 +617,7 @@ unsafe fn mm<T: 'static + Copy>(m: usize, n: usize, k: usize, dst: (*mut T, usiz
         dst.0,
         dst.2 as isize,
         dst.1 as isize,
-        read_dst,
+        false,
         lhs.0,
         lhs.2 as isize,
         lhs.1 as isize,
@@ -640,7 +639,7 @@ macro_rules! attention_impl {
         fn weights(x: &[$t], l: usize, d: usize, dh: usize, h: usize, s: $t, p: &mut [$t]) {
             let (q, k) = (h * dh, d + h * dh);
             // S = Q Kᵀ: Kᵀ's element (c, j) is k[j, c], so its rows step 1 and its columns 3D.
-            unsafe { mm(l, l, dh, (p.as_mut_ptr(), l, 1), false, (x[q..].as_ptr(), 3 * d, 1), (x[k..].as_ptr(), 1, 3 * d), 1 as $t) };
+            unsafe { mm(l, l, dh, (p.as_mut_ptr(), l, 1), (x[q..].as_ptr(), 3 * d, 1), (x[k..].as_ptr(), 1, 3 * d), 1 as $t) };
             for r in p.chunks_mut(l) {
                 let m = r.iter().fold(<$t>::NEG_INFINITY, |a, &b| a.max(b));
                 let mut z = 0 as $t;
@@ -665,7 +664,7 @@ macro_rules! attention_impl {
                     let mut p = vec![0 as $t; l * l];
                     weights(x, l, d, dh, h, s, &mut p);
                     let mut o = vec![0 as $t; l * dh];
-                    unsafe { mm(l, dh, l, (o.as_mut_ptr(), dh, 1), false, (p.as_ptr(), l, 1), (x[2 * d + h * dh..].as_ptr(), 3 * d, 1), 1 as $t) };
+                    unsafe { mm(l, dh, l, (o.as_mut_ptr(), dh, 1), (p.as_ptr(), l, 1), (x[2 * d + h * dh..].as_ptr(), 3 * d, 1), 1 as $t) };
                     o
                 })
                 .collect();
@@ -695,9 +694,9 @@ macro_rules! attention_impl {
                     weights(x, l, d, dh, h, s, &mut p);
                     unsafe {
                         // dV = Pᵀ dO (Pᵀ: rows step 1, columns L).
-                        mm(l, dh, l, (dx[2 * dh..].as_mut_ptr(), 3 * dh, 1), false, (p.as_ptr(), 1, l), (g[h * dh..].as_ptr(), d, 1), 1 as $t);
+                        mm(l, dh, l, (dx[2 * dh..].as_mut_ptr(), 3 * dh, 1), (p.as_ptr(), 1, l), (g[h * dh..].as_ptr(), d, 1), 1 as $t);
                         // dP = dO Vᵀ.
-                        mm(l, l, dh, (dp.as_mut_ptr(), l, 1), false, (g[h * dh..].as_ptr(), d, 1), (x[v..].as_ptr(), 1, 3 * d), 1 as $t);
+                        mm(l, l, dh, (dp.as_mut_ptr(), l, 1), (g[h * dh..].as_ptr(), d, 1), (x[v..].as_ptr(), 1, 3 * d), 1 as $t);
                     }
                     for (dr, pr) in dp.chunks_mut(l).zip(p.chunks(l)) {
                         let dot: $t = dr.iter().zip(pr).map(|(a, b)| a * b).sum();
@@ -705,8 +704,8 @@ macro_rules! attention_impl {
                     }
                     unsafe {
                         // dQ = dS K, dK = dSᵀ Q.
-                        mm(l, dh, l, (dx.as_mut_ptr(), 3 * dh, 1), false, (dp.as_ptr(), l, 1), (x[k..].as_ptr(), 3 * d, 1), 1 as $t);
-                        mm(l, dh, l, (dx[dh..].as_mut_ptr(), 3 * dh, 1), false, (dp.as_ptr(), 1, l), (x[q..].as_ptr(), 3 * d, 1), 1 as $t);
+                        mm(l, dh, l, (dx.as_mut_ptr(), 3 * dh, 1), (dp.as_ptr(), l, 1), (x[k..].as_ptr(), 3 * d, 1), 1 as $t);
+                        mm(l, dh, l, (dx[dh..].as_mut_ptr(), 3 * dh, 1), (dp.as_ptr(), 1, l), (x[q..].as_ptr(), 3 * d, 1), 1 as $t);
                     }
                     dx
                 })

@@ -51,7 +51,7 @@ impl std::str::FromStr for Combine {
 
 /// Index of the chunk nearest the mean of `chunks` `[K, chunk, action_dim]` (the first on ties).
 pub fn medoid_index(chunks: &Tensor) -> Result<usize> {
-    let d = chunks.broadcast_sub(&chunks.mean_keepdim(0)?)?.sqr()?.flatten_from(1)?.sum(1)?.to_vec1::<f32>()?;
+    let d = chunks.broadcast_sub(&chunks.mean_keepdim(0)?)?.sqr()?.flatten_from(1)?.sum(1)?.to_dtype(candle_core::DType::F32)?.to_vec1::<f32>()?;
     Ok(d.iter().enumerate().fold((0, f32::INFINITY), |best, (i, &v)| if v < best.1 { (i, v) } else { best }).0)
 }
 
