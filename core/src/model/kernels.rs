@@ -294,6 +294,30 @@ pub fn ln_modulate_composed(x: &Tensor, shift: &Tensor, scale: &Tensor) -> Resul
 //
 //   dx = s · y ⊙ (dy − Σ_j dy_j y_j)
 
+/// One row of logits → softmax(s · row), in place.
+macro_rules! softmax_row {
+    ($t:ty, $row:expr, $s:expr) => {{
+        let (r, s): (&mut [$t], $t) = ($row, $s);
+        let m = r.iter().fold(<$t>::NEG_INFINITY, |a, &b| a.max(b));
+        let mut z = 0 as $t;
+        for v in r.iter_mut() {
+            *v = (s * (*v - m)).exp();
+            z += *v;
+        }
+        let inv = 1.0 / z;
+        r.iter_mut().for_each(|v| *v *= inv);
+    }};
+}
+
+/// One row of the output's gradient dy → the logits' gradient s · y ⊙ (dy − Σ_j dy_j y_j), in place.
+macro_rules! softmax_dx_row {
+    ($t:ty, $dy:expr, $y:expr, $s:expr) => {{
+        let (g, y, s): (&mut [$t], &[$t], $t) = ($dy, $y, $s);
+        let dot: $t = y.iter().zip(g.iter()).map(|(a, b)| a * b).sum();
+        g.iter_mut().zip(y).for_each(|(g, &y)| *g = s * y * (*g - dot));
+    }};
+}
+
 macro_rules! softmax_rows {
     ($t:ty, $x:expr, $n:expr, $s:expr) => {{
         let (x, n, s): (&[$t], usize, $t) = ($x, $n, $s);
@@ -302,15 +326,9 @@ macro_rules! softmax_rows {
         // (a few hundred short rows) stays on one thread.
         let rows = n * (GRAIN / n).max(1);
         out.par_chunks_mut(rows).zip(x.par_chunks(rows)).for_each(|(o, xs)| {
-            for (o, xr) in o.chunks_mut(n).zip(xs.chunks(n)) {
-                let m = xr.iter().fold(<$t>::NEG_INFINITY, |a, &b| a.max(b));
-                let mut z = 0 as $t;
-                for (o, &v) in o.iter_mut().zip(xr) {
-                    *o = (s * (v - m)).exp();
-                    z += *o;
-                }
-                let inv = 1.0 / z;
-                o.iter_mut().for_each(|o| *o *= inv);
+            o.copy_from_slice(xs);
+            for r in o.chunks_mut(n) {
+                softmax_row!($t, r, s);
             }
         });
         out
@@ -323,11 +341,9 @@ macro_rules! softmax_dx_rows {
         let mut out = vec![0 as $t; y.len()];
         let rows = n * (GRAIN / n).max(1);
         out.par_chunks_mut(rows).zip(y.par_chunks(rows).zip(dy.par_chunks(rows))).for_each(|(o, (ys, gs))| {
-            for (o, (yr, gr)) in o.chunks_mut(n).zip(ys.chunks(n).zip(gs.chunks(n))) {
-                let dot: $t = yr.iter().zip(gr).map(|(a, b)| a * b).sum();
-                for ((o, &y), &g) in o.iter_mut().zip(yr).zip(gr) {
-                    *o = s * y * (g - dot);
-                }
+            o.copy_from_slice(gs);
+            for (o, yr) in o.chunks_mut(n).zip(ys.chunks(n)) {
+                softmax_dx_row!($t, o, yr, s);
             }
         });
         out
@@ -641,14 +657,7 @@ macro_rules! attention_impl {
             // S = Q Kᵀ: Kᵀ's element (c, j) is k[j, c], so its rows step 1 and its columns 3D.
             unsafe { mm(l, l, dh, (p.as_mut_ptr(), l, 1), (x[q..].as_ptr(), 3 * d, 1), (x[k..].as_ptr(), 1, 3 * d), 1 as $t) };
             for r in p.chunks_mut(l) {
-                let m = r.iter().fold(<$t>::NEG_INFINITY, |a, &b| a.max(b));
-                let mut z = 0 as $t;
-                for v in r.iter_mut() {
-                    *v = (s * (*v - m)).exp();
-                    z += *v;
-                }
-                let inv = 1.0 / z;
-                r.iter_mut().for_each(|v| *v *= inv);
+                softmax_row!($t, r, s);
             }
         }
 
@@ -699,8 +708,7 @@ macro_rules! attention_impl {
                         mm(l, l, dh, (dp.as_mut_ptr(), l, 1), (g[h * dh..].as_ptr(), d, 1), (x[v..].as_ptr(), 1, 3 * d), 1 as $t);
                     }
                     for (dr, pr) in dp.chunks_mut(l).zip(p.chunks(l)) {
-                        let dot: $t = dr.iter().zip(pr).map(|(a, b)| a * b).sum();
-                        dr.iter_mut().zip(pr).for_each(|(a, &b)| *a = s * b * (*a - dot));
+                        softmax_dx_row!($t, dr, pr, s);
                     }
                     unsafe {
                         // dQ = dS K, dK = dSᵀ Q.
