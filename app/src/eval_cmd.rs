@@ -118,6 +118,14 @@ where
     s.split(',').map(|x| x.trim().parse::<T>().map_err(|e| anyhow::anyhow!("{e}"))).collect()
 }
 
+/// The sampler's noise scale, as `eval` and `open-loop` take it: 0 (deterministic) to 2.
+pub fn check_temperature(t: f64) -> Result<()> {
+    if !(t.is_finite() && (0.0..=2.0).contains(&t)) {
+        anyhow::bail!("--temperature wants a noise scale between 0 and 2, got {t}");
+    }
+    Ok(())
+}
+
 pub fn eval(mut a: EvalArgs) -> Result<()> {
     if a.quick {
         a.settings = "new".into();
@@ -133,9 +141,7 @@ pub fn eval(mut a: EvalArgs) -> Result<()> {
         .split(',')
         .map(|d| d.trim().parse::<usize>().ok().filter(|n| *n > 0).ok_or_else(|| anyhow::anyhow!("--demos wants counts ≥ 1 separated by commas, got {:?}", a.demos)))
         .collect::<Result<_>>()?;
-    if !(a.temperature.is_finite() && (0.0..=2.0).contains(&a.temperature)) {
-        anyhow::bail!("--temperature wants a noise scale between 0 and 2, got {}", a.temperature);
-    }
+    check_temperature(a.temperature)?;
     if a.execute == 0 || a.execute > 8 || a.samples == 0 || a.ode_steps == 0 {
         anyhow::bail!("--execute wants 1 to 8 actions of each chunk, --samples and --ode-steps at least 1 (got {}, {} and {})", a.execute, a.samples, a.ode_steps);
     }

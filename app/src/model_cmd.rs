@@ -872,9 +872,7 @@ pub fn open_loop(a: OpenLoopArgs) -> Result<()> {
     use wam_core::model::openloop::{open_loop_contrast, open_loop_with, DIMS};
     use wam_core::model::samples::video_clips;
     use wam_core::model::ttt::FastWeights;
-    if !(a.temperature.is_finite() && (0.0..=2.0).contains(&a.temperature)) {
-        anyhow::bail!("--temperature wants a noise scale between 0 and 2, got {}", a.temperature);
-    }
+    crate::eval_cmd::check_temperature(a.temperature)?;
     if let (Some(t), Some(v)) = (&a.task, &a.variant) {
         let task: wam_core::sim::Task = t.parse()?;
         task.variant(v).map_err(|e| anyhow::anyhow!("{e} (--variant)"))?;
