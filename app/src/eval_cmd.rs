@@ -477,3 +477,104 @@ fn swap_table(all: &[TrialResult], methods: &[Method], settings: &[Setting], dem
     }
     md
 }
+
+/// Collect DAgger data: a trained method acts, the scripted expert labels every state it reaches.
+///
+/// Rollout i of each task × setting is `wam eval`'s trial i from `--seed` (its scene, shown
+/// variant and, for the memory methods, the memory written from the human video of that scene),
+/// executed as in `wam eval`; at every step the expert of the shown variant, run from the state
+/// the policy reached, gives the action it would take there (it goes back to an object that was
+/// dropped or never grasped, and gives its own gripper command). The rollout is recorded until
+/// the expert's plan, followed this way, is done. Writes a paired dataset (robot episodes with
+/// the expert's labels as actions, each with the human episode of its scene) and
+/// OUT/dagger.json, which every training stage reads with `--data DIR --data OUT`. Use scene
+/// seeds outside the ranges you evaluate on.
+///
+/// Example: `wam dagger --method oracle --episodes 4 --seed 60000 --out data/dagger-oracle`
+#[derive(Args, Debug)]
+pub struct DaggerArgs {
+    /// The method whose policy acts (one of `wam eval`'s).
+    #[arg(long, default_value = "wam-ttt")]
+    method: String,
+    /// Tasks (comma-separated) or `all`.
+    #[arg(long, default_value = "all")]
+    tasks: String,
+    /// Settings (comma-separated).
+    #[arg(long, default_value = "orig,new")]
+    settings: String,
+    /// Labelled rollouts per task × setting.
+    #[arg(long, default_value_t = 4)]
+    episodes: usize,
+    /// First scene seed (keep it off the ranges you tune and test on).
+    #[arg(long, default_value_t = 60_000)]
+    seed: u64,
+    /// Actions of each sampled chunk (of 8) executed before the policy samples again.
+    #[arg(long, default_value_t = 4)]
+    execute: usize,
+    /// Euler steps of the sampler per policy call.
+    #[arg(long, default_value_t = 8)]
+    ode_steps: usize,
+    /// Folder with the checkpoints (as `wam eval --models`).
+    #[arg(long)]
+    models: Option<PathBuf>,
+    /// Output folder (must not exist or be empty).
+    #[arg(long)]
+    out: PathBuf,
+}
+
+pub fn dagger(a: DaggerArgs) -> Result<()> {
+    use wam_core::dagger::{collect, DaggerConfig};
+    let method: Method = a.method.parse()?;
+    let tasks: Vec<Task> = list(&a.tasks, &Task::ALL)?;
+    let settings: Vec<Setting> = list(&a.settings, &Setting::ALL)?;
+    if a.execute == 0 || a.execute > 8 || a.ode_steps == 0 {
+        bail!("--execute wants 1 to 8 actions of each chunk and --ode-steps at least 1 (got {} and {})", a.execute, a.ode_steps);
+    }
+    let dir = a.models.clone().unwrap_or_else(|| asset_path("wam.safetensors").parent().map(PathBuf::from).unwrap_or_default());
+    let model = load_method(&dir, method)?;
+    let eval = EvalConfig {
+        seed: a.seed,
+        max_steps: None,
+        execute: a.execute,
+        ode_steps: a.ode_steps,
+        samples: 1,
+        combine: Combine::Mean,
+        temperature: 1.0,
+        steps: 1,
+        eta: None,
+        lambda: None,
+        clips: None,
+        vg_weight: None,
+        expert_prefix: None,
+    };
+    let cfg = DaggerConfig { method, tasks, settings, episodes: a.episodes, eval };
+    let bar = ProgressBar::new(0);
+    bar.set_style(ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} rollouts  {elapsed_precise} elapsed, ETA {eta}").unwrap_or_else(|_| ProgressStyle::default_bar()).progress_chars("=> "));
+    bar.set_message("dagger");
+    let cancel = std::sync::atomic::AtomicBool::new(false);
+    let m = collect(
+        &model,
+        &cfg,
+        &a.out,
+        &mut |p| {
+            bar.set_length(p.total as u64);
+            bar.set_position(p.done as u64);
+            bar.set_message(format!("dagger (policy progress so far {:.1} %)", 100.0 * p.mean_progress));
+        },
+        &cancel,
+    )
+    .with_context(|| format!("collecting {}", a.out.display()))?;
+    bar.finish_and_clear();
+    let n = m.episodes.len();
+    println!(
+        "wrote {}: {} labelled rollouts of {} ({} steps; the policy's mean progress {:.1} %) in {:.0} s; {} scenes skipped where the human expert failed",
+        a.out.display(),
+        n,
+        method.name(),
+        m.episodes.iter().map(|e| e.steps).sum::<usize>(),
+        100.0 * m.episodes.iter().map(|e| e.progress).sum::<f64>() / n.max(1) as f64,
+        m.seconds,
+        m.skipped
+    );
+    Ok(())
+}

@@ -46,6 +46,7 @@ enum Command {
     Imagine(use_cmd::ImagineArgs),
     Rollout(use_cmd::RolloutArgs),
     Eval(eval_cmd::EvalArgs),
+    Dagger(eval_cmd::DaggerArgs),
     #[command(subcommand)]
     Memory(memory_cmd::MemoryCommand),
     /// Inspect datasets.
@@ -107,6 +108,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Pretrain(a) => on_compute_pool(|| model_cmd::pretrain(a)),
         Command::MetaTrain(a) => on_compute_pool(|| model_cmd::meta_train(a)),
         Command::OpenLoop(a) => model_cmd::open_loop(a),
+        Command::Dagger(a) => on_compute_pool(|| eval_cmd::dagger(a)),
         Command::TrainBaseline(a) => on_compute_pool(|| model_cmd::train_baseline(a)),
         Command::Adapt(a) => use_cmd::adapt(a),
         Command::Imagine(a) => use_cmd::imagine(a),

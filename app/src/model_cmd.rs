@@ -108,7 +108,7 @@ use wam_core::data::lerobot::Dataset;
 use wam_core::data::paired::PairedDataset;
 use wam_core::model::ae::TrainedAe;
 use wam_core::model::meta::{MetaConfig, VgGrad};
-use wam_core::model::samples::{encode_dataset, encode_pairs, EncodedEpisode, SampleSpec};
+use wam_core::model::samples::{encode_dataset, encode_pairs, EncodedEpisode, EncodedPairs, SampleSpec};
 use wam_core::model::stages::{optimizer, train_stage, StageData, TrainedWam, WamStep};
 use wam_core::model::ttt::FastKind;
 use wam_core::model::wam::{state_on_table, StateNorm, WamConfig};
@@ -116,9 +116,10 @@ use wam_core::model::wam::{state_on_table, StateNorm, WamConfig};
 /// Options shared by the WAM's training stages.
 #[derive(Args, Debug)]
 pub struct StageArgs {
-    /// A paired dataset from `wam datagen` (pretraining reads its robot episodes).
-    #[arg(long)]
-    data: PathBuf,
+    /// A paired dataset from `wam datagen` (pretraining reads its robot episodes); repeat the
+    /// flag to train on several, e.g. `--data data/train --data data/dagger` (`wam dagger`).
+    #[arg(long, required = true)]
+    data: Vec<PathBuf>,
     /// The frozen frame autoencoder.
     #[arg(long, default_value = "assets/ae.safetensors")]
     ae: PathBuf,
@@ -183,6 +184,32 @@ pub struct StageArgs {
     /// Loss log (JSON lines).
     #[arg(long)]
     log: Option<PathBuf>,
+}
+
+impl StageArgs {
+    /// The robot episodes of every `--data`, encoded, in order.
+    fn robot_episodes(&self, ae: &TrainedAe, dev: &Device) -> Result<Vec<EncodedEpisode>> {
+        let mut eps = Vec::new();
+        for d in &self.data {
+            let ds = Dataset::open(&d.join("robot")).or_else(|_| Dataset::open(d)).with_context(|| format!("reading {}", d.display()))?;
+            eps.extend(encode_dataset(&ds, ae, dev)?);
+        }
+        Ok(eps)
+    }
+
+    /// Every `--data` as paired data, encoded, in order.
+    fn pairs(&self, ae: &TrainedAe, dev: &Device) -> Result<EncodedPairs> {
+        let mut all: Option<EncodedPairs> = None;
+        for d in &self.data {
+            let p = PairedDataset::open(d).with_context(|| format!("reading {}", d.display()))?;
+            let e = encode_pairs(&p, ae, dev)?;
+            match &mut all {
+                Some(a) => a.extend(e),
+                None => all = Some(e),
+            }
+        }
+        all.context("no --data given")
+    }
 }
 
 /// Pretrain the WAM on robot episodes: video + action flow matching, no TTT branch in use.
@@ -323,8 +350,7 @@ pub fn train_baseline(a: TrainBaselineArgs) -> Result<()> {
         anyhow::bail!("train-baseline starts from a pretrained model: pass --init CKPT (or --resume CKPT)");
     };
     let ae = TrainedAe::load(&a.stage.ae, &dev).with_context(|| format!("loading the autoencoder {}", a.stage.ae.display()))?;
-    let p = PairedDataset::open(&a.stage.data).with_context(|| format!("reading {}", a.stage.data.display()))?;
-    let pairs = encode_pairs(&p, &ae, &dev)?;
+    let pairs = a.stage.pairs(&ae, &dev)?;
     let mut model = if a.stage.resume.is_some() {
         start_model(&a.stage, None, &ae, &dev)?
     } else {
@@ -599,8 +625,7 @@ pub fn pretrain(a: PretrainArgs) -> Result<()> {
         anyhow::bail!("--variant-at-ttt builds a new model: it cannot start from --init or --resume (a resumed run keeps its own)");
     }
     let ae = TrainedAe::load(&a.stage.ae, &dev).with_context(|| format!("loading the autoencoder {}", a.stage.ae.display()))?;
-    let ds = Dataset::open(&a.stage.data.join("robot")).or_else(|_| Dataset::open(&a.stage.data)).with_context(|| format!("reading {}", a.stage.data.display()))?;
-    let eps = encode_dataset(&ds, &ae, &dev)?;
+    let eps = a.stage.robot_episodes(&ae, &dev)?;
     let mut model = if let Some(init) = &a.init {
         let mut m = start_model(&a.stage, Some(init), &ae, &dev)?;
         if m.stage != "pretrain" {
@@ -644,8 +669,7 @@ pub fn meta_train(a: MetaTrainArgs) -> Result<()> {
         anyhow::bail!("meta-train starts from a pretrained model: pass --init CKPT (or --resume CKPT)");
     }
     let ae = TrainedAe::load(&a.stage.ae, &dev).with_context(|| format!("loading the autoencoder {}", a.stage.ae.display()))?;
-    let p = PairedDataset::open(&a.stage.data).with_context(|| format!("reading {}", a.stage.data.display()))?;
-    let pairs = encode_pairs(&p, &ae, &dev)?;
+    let pairs = a.stage.pairs(&ae, &dev)?;
     let changes_layers = a.fast.is_some() || a.qk_norm || a.read_delta || a.read_gain.is_some();
     // The model started from (a new run), read once: its configuration decides how to adopt it.
     let base = match (&a.init, &a.stage.resume) {

@@ -7,7 +7,7 @@
 use crate::model::adapt::AdaptConfig;
 use crate::model::ae::TrainedAe;
 use crate::model::pipeline::{memory_from_videos, videos_to_clips, weights_digest, DEMO_CLIPS};
-use crate::model::policy::{rollout, Combine, Policy};
+use crate::model::policy::{rollout, Combine, Policy, RolloutEvent};
 use crate::model::samples::goal_index;
 use crate::model::stages::TrainedWam;
 use crate::model::ttt::FastWeights;
@@ -390,6 +390,12 @@ fn never_cancelled() -> EvalError {
 
 /// Runs one trial.
 pub fn run_trial(model: &Loaded, cfg: &EvalConfig, key: TrialKey) -> Result<TrialResult, EvalError> {
+    run_trial_observed(model, cfg, key, &mut |_| {}, &AtomicBool::new(false))
+}
+
+/// [`run_trial`], with `on_event` hearing every step of the rollout (the world before each
+/// action) and `cancel` ending it early (the result then scores the steps run).
+pub fn run_trial_observed(model: &Loaded, cfg: &EvalConfig, key: TrialKey, on_event: &mut dyn FnMut(RolloutEvent), cancel: &AtomicBool) -> Result<TrialResult, EvalError> {
     let (seed, shown) = trial_scene(cfg, key.task, key.index);
     let shown = if key.swap { (shown + 1) % key.task.variants().len() } else { shown };
     let res = model.ae.ae.cfg.resolution as u32;
@@ -449,7 +455,7 @@ pub fn run_trial(model: &Loaded, cfg: &EvalConfig, key: TrialKey) -> Result<Tria
         Some(n) if n > 0 => robot_episode(spec, shown, RecordOptions { render: false, max_steps: n, action_noise: 0.0 })?.steps.iter().filter_map(|s| s.action).collect(),
         _ => Vec::new(),
     };
-    let r = rollout(&pol, spec, shown, cfg.max_steps.unwrap_or(key.task.horizon()), cfg.execute, &prefix, seed, false, &mut |_| {}, &AtomicBool::new(false))?;
+    let r = rollout(&pol, spec, shown, cfg.max_steps.unwrap_or(key.task.horizon()), cfg.execute, &prefix, seed, false, on_event, cancel)?;
     let layout = Layout::sample(key.task, key.setting, seed);
     let performed = performed_variant(&layout, &r.rubric_frames);
     let v = key.task.variants();

@@ -3,6 +3,7 @@
 #![deny(missing_docs)]
 #![cfg_attr(not(test), warn(clippy::unwrap_used))]
 
+pub mod dagger;
 pub mod data;
 pub mod eval;
 pub mod memory;

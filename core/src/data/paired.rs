@@ -126,6 +126,71 @@ fn spec_for(emb: Embodiment, res: u32, lossless: bool) -> DatasetSpec {
     }
 }
 
+/// Writes robot episodes, each with its human counterpart, as a paired dataset: `robot/`,
+/// `human/` and `pairs.json`, which pairs every robot episode with the human episodes of its
+/// task and variant, the one added with it first.
+pub struct PairedWriter {
+    root: PathBuf,
+    robot: DatasetWriter,
+    human: DatasetWriter,
+    added: Vec<(usize, usize, Task, usize, Setting)>,
+}
+
+impl PairedWriter {
+    /// Starts a dataset in `out`, which must not exist or be empty.
+    pub fn create(out: &Path, resolution: u32, lossless: bool) -> Result<PairedWriter, DataError> {
+        if out.exists() && std::fs::read_dir(out).map_err(|e| DataError::Io(out.into(), e))?.next().is_some() {
+            return Err(DataError::Exists(out.into()));
+        }
+        let robot = DatasetWriter::create(&out.join("robot"), spec_for(Embodiment::Robot, resolution, lossless))?;
+        let human = DatasetWriter::create(&out.join("human"), spec_for(Embodiment::Human, resolution, lossless))?;
+        Ok(PairedWriter { root: out.into(), robot, human, added: Vec::new() })
+    }
+
+    /// Adds a robot episode and the human episode of the same task and variant.
+    pub fn add(&mut self, robot: &Episode, human: &Episode) -> Result<(), DataError> {
+        if (robot.spec.task, robot.variant) != (human.spec.task, human.variant) {
+            return Err(DataError::Invalid(self.root.clone(), "a robot episode is paired with a human episode of another task or variant".into()));
+        }
+        let ri = self.robot.add(&record_of(robot)?)?;
+        let hi = self.human.add(&record_of(human)?)?;
+        self.added.push((ri, hi, robot.spec.task, robot.variant, robot.spec.setting));
+        Ok(())
+    }
+
+    /// Pairs written so far.
+    pub fn len(&self) -> usize {
+        self.added.len()
+    }
+
+    /// Whether nothing was written.
+    pub fn is_empty(&self) -> bool {
+        self.added.is_empty()
+    }
+
+    /// Finishes both datasets and writes `pairs.json`.
+    pub fn finish(self) -> Result<Vec<Pair>, DataError> {
+        self.robot.finish()?;
+        self.human.finish()?;
+        let mut by_tv: HashMap<(Task, usize), Vec<usize>> = HashMap::new();
+        for (_, hi, task, variant, _) in &self.added {
+            by_tv.entry((*task, *variant)).or_default().push(*hi);
+        }
+        let pairs: Vec<Pair> = self
+            .added
+            .iter()
+            .map(|(ri, hi, task, variant, setting)| {
+                let mut human = vec![*hi];
+                human.extend(by_tv[&(*task, *variant)].iter().copied().filter(|h| h != hi));
+                Pair { robot: *ri, human, task: task.name().into(), variant: task.variants()[*variant].into(), setting: setting.name().into() }
+            })
+            .collect();
+        let ppath = self.root.join("pairs.json");
+        std::fs::write(&ppath, serde_json::to_string_pretty(&pairs).unwrap_or_default()).map_err(|e| DataError::Io(ppath, e))?;
+        Ok(pairs)
+    }
+}
+
 /// An expert episode as a dataset record.
 pub fn record_of(ep: &Episode) -> Result<EpisodeRecord, DataError> {
     let images = ep.steps.iter().map(|s| s.image.clone()).collect::<Option<Vec<_>>>().ok_or_else(|| DataError::Invalid(PathBuf::new(), "the episode was recorded without images".into()))?;
@@ -199,9 +264,6 @@ pub fn generate(cfg: &DatagenConfig, out: &Path, on_progress: &mut dyn FnMut(Dat
     if cfg.resolution < 16 || cfg.resolution > 512 {
         return Err(DataError::Invalid(out.into(), "the resolution must be between 16 and 512".into()));
     }
-    if out.exists() && std::fs::read_dir(out).map_err(|e| DataError::Io(out.into(), e))?.next().is_some() {
-        return Err(DataError::Exists(out.into()));
-    }
     let mut jobs = Vec::new();
     for (task, variant) in combos(cfg)? {
         for &setting in &cfg.settings {
@@ -211,8 +273,7 @@ pub fn generate(cfg: &DatagenConfig, out: &Path, on_progress: &mut dyn FnMut(Dat
         }
     }
     let total = jobs.len();
-    let mut robot_w = DatasetWriter::create(&out.join("robot"), spec_for(Embodiment::Robot, cfg.resolution, cfg.lossless))?;
-    let mut human_w = DatasetWriter::create(&out.join("human"), spec_for(Embodiment::Human, cfg.resolution, cfg.lossless))?;
+    let mut writer = PairedWriter::create(out, cfg.resolution, cfg.lossless)?;
 
     // Workers fill jobs in any order; the writer writes them in job order, so the dataset is the
     // same whatever the number of workers.
@@ -243,7 +304,6 @@ pub fn generate(cfg: &DatagenConfig, out: &Path, on_progress: &mut dyn FnMut(Dat
     let mut pending: BTreeMap<usize, (Episode, Episode, usize)> = BTreeMap::new();
     let mut written = 0;
     let mut skipped = 0;
-    let mut pairs_raw: Vec<(usize, usize, Job)> = Vec::new();
     let mut result = Ok(());
     for (i, r) in rx {
         if cancel.load(Ordering::Relaxed) {
@@ -260,9 +320,7 @@ pub fn generate(cfg: &DatagenConfig, out: &Path, on_progress: &mut dyn FnMut(Dat
             }
         }
         while let Some((robot, human, skips)) = pending.remove(&written) {
-            let ri = robot_w.add(&record_of(&robot)?)?;
-            let hi = human_w.add(&record_of(&human)?)?;
-            pairs_raw.push((ri, hi, jobs[written]));
+            writer.add(&robot, &human)?;
             skipped += skips;
             written += 1;
             on_progress(DatagenProgress { done: written, total });
@@ -273,24 +331,7 @@ pub fn generate(cfg: &DatagenConfig, out: &Path, on_progress: &mut dyn FnMut(Dat
         let _ = h.join();
     }
     result?;
-    robot_w.finish()?;
-    human_w.finish()?;
-
-    // Pair each robot episode with the human episodes of the same task and variant.
-    let mut by_tv: HashMap<(Task, usize), Vec<usize>> = HashMap::new();
-    for (_, hi, j) in &pairs_raw {
-        by_tv.entry((j.task, j.variant)).or_default().push(*hi);
-    }
-    let pairs: Vec<Pair> = pairs_raw
-        .iter()
-        .map(|(ri, hi, j)| {
-            let mut human = vec![*hi];
-            human.extend(by_tv[&(j.task, j.variant)].iter().copied().filter(|h| h != hi));
-            Pair { robot: *ri, human, task: j.task.name().into(), variant: j.task.variants()[j.variant].into(), setting: j.setting.name().into() }
-        })
-        .collect();
-    let ppath = out.join("pairs.json");
-    std::fs::write(&ppath, serde_json::to_string_pretty(&pairs).unwrap_or_default()).map_err(|e| DataError::Io(ppath, e))?;
+    writer.finish()?;
     let manifest = Manifest { config: cfg.clone(), robot_episodes: written, human_episodes: written, skipped_seeds: skipped, seconds: start.elapsed().as_secs_f64() };
     let mpath = out.join("manifest.json");
     std::fs::write(&mpath, serde_json::to_string_pretty(&manifest).unwrap_or_default()).map_err(|e| DataError::Io(mpath, e))?;

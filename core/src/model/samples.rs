@@ -497,6 +497,16 @@ pub struct EncodedPairs {
     pub pairs: Vec<Vec<usize>>,
 }
 
+impl EncodedPairs {
+    /// Appends another dataset's episodes (its pairs stay within it).
+    pub fn extend(&mut self, other: EncodedPairs) {
+        let off = self.human.len();
+        self.robot.extend(other.robot);
+        self.human.extend(other.human);
+        self.pairs.extend(other.pairs.into_iter().map(|h| h.into_iter().map(|i| i + off).collect()));
+    }
+}
+
 /// Encodes a paired dataset.
 pub fn encode_pairs(p: &PairedDataset, ae: &TrainedAe, device: &Device) -> Result<EncodedPairs, DataError> {
     let robot = encode_dataset(&p.robot, ae, device)?;

@@ -226,6 +226,11 @@ impl World {
         self.cmd[hand.idx()]
     }
 
+    /// The object a hand holds (attached by its grasp), if any.
+    pub fn held_object(&self, hand: Hand) -> Option<usize> {
+        self.held[hand.idx()].map(|h| h.obj)
+    }
+
     /// Actual end-effector (or pinch point) position and yaw of a hand.
     pub fn ee(&self, hand: Hand) -> (V3, f64) {
         let site = match self.spec.embodiment {
