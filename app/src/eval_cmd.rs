@@ -532,21 +532,7 @@ pub fn dagger(a: DaggerArgs) -> Result<()> {
     }
     let dir = a.models.clone().unwrap_or_else(|| asset_path("wam.safetensors").parent().map(PathBuf::from).unwrap_or_default());
     let model = load_method(&dir, method)?;
-    let eval = EvalConfig {
-        seed: a.seed,
-        max_steps: None,
-        execute: a.execute,
-        ode_steps: a.ode_steps,
-        samples: 1,
-        combine: Combine::Mean,
-        temperature: 1.0,
-        steps: 1,
-        eta: None,
-        lambda: None,
-        clips: None,
-        vg_weight: None,
-        expert_prefix: None,
-    };
+    let eval = EvalConfig { execute: a.execute, ode_steps: a.ode_steps, ..EvalConfig::with_seed(a.seed) };
     let cfg = DaggerConfig { method, tasks, settings, episodes: a.episodes, eval };
     let bar = ProgressBar::new(0);
     bar.set_style(ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} rollouts  {elapsed_precise} elapsed, ETA {eta}").unwrap_or_else(|_| ProgressStyle::default_bar()).progress_chars("=> "));

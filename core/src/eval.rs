@@ -213,6 +213,29 @@ pub struct EvalConfig {
     pub expert_prefix: Option<usize>,
 }
 
+impl EvalConfig {
+    /// `wam eval`'s defaults from scene seed `seed`: the task's horizon, 4 of each 8-action
+    /// chunk executed, one draw of 8 Euler steps at temperature 1, one inner step, and every
+    /// model's own inner loop.
+    pub fn with_seed(seed: u64) -> EvalConfig {
+        EvalConfig {
+            seed,
+            max_steps: None,
+            execute: 4,
+            ode_steps: 8,
+            samples: 1,
+            combine: Combine::Mean,
+            temperature: 1.0,
+            steps: 1,
+            eta: None,
+            lambda: None,
+            clips: None,
+            vg_weight: None,
+            expert_prefix: None,
+        }
+    }
+}
+
 /// A finished trial.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct TrialResult {

@@ -29,21 +29,7 @@ fn the_steering_classifier_names_the_variant_every_expert_performed() {
 #[test]
 fn a_trial_is_reproducible_from_its_seed() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets");
-    let cfg = EvalConfig {
-        seed: 500,
-        max_steps: Some(8),
-        execute: 4,
-        ode_steps: 4,
-        samples: 1,
-        combine: wam_core::model::policy::Combine::Mean,
-        temperature: 1.0,
-        steps: 1,
-        eta: Some(0.01),
-        lambda: None,
-        clips: None,
-        vg_weight: None,
-        expert_prefix: None,
-    };
+    let cfg = EvalConfig { max_steps: Some(8), ode_steps: 4, eta: Some(0.01), ..EvalConfig::with_seed(500) };
     let m = load_method(&dir, Method::WamTtt).unwrap();
     let key = TrialKey { method: Method::WamTtt, task: Task::SwapPlace, setting: Setting::New, index: 3, demos: 1, swap: false };
     let a = run_trial(&m, &cfg, key).unwrap();

@@ -311,21 +311,7 @@ fn the_workstation_eval_and_bench_write_the_same_memory_from_one_video() {
     let assets = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../assets");
     let loaded = load_method(&assets, Method::WamTtt).unwrap();
     let frames = ws.session().demos[0].frames();
-    let ecfg = EvalConfig {
-        seed: 0,
-        max_steps: None,
-        execute: 4,
-        ode_steps: 8,
-        samples: 1,
-        combine: wam_core::model::policy::Combine::Mean,
-        temperature: 1.0,
-        steps: 1,
-        eta: None,
-        lambda: None,
-        clips: None,
-        vg_weight: None,
-        expert_prefix: None,
-    };
+    let ecfg = EvalConfig::with_seed(0);
     let from_eval = weights_digest(&trial_memory(&loaded, &ecfg, true, Task::DeliverDrink, std::slice::from_ref(&frames), 0).unwrap()).unwrap();
     assert_eq!(from_eval, from_ws, "eval and the workstation wrote different memories");
     // Another video writes another memory (the digest is not constant).
