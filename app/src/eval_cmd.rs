@@ -487,8 +487,8 @@ fn swap_table(all: &[TrialResult], methods: &[Method], settings: &[Setting], dem
 /// dropped or never grasped, and gives its own gripper command). The rollout is recorded until
 /// the expert's plan, followed this way, is done. Writes a paired dataset (robot episodes with
 /// the expert's labels as actions, each with the human episode of its scene) and
-/// OUT/dagger.json, which every training stage reads with `--data DIR --data OUT`. Use scene
-/// seeds outside the ranges you evaluate on.
+/// OUT/dagger.json; pretrain, meta-train and train-baseline read it beside another dataset
+/// with `--data DIR --data OUT`. Use scene seeds outside the ranges you evaluate on.
 ///
 /// Example: `wam dagger --method oracle --episodes 4 --seed 60000 --out data/dagger-oracle`
 #[derive(Args, Debug)]

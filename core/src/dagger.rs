@@ -3,7 +3,7 @@
 //! own trajectories only has seen none of the states its errors lead to, so its errors
 //! compound; trained on these labels as well, it learns to come back. Each labelled rollout
 //! is written with a human episode of the same scene and variant, as a paired dataset that
-//! every training stage reads beside `wam datagen`'s.
+//! the WAM's training stages read beside `wam datagen`'s.
 
 use crate::data::paired::PairedWriter;
 use crate::data::DataError;
