@@ -253,7 +253,9 @@ pub struct PretrainArgs {
 pub struct MetaTrainArgs {
     #[command(flatten)]
     stage: StageArgs,
-    /// The pretrained checkpoint to start from (unless --resume).
+    /// The pretrained checkpoint to start from (unless --resume), as a new run at step 0; a
+    /// meta-trained one continues as a fine-tune (e.g. on `wam dagger` data) with its own
+    /// model settings.
     #[arg(long)]
     init: Option<PathBuf>,
     /// Inner SGD steps N.
@@ -714,6 +716,10 @@ pub fn meta_train(a: MetaTrainArgs) -> Result<()> {
     };
     if model.wam.ttt_blocks().is_empty() {
         anyhow::bail!("this model has no TTT blocks to meta-train");
+    }
+    if a.stage.resume.is_none() {
+        // --init starts a new run, also from a model meta-trained already.
+        model.step = 0;
     }
     let meta = MetaConfig { steps: a.inner_steps, eta: a.eta, lambda: a.lambda, vg, human_clips: a.human_clips };
     // A resumed run is the interrupted run: it may not change its inner loop on the way.

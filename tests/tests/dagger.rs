@@ -57,4 +57,10 @@ fn dagger_writes_labelled_pairs_that_training_reads_beside_other_data() {
     let (ok, stdout, err) = wam(&args);
     assert!(ok, "{err}");
     assert!(stdout.contains("meta-train: step 1 of 1"), "{stdout}");
+    // A meta-trained model fine-tuned on them (--init) is a new run from step 0.
+    let tuned = dir.path().join("tuned.safetensors");
+    let args: Vec<&str> = ["meta-train", "--steps", "1", "--init", meta.to_str().unwrap(), "--out", tuned.to_str().unwrap()].into_iter().chain(common).collect();
+    let (ok, stdout, err) = wam(&args);
+    assert!(ok, "{err}");
+    assert!(stdout.contains("meta-train: step 1 of 1"), "{stdout}");
 }
