@@ -1,7 +1,10 @@
 //! DAgger (Ross et al. 2011): a trained policy acts in fresh scenes while the scripted expert
 //! labels every state it reaches ([`RobotExpert::labeller`]). A policy trained on the expert's
 //! own trajectories only has seen none of the states its errors lead to, so its errors
-//! compound; trained on these labels as well, it learns to come back. Each labelled rollout
+//! compound; these labels show it the way back from them. Measured (docs/results.md §26): as
+//! built, one label per step along the policy's own path, training on them made the oracle and
+//! `wam` worse, most likely because a chunk of such labels is not one plan of the expert's.
+//! Each labelled rollout
 //! is written with a human episode of the same scene and variant, as a paired dataset that
 //! the WAM's training stages read beside `wam datagen`'s.
 
