@@ -478,17 +478,18 @@ fn swap_table(all: &[TrialResult], methods: &[Method], settings: &[Setting], dem
     md
 }
 
-/// Collect DAgger data: a trained method acts, the scripted expert labels every state it reaches.
+/// Collect DAgger data: a trained method acts, the scripted expert takes over in turn.
 ///
 /// Rollout i of each task × setting is `wam eval`'s trial i from `--seed` (its scene, shown
 /// variant and, for the memory methods, the memory written from the human video of that scene),
-/// executed as in `wam eval`; at every step the expert of the shown variant, run from the state
-/// the policy reached, gives the action it would take there (it goes back to an object that was
-/// dropped or never grasped, and gives its own gripper command). The rollout is recorded until
-/// the expert's plan, followed this way, is done. Writes a paired dataset (robot episodes with
-/// the expert's labels as actions, each with the human episode of its scene) and
-/// OUT/dagger.json; pretrain, meta-train and train-baseline read it beside another dataset
-/// with `--data DIR --data OUT`. Use scene seeds outside the ranges you evaluate on.
+/// executed as in `wam eval`, except that every `--policy-steps` the expert of the shown
+/// variant takes over for `--expert-steps`, from the state the policy reached (it goes back to
+/// an object that was dropped or never grasped, and gives its own gripper command). The
+/// rollout is recorded until the expert's plan, followed this way, is done. Writes a paired
+/// dataset (the robot episodes as they ran, each with the human episode of its scene) and
+/// OUT/dagger.json, which names the steps training examples may start at; pretrain,
+/// meta-train and train-baseline read it beside another dataset with `--data DIR --data OUT`.
+/// Use scene seeds outside the ranges you evaluate on.
 ///
 /// Example: `wam dagger --method oracle --episodes 4 --seed 60000 --out data/dagger-oracle`
 #[derive(Args, Debug)]
@@ -514,6 +515,16 @@ pub struct DaggerArgs {
     /// Euler steps of the sampler per policy call.
     #[arg(long, default_value_t = 8)]
     ode_steps: usize,
+    /// Interventions: control steps the expert acts each time it takes over. Only examples
+    /// that lie wholly inside its stretches are trained on: they start where the policy's steps
+    /// led, and their action chunk and future frames are the expert's. 0: the policy acts
+    /// throughout and every step is labelled with the expert's action there (docs/results.md
+    /// §26: that made the policies worse).
+    #[arg(long, default_value_t = 16)]
+    expert_steps: usize,
+    /// Interventions: control steps the policy acts before each takeover.
+    #[arg(long, default_value_t = 12)]
+    policy_steps: usize,
     /// Folder with the checkpoints (as `wam eval --models`).
     #[arg(long)]
     models: Option<PathBuf>,
@@ -533,7 +544,7 @@ pub fn dagger(a: DaggerArgs) -> Result<()> {
     let dir = a.models.clone().unwrap_or_else(|| asset_path("wam.safetensors").parent().map(PathBuf::from).unwrap_or_default());
     let model = load_method(&dir, method)?;
     let eval = EvalConfig { execute: a.execute, ode_steps: a.ode_steps, ..EvalConfig::with_seed(a.seed) };
-    let cfg = DaggerConfig { method, tasks, settings, episodes: a.episodes, eval };
+    let cfg = DaggerConfig { method, tasks, settings, episodes: a.episodes, eval, policy_steps: a.policy_steps, expert_steps: a.expert_steps };
     let bar = ProgressBar::new(0);
     bar.set_style(ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} rollouts  {elapsed_precise} elapsed, ETA {eta}").unwrap_or_else(|_| ProgressStyle::default_bar()).progress_chars("=> "));
     bar.set_message("dagger");
@@ -552,15 +563,19 @@ pub fn dagger(a: DaggerArgs) -> Result<()> {
     .with_context(|| format!("collecting {}", a.out.display()))?;
     bar.finish_and_clear();
     let n = m.episodes.len();
+    let steps: usize = m.episodes.iter().map(|e| e.steps).sum();
+    let progress = 100.0 * m.episodes.iter().map(|e| e.progress).sum::<f64>() / n.max(1) as f64;
+    let what = match m.episodes.iter().map(|e| e.draw_steps.as_ref().map(Vec::len)).sum::<Option<usize>>() {
+        Some(d) => format!("{steps} steps, {d} of them examples; mean progress with the expert's interventions {progress:.1} %"),
+        None => format!("{steps} steps; the policy's mean progress {progress:.1} %"),
+    };
     println!(
-        "wrote {}: {} labelled rollouts of {} ({} steps; the policy's mean progress {:.1} %) in {:.0} s; {} scenes skipped where the human expert failed",
+        "wrote {}: {n} labelled rollouts of {} ({what}) in {:.0} s; {} scenes skipped where the human expert failed, {} rollouts that ended before the expert's first stretch",
         a.out.display(),
-        n,
         method.name(),
-        m.episodes.iter().map(|e| e.steps).sum::<usize>(),
-        100.0 * m.episodes.iter().map(|e| e.progress).sum::<f64>() / n.max(1) as f64,
         m.seconds,
-        m.skipped
+        m.skipped,
+        m.no_examples
     );
     Ok(())
 }

@@ -192,7 +192,9 @@ impl StageArgs {
         let mut eps = Vec::new();
         for d in &self.data {
             let ds = Dataset::open(&d.join("robot")).or_else(|_| Dataset::open(d)).with_context(|| format!("reading {}", d.display()))?;
-            eps.extend(encode_dataset(&ds, ae, dev)?);
+            let mut e = encode_dataset(&ds, ae, dev)?;
+            wam_core::dagger::apply_draw_steps(d, &mut e)?;
+            eps.extend(e);
         }
         Ok(eps)
     }
@@ -202,7 +204,8 @@ impl StageArgs {
         let mut all: Option<EncodedPairs> = None;
         for d in &self.data {
             let p = PairedDataset::open(d).with_context(|| format!("reading {}", d.display()))?;
-            let e = encode_pairs(&p, ae, dev)?;
+            let mut e = encode_pairs(&p, ae, dev)?;
+            wam_core::dagger::apply_draw_steps(d, &mut e.robot)?;
             match &mut all {
                 Some(a) => a.extend(e),
                 None => all = Some(e),

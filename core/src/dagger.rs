@@ -1,20 +1,33 @@
 //! DAgger (Ross et al. 2011): a trained policy acts in fresh scenes while the scripted expert
 //! labels every state it reaches ([`RobotExpert::labeller`]). A policy trained on the expert's
 //! own trajectories only has seen none of the states its errors lead to, so its errors
-//! compound; these labels show it the way back from them. Measured (docs/results.md §26): as
-//! built, one label per step along the policy's own path, training on them made the oracle and
-//! `wam` worse, most likely because a chunk of such labels is not one plan of the expert's.
-//! Each labelled rollout
-//! is written with a human episode of the same scene and variant, as a paired dataset that
-//! the WAM's training stages read beside `wam datagen`'s.
+//! compound; these labels show it the way back from them.
+//!
+//! Two forms. *Labels* (`expert_steps` 0): the policy acts throughout and each step is labelled
+//! with the one action the expert would take there. Measured (docs/results.md §26): training on
+//! them made the oracle and `wam` worse. A chunk of such labels is not one plan of the
+//! expert's, and the WAM denoises the future frames and the chunk together, so a training
+//! example whose frames show the policy's motion beside the expert's actions teaches the
+//! action stream to disagree with the video. *Interventions* (`expert_steps` > 0): the policy
+//! acts for `policy_steps`, then the expert takes over for `expert_steps`, in turn. Only the
+//! steps whose whole example (the action chunk and the future frames) lies inside an expert
+//! stretch become training examples ([`DaggerEpisode::draw_steps`]): they start where the
+//! policy's own steps led, and everything the model is asked to predict from there is the
+//! expert's, as in its recorded episodes.
+//!
+//! Each labelled rollout is written with a human episode of the same scene and variant, as a
+//! paired dataset that the WAM's training stages read beside `wam datagen`'s.
 
 use crate::data::paired::PairedWriter;
 use crate::data::DataError;
 use crate::eval::{run_trial_observed, trial_scene, EvalConfig, EvalError, Loaded, Method, TrialKey};
 use crate::model::policy::RolloutEvent;
+use crate::model::samples::EncodedEpisode;
 use crate::sim::expert::{episode_of, human_episode, EpisodeStep, RecordOptions, RobotExpert, SETTLE_STEPS};
-use crate::sim::{Embodiment, SceneSpec, Setting, Task};
+use crate::sim::world::ACTION_DIM;
+use crate::sim::{Embodiment, SceneSpec, Setting, Task, World};
 use serde::{Deserialize, Serialize};
+use std::cell::Cell;
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 
@@ -36,6 +49,12 @@ pub enum DaggerError {
     /// Nothing to collect.
     #[error("nothing to collect: give at least one task, setting and episode")]
     Empty,
+    /// A `dagger.json` that does not describe its dataset.
+    #[error("{0}: {1}")]
+    Manifest(std::path::PathBuf, String),
+    /// Interventions without the policy's turn.
+    #[error("the expert takes over after the policy's own steps: give at least one policy step")]
+    NoPolicySteps,
 }
 
 /// What to collect.
@@ -52,6 +71,14 @@ pub struct DaggerConfig {
     pub episodes: usize,
     /// How the policy runs (the sampler, the memory's inner loop; `seed` is the first scene).
     pub eval: EvalConfig,
+    /// Interventions: control steps the policy acts before the expert takes over (see the
+    /// module doc; unused when `expert_steps` is 0).
+    #[serde(default)]
+    pub policy_steps: usize,
+    /// Interventions: control steps the expert acts each time it takes over (0: the policy
+    /// acts throughout and every step is labelled).
+    #[serde(default)]
+    pub expert_steps: usize,
 }
 
 /// One labelled rollout.
@@ -68,8 +95,14 @@ pub struct DaggerEpisode {
     /// Control steps recorded: until the expert's plan, run from the states the policy
     /// reached, was done (and the scene settled), or the task's horizon.
     pub steps: usize,
-    /// The policy's rubric progress over the recorded steps.
+    /// The policy's rubric progress over the recorded steps (with interventions: the
+    /// policy's and the expert's together).
     pub progress: f64,
+    /// With interventions: the steps a training example may start at, those whose action
+    /// chunk and future frames all come after the expert's own actions (`None`: every step;
+    /// the recorded action at each step is the expert's label).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub draw_steps: Option<Vec<usize>>,
 }
 
 /// What was collected (`dagger.json` in the dataset).
@@ -83,6 +116,10 @@ pub struct DaggerManifest {
     pub episodes: Vec<DaggerEpisode>,
     /// Scenes left out because the human expert failed there (no human episode to pair).
     pub skipped: usize,
+    /// Rollouts with interventions left out because they ended before a whole stretch of
+    /// the expert's (no step to train from).
+    #[serde(default)]
+    pub no_examples: usize,
     /// Wall time in seconds.
     pub seconds: f64,
 }
@@ -106,11 +143,18 @@ pub fn collect(model: &Loaded, cfg: &DaggerConfig, out: &Path, on_progress: &mut
     if cfg.episodes == 0 || cfg.tasks.is_empty() || cfg.settings.is_empty() {
         return Err(DaggerError::Empty);
     }
+    if cfg.expert_steps > 0 && cfg.policy_steps == 0 {
+        return Err(DaggerError::NoPolicySteps);
+    }
+    let wcfg = &model.wam.wam.cfg;
+    // What one training example spans: its action chunk and its future frames.
+    let span = wcfg.chunk.max(wcfg.future_frames * wcfg.frame_stride);
     let res = model.ae.ae.cfg.resolution as u32;
     let mut writer = PairedWriter::create(out, res, false)?;
     let total = cfg.tasks.len() * cfg.settings.len() * cfg.episodes;
     let mut episodes = Vec::new();
     let mut skipped = 0;
+    let mut no_examples = 0;
     for &task in &cfg.tasks {
         for &setting in &cfg.settings {
             for index in 0..cfg.episodes {
@@ -119,12 +163,16 @@ pub fn collect(model: &Loaded, cfg: &DaggerConfig, out: &Path, on_progress: &mut
                 }
                 let (seed, shown) = trial_scene(&cfg.eval, task, index);
                 let key = TrialKey { method: cfg.method, task, setting, index, demos: 1, swap: false };
-                let Some(robot) = labelled_rollout(model, cfg, key, shown, cancel)? else { return Err(DaggerError::Cancelled) };
+                let Some((robot, by_expert)) = labelled_rollout(model, cfg, key, shown, cancel)? else { return Err(DaggerError::Cancelled) };
                 // The human video of the trial's own scene (the one its memory was written from).
                 let hspec = SceneSpec { task, setting, embodiment: Embodiment::Human, seed, resolution: res };
                 let human = human_episode(hspec, shown, seed.wrapping_mul(31).wrapping_add(1000), RecordOptions::default())?;
+                let draws = (cfg.expert_steps > 0).then(|| draw_steps(&by_expert, span));
                 if human.score.progress < 1.0 {
                     skipped += 1;
+                } else if draws.as_ref().is_some_and(|d| d.is_empty()) {
+                    // Ended before the expert's first whole stretch: nothing to train on.
+                    no_examples += 1;
                 } else {
                     writer.add(&robot, &human)?;
                     episodes.push(DaggerEpisode {
@@ -134,50 +182,98 @@ pub fn collect(model: &Loaded, cfg: &DaggerConfig, out: &Path, on_progress: &mut
                         variant: task.variants()[shown].into(),
                         steps: robot.steps.len(),
                         progress: robot.score.progress,
+                        draw_steps: draws,
                     });
                 }
-                let done = episodes.len() + skipped;
+                let done = episodes.len() + skipped + no_examples;
                 on_progress(DaggerProgress { done, total, mean_progress: episodes.iter().map(|e| e.progress).sum::<f64>() / episodes.len().max(1) as f64 });
             }
         }
     }
     writer.finish()?;
-    let manifest = DaggerManifest { config: cfg.clone(), checkpoint: model.wam.fingerprint.clone().unwrap_or_default(), episodes, skipped, seconds: start.elapsed().as_secs_f64() };
+    let manifest = DaggerManifest { config: cfg.clone(), checkpoint: model.wam.fingerprint.clone().unwrap_or_default(), episodes, skipped, no_examples, seconds: start.elapsed().as_secs_f64() };
     let mpath = out.join("dagger.json");
     std::fs::write(&mpath, serde_json::to_string_pretty(&manifest).unwrap_or_default()).map_err(|e| DataError::Io(mpath, e))?;
     Ok(manifest)
 }
 
-/// One trial of the policy with the expert's label recorded at every step (`None`: cancelled).
-fn labelled_rollout(model: &Loaded, cfg: &DaggerConfig, key: TrialKey, shown: usize, cancel: &AtomicBool) -> Result<Option<crate::sim::Episode>, DaggerError> {
+/// Restricts the episodes of a DAgger dataset with interventions to their
+/// [`DaggerEpisode::draw_steps`]: `robot` are the robot episodes of the paired dataset at
+/// `root`, encoded in order. A dataset without `dagger.json` (`wam datagen`'s) is left as is.
+pub fn apply_draw_steps(root: &Path, robot: &mut [EncodedEpisode]) -> Result<(), DaggerError> {
+    let path = root.join("dagger.json");
+    if !path.exists() {
+        return Ok(());
+    }
+    let text = std::fs::read_to_string(&path).map_err(|e| DataError::Io(path.clone(), e))?;
+    let m: DaggerManifest = serde_json::from_str(&text).map_err(|e| DaggerError::Manifest(path.clone(), e.to_string()))?;
+    if m.episodes.len() != robot.len() {
+        return Err(DaggerError::Manifest(path, format!("it lists {} episodes, the dataset holds {}", m.episodes.len(), robot.len())));
+    }
+    for (i, (e, r)) in m.episodes.into_iter().zip(robot.iter_mut()).enumerate() {
+        if let Some(d) = &e.draw_steps {
+            if e.steps != r.len() || d.iter().any(|&t| t >= r.len()) {
+                return Err(DaggerError::Manifest(path, format!("episode {i} has {} steps, and its draw steps do not fit them", r.len())));
+            }
+        }
+        r.draw_steps = e.draw_steps;
+    }
+    Ok(())
+}
+
+/// The steps whose next `span` steps (or all up to the end) were the expert's actions.
+pub fn draw_steps(by_expert: &[bool], span: usize) -> Vec<usize> {
+    (0..by_expert.len()).filter(|&t| by_expert[t..(t + span).min(by_expert.len())].iter().all(|&e| e)).collect()
+}
+
+/// One trial of the policy with the expert labelling, or with interventions acting, at every
+/// step; with each step, whether the expert's action was the one executed (`None`: cancelled).
+fn labelled_rollout(model: &Loaded, cfg: &DaggerConfig, key: TrialKey, shown: usize, cancel: &AtomicBool) -> Result<Option<(crate::sim::Episode, Vec<bool>)>, DaggerError> {
+    // The expert acts in `takeover`, which the rollout asks before each step's event; the
+    // event records what ran.
     let mut expert: Option<RobotExpert> = None;
+    let label = Cell::new(None::<[f64; ACTION_DIM]>);
+    let done = Cell::new(false);
+    let period = cfg.policy_steps + cfg.expert_steps;
+    let mut takeover = |world: &World| {
+        let e = expert.get_or_insert_with(|| RobotExpert::labeller(world, shown));
+        // Whether the plan was done before this step's action, as an expert episode ends.
+        done.set(e.done());
+        let a = e.act(world);
+        label.set(Some(a));
+        (cfg.expert_steps > 0 && world.steps() % period >= cfg.policy_steps).then_some(a)
+    };
     let mut scene = None;
     let mut steps = Vec::new();
+    let mut by_expert = Vec::new();
     let mut settle = 0;
     let stop = AtomicBool::new(false);
     let mut on_event = |ev: RolloutEvent| {
-        let RolloutEvent::Step { world, frame, .. } = ev else { return };
+        let RolloutEvent::Step { world, frame, action, .. } = ev else { return };
         if cancel.load(Ordering::Relaxed) || stop.load(Ordering::Relaxed) {
             stop.store(true, Ordering::Relaxed);
             return;
         }
-        let e = expert.get_or_insert_with(|| RobotExpert::labeller(world, shown));
         scene.get_or_insert_with(|| (*world.spec(), world.layout().clone()));
         // The recording ends as an expert episode does: its plan done and the scene settled.
-        if e.done() {
+        if done.get() {
             settle += 1;
             if settle > SETTLE_STEPS {
                 stop.store(true, Ordering::Relaxed);
                 return;
             }
         }
-        let label = e.act(world);
-        steps.push(EpisodeStep { state: world.proprio(), action: Some(label.map(|v| v as f32)), frame: world.frame(), image: Some(frame.clone()) });
+        let Some(l) = label.take() else { return };
+        // With interventions the episode records what ran; without, the expert's label.
+        let expert_ran = cfg.expert_steps > 0 && world.steps() % period >= cfg.policy_steps;
+        let recorded = if cfg.expert_steps > 0 { *action } else { l };
+        by_expert.push(expert_ran);
+        steps.push(EpisodeStep { state: world.proprio(), action: Some(recorded.map(|v| v as f32)), frame: world.frame(), image: Some(frame.clone()) });
     };
-    run_trial_observed(model, &cfg.eval, key, &mut on_event, &stop)?;
+    run_trial_observed(model, &cfg.eval, key, &mut on_event, &mut takeover, &stop)?;
     if cancel.load(Ordering::Relaxed) {
         return Ok(None);
     }
     let Some((spec, layout)) = scene else { return Ok(None) };
-    Ok(Some(episode_of(spec, layout, shown, steps)))
+    Ok(Some((episode_of(spec, layout, shown, steps), by_expert)))
 }

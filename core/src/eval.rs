@@ -14,7 +14,8 @@ use crate::model::ttt::FastWeights;
 use crate::sim::expert::{human_episode, robot_episode, RecordOptions};
 use crate::sim::rubric::{score, Frame};
 use crate::sim::scene::Layout;
-use crate::sim::{Embodiment, SceneSpec, Setting, Task};
+use crate::sim::world::ACTION_DIM;
+use crate::sim::{Embodiment, SceneSpec, Setting, Task, World};
 use candle_core::Device;
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
@@ -413,12 +414,21 @@ fn never_cancelled() -> EvalError {
 
 /// Runs one trial.
 pub fn run_trial(model: &Loaded, cfg: &EvalConfig, key: TrialKey) -> Result<TrialResult, EvalError> {
-    run_trial_observed(model, cfg, key, &mut |_| {}, &AtomicBool::new(false))
+    run_trial_observed(model, cfg, key, &mut |_| {}, &mut |_| None, &AtomicBool::new(false))
 }
 
 /// [`run_trial`], with `on_event` hearing every step of the rollout (the world before each
-/// action) and `cancel` ending it early (the result then scores the steps run).
-pub fn run_trial_observed(model: &Loaded, cfg: &EvalConfig, key: TrialKey, on_event: &mut dyn FnMut(RolloutEvent), cancel: &AtomicBool) -> Result<TrialResult, EvalError> {
+/// action), `takeover` acting instead of the policy where it gives an action (after
+/// `cfg.expert_prefix`; see [`rollout`]) and `cancel` ending it early (the result then scores
+/// the steps run).
+pub fn run_trial_observed(
+    model: &Loaded,
+    cfg: &EvalConfig,
+    key: TrialKey,
+    on_event: &mut dyn FnMut(RolloutEvent),
+    takeover: &mut dyn FnMut(&World) -> Option<[f64; ACTION_DIM]>,
+    cancel: &AtomicBool,
+) -> Result<TrialResult, EvalError> {
     let (seed, shown) = trial_scene(cfg, key.task, key.index);
     let shown = if key.swap { (shown + 1) % key.task.variants().len() } else { shown };
     let res = model.ae.ae.cfg.resolution as u32;
@@ -474,11 +484,12 @@ pub fn run_trial_observed(model: &Loaded, cfg: &EvalConfig, key: TrialKey, on_ev
     let adapt_s = t0.elapsed().as_secs_f64();
     let spec = SceneSpec { task: key.task, setting: key.setting, embodiment: Embodiment::Robot, seed, resolution: res };
     let t1 = std::time::Instant::now();
-    let prefix: Vec<[f32; crate::sim::world::ACTION_DIM]> = match cfg.expert_prefix {
+    let prefix: Vec<[f32; ACTION_DIM]> = match cfg.expert_prefix {
         Some(n) if n > 0 => robot_episode(spec, shown, RecordOptions { render: false, max_steps: n, action_noise: 0.0 })?.steps.iter().filter_map(|s| s.action).collect(),
         _ => Vec::new(),
     };
-    let r = rollout(&pol, spec, shown, cfg.max_steps.unwrap_or(key.task.horizon()), cfg.execute, &prefix, seed, false, on_event, cancel)?;
+    let mut act = |w: &World| prefix.get(w.steps()).map(|p| p.map(f64::from)).or_else(|| takeover(w));
+    let r = rollout(&pol, spec, shown, cfg.max_steps.unwrap_or(key.task.horizon()), cfg.execute, &mut act, seed, false, on_event, cancel)?;
     let layout = Layout::sample(key.task, key.setting, seed);
     let performed = performed_variant(&layout, &r.rubric_frames);
     let v = key.task.variants();

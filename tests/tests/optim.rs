@@ -59,6 +59,7 @@ fn episodes(cfg: &WamConfig) -> Vec<EncodedEpisode> {
                 table_h: 0.75,
                 seed: None,
                 decision_step: 0,
+                draw_steps: None,
             }
         })
         .collect()

@@ -356,6 +356,7 @@ fn recorded(latents: Tensor, states: Vec<Vec<f32>>, actions: Vec<Vec<f32>>) -> w
         table_h: 0.75,
         seed: None,
         decision_step: 0,
+        draw_steps: None,
     }
 }
 
@@ -424,6 +425,43 @@ fn examples_can_be_drawn_from_the_start_of_episodes() {
     let share = early.iter().filter(|t| **t < 8.0).count() as f64 / early.len() as f64;
     assert!((0.5..0.7).contains(&share), "half early, plus the uniform half's own 16 %: {share}");
     assert!(early.iter().any(|t| *t >= 8.0));
+}
+
+#[test]
+fn an_episode_with_draw_steps_gives_examples_at_those_steps_only() {
+    use wam_core::model::samples::{draw_batch, EncodedEpisode, SampleSpec};
+    let cfg = WamConfig::tiny();
+    let mut r = ChaCha8Rng::seed_from_u64(7);
+    let eps: Vec<EncodedEpisode> = (0..2)
+        .map(|i| {
+            let latents = randn(&[50, cfg.latent_grid, cfg.latent_grid, cfg.latent_channels], &mut r, &Device::Cpu).unwrap();
+            let mut ep = recorded(latents, (0..50).map(|t| vec![t as f32, 0.0, 0.75]).collect(), vec![vec![0.0; cfg.action_dim]; 50]);
+            // The second episode, as a DAgger episode with interventions: the expert's stretches.
+            if i == 1 {
+                ep.draw_steps = Some(vec![12, 13, 14, 40, 41]);
+            }
+            ep
+        })
+        .collect();
+    let drawn = |spec: SampleSpec| -> Vec<(usize, f32)> {
+        let b = draw_batch(&eps, None, &cfg, &spec, 400, &mut ChaCha8Rng::seed_from_u64(8)).unwrap();
+        b.episodes.iter().copied().zip(b.state.to_vec2::<f32>().unwrap().iter().map(|s| s[0])).collect()
+    };
+    let all = drawn(SampleSpec::uniform(2));
+    let restricted: Vec<f32> = all.iter().filter(|(e, _)| *e == 1).map(|(_, t)| *t).collect();
+    assert!(restricted.len() > 150 && restricted.iter().all(|t| [12.0, 13.0, 14.0, 40.0, 41.0].contains(t)), "{restricted:?}");
+    assert!([12.0, 41.0].iter().all(|t| restricted.contains(t)));
+    assert!(all.iter().any(|(e, t)| *e == 0 && ![12.0, 13.0, 14.0, 40.0, 41.0].contains(t)), "the other episode draws anywhere");
+    // A window keeps the allowed steps inside it; a window with none of them falls back to all.
+    let early = drawn(SampleSpec { before: Some(20), ..SampleSpec::uniform(2) });
+    assert!(early.iter().filter(|(e, _)| *e == 1).all(|(_, t)| (12.0..15.0).contains(t)));
+    let first = drawn(SampleSpec { before: Some(8), ..SampleSpec::uniform(2) });
+    assert!(first.iter().filter(|(e, _)| *e == 1).all(|(_, t)| [12.0, 13.0, 14.0, 40.0, 41.0].contains(t)));
+    // Without draw steps the same draws as before they existed.
+    let mut plain = eps.clone();
+    plain[1].draw_steps = None;
+    let b = draw_batch(&plain, None, &cfg, &SampleSpec::uniform(2), 400, &mut ChaCha8Rng::seed_from_u64(8)).unwrap();
+    assert!(b.state.to_vec2::<f32>().unwrap().iter().zip(&b.episodes).any(|(s, e)| *e == 1 && s[0] > 41.0));
 }
 
 #[test]

@@ -262,9 +262,11 @@ pub enum RolloutEvent<'a> {
 
 /// Runs the policy closed-loop in a fresh scene: every `execute` steps a new chunk is sampled
 /// and its first `execute` actions run. Scored against `variant`; `on_event` hears every step
-/// and milestone as they happen; `cancel` stops it at the next step. The first `prefix.len()`
-/// steps execute `prefix` instead (a diagnostic: the scripted expert's actions, which the
-/// policy sees as its history before it takes over; empty for a plain rollout).
+/// and milestone as they happen; `cancel` stops it at the next step. Where `takeover` gives an
+/// action for the world as it is, that action runs instead of the policy's (the scripted
+/// expert acting for a while: `wam eval --expert-prefix`, DAgger's interventions), and the
+/// policy samples a fresh chunk when it acts again; it sees those steps as its history.
+/// `&mut |_| None` is a plain rollout.
 #[allow(clippy::too_many_arguments)]
 pub fn rollout(
     policy: &Policy,
@@ -272,7 +274,7 @@ pub fn rollout(
     variant: usize,
     max_steps: usize,
     execute: usize,
-    prefix: &[[f32; ACTION_DIM]],
+    takeover: &mut dyn FnMut(&World) -> Option<[f64; ACTION_DIM]>,
     seed: u64,
     record: bool,
     on_event: &mut dyn FnMut(RolloutEvent),
@@ -301,8 +303,9 @@ pub fn rollout(
             let s = tracker.score();
             on_event(RolloutEvent::Milestone { step: steps, name: &s.milestones[i].name, progress: s.progress });
         }
-        let mut a = if let Some(p) = prefix.get(steps) {
-            p.map(f64::from)
+        let mut a = if let Some(a) = takeover(&world) {
+            plan.clear();
+            a
         } else {
             if plan.is_empty() {
                 let (chunk, _) = policy.act(&history, &world.proprio(), world.layout().table_h, &mut rng)?;

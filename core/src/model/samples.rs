@@ -79,6 +79,10 @@ pub struct EncodedEpisode {
     /// The step by which its variant's motion has parted from every other variant's of its
     /// task (0: from the first action), as [`mark_decision_steps`] finds it in the dataset.
     pub decision_step: usize,
+    /// The only steps an example may be drawn at (`None`: any). A DAgger episode with
+    /// interventions sets them to the steps whose chunk and future frames are the expert's
+    /// ([`crate::dagger::apply_draw_steps`]).
+    pub draw_steps: Option<Vec<usize>>,
 }
 
 impl EncodedEpisode {
@@ -204,6 +208,7 @@ pub fn encode_dataset(ds: &Dataset, ae: &TrainedAe, device: &Device) -> Result<V
             seed: info.as_ref().map(|i| i.seed),
             variant: info.map(|i| i.variant).unwrap_or_default(),
             decision_step: 0,
+            draw_steps: None,
         });
     }
     mark_decision_steps(&mut out);
@@ -449,7 +454,20 @@ pub fn draw_batch(robot: &[EncodedEpisode], human: Option<HumanSide>, cfg: &WamC
         } else {
             (0, end)
         };
-        let t = rng.gen_range(spec.after.map_or(from, |a| a.clamp(from, end - 1))..end);
+        let lo = spec.after.map_or(from, |a| a.clamp(from, end - 1));
+        let t = match &ep.draw_steps {
+            None => rng.gen_range(lo..end),
+            // Among the allowed steps inside the window drawn, or among all of them when the
+            // window holds none (an episode that starts with the policy has none early on).
+            Some(allowed) => {
+                let inside: Vec<usize> = allowed.iter().copied().filter(|t| (lo..end).contains(t)).collect();
+                let pool = if inside.is_empty() { allowed.as_slice() } else { inside.as_slice() };
+                match pool {
+                    [] => candle_core::bail!("robot episode {ei} allows no step to draw an example at"),
+                    p => p[rng.gen_range(0..p.len())],
+                }
+            }
+        };
         vids.push(video_tokens(ep, t, cfg, spec.frame_stride)?);
         states.extend(cfg.normalize_state(&ep.states[t], ep.table_h).into_iter().take(cfg.state_dim));
         acts.extend(action_chunk(ep, t, cfg));

@@ -787,7 +787,7 @@ impl Workstation {
                 live,
                 req.max_steps,
                 req.execute,
-                &[],
+                &mut |_| None,
                 req.seed,
                 false,
                 &mut |e| match e {
