@@ -397,3 +397,24 @@ fn a_replay_and_a_shown_scene_are_jobs_that_nothing_interleaves_with() {
     assert!(matches!(&events[2], Event::SimState { poses, .. } if poses.step == 0));
     assert_eq!(events.len(), 4, "started, scene, first poses, finished");
 }
+
+#[test]
+fn the_oracle_rolls_out_the_variant_it_is_given_and_asks_for_one() {
+    // An oracle's goal names the variant; the workstation once gave it the task's index, which
+    // in the oracle's goal table is another task's variant (table-bussing got transfer-bottle's
+    // far box, and scored 0).
+    let asset = |f: &str| std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets").join(f);
+    let model = wam_core::workstation::Model::load(&asset("wam-oracle.safetensors"), &asset("ae.safetensors")).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let lib = dir.path().join("library");
+    let ws = Workstation::new(model, &lib, Options::for_library(&lib)).unwrap();
+    let rx = ws.subscribe();
+    ws.rollout(RolloutRequest { variant: VariantChoice::Index(0), ..RolloutRequest::new(Task::TableBussing, Setting::Orig, 200000) }).unwrap();
+    let (events, outcome) = until_finished(&rx);
+    assert_eq!(outcome, Outcome::Done);
+    let Some(Event::RolloutScore { score, performed, .. }) = events.iter().find(|e| matches!(e, Event::RolloutScore { .. })).cloned() else { panic!("no score") };
+    assert!(score.progress >= 0.5 && performed == Some(0), "the shipped oracle does table-bussing: {} {performed:?}", score.progress);
+    // Without a memory that names its variant, an oracle has nothing to imagine: refused.
+    let e = ws.preview(PreviewRequest { task: Task::TableBussing, setting: Setting::Orig, seed: 1, chunks: 1, use_memory: false });
+    assert!(e.unwrap_err().to_string().contains("this model is an oracle"));
+}

@@ -20,7 +20,7 @@ use crate::model::ae::TrainedAe;
 use crate::model::checkpoint::CheckpointError;
 use crate::model::pipeline::{self, PipelineEvent};
 use crate::model::policy::{self, Combine, Policy, RolloutEvent};
-use crate::model::samples::goal_of;
+use crate::model::samples::{goal_index, goal_of};
 use crate::model::stages::TrainedWam;
 use crate::sim::describe::{describe, poses, PoseFrame, SceneDescription};
 use crate::sim::rubric::{Milestone, Score};
@@ -361,7 +361,18 @@ impl Shared {
         self.session.lock().unwrap_or_else(|p| p.into_inner())
     }
 
-    fn policy(&self, task: Task, memory: Option<&Memory>) -> Policy<'_> {
+    /// The goal a policy for `task` gets. An `oracle` model's goals name the variant as well
+    /// (`wam pretrain --oracle`), so it needs one; any other model's name the task.
+    fn goal(&self, task: Task, variant: Option<usize>) -> Res<u32> {
+        let cfg = &self.model.wam.wam.cfg;
+        match (cfg.variant_goals, variant) {
+            (false, _) => Ok(goal_of(task.name())),
+            (true, Some(v)) => Ok(goal_index(cfg, task.name(), v)),
+            (true, None) => Err(WorkstationError::Invalid(format!("this model is an oracle: its goal names the variant, so choose one of {}", task.variants().join(", ")))),
+        }
+    }
+
+    fn policy(&self, goal: u32, memory: Option<&Memory>) -> Policy<'_> {
         Policy {
             wam: &self.model.wam.wam,
             ae: &self.model.ae,
@@ -369,7 +380,7 @@ impl Shared {
             context: None,
             stride: self.model.wam.wam.cfg.frame_stride,
             ode_steps: self.options.ode_steps,
-            goal: goal_of(task.name()),
+            goal,
             samples: 1,
             combine: Combine::Mean,
             temperature: 1.0,
@@ -653,9 +664,10 @@ impl Workstation {
                 return Err(WorkstationError::Invalid(format!("task {} has no variant {v}", req.task)));
             }
         }
+        let goal = self.shared.goal(req.task, req.variant)?;
         self.spawn(Job::Adapt, move |sh, cancel, t0| {
             let wam = &sh.model.wam.wam;
-            let pol = sh.policy(req.task, None);
+            let pol = sh.policy(goal, None);
             let need = wam.cfg.context_frames.max(1);
             if let Some(d) = demos.iter().find(|d| d.len() < need) {
                 return Err(WorkstationError::Invalid(format!("demo {} has too few frames ({}) to adapt from", d.source, d.len())));
@@ -716,8 +728,11 @@ impl Workstation {
         if req.chunks == 0 {
             return Err(WorkstationError::Invalid("preview at least one chunk".into()));
         }
+        // An oracle imagines the variant of the memory's demos, when it records one.
+        let shown = memory.as_ref().and_then(|m| m.meta.variant.as_deref()).and_then(|v| req.task.variant(v).ok());
+        let goal = self.shared.goal(req.task, shown)?;
         self.spawn(Job::Preview, move |sh, cancel, _| {
-            let pol = sh.policy(req.task, memory.as_ref());
+            let pol = sh.policy(goal, memory.as_ref());
             let mut frames = Vec::new();
             policy::imagine(
                 &pol,
@@ -767,8 +782,9 @@ impl Workstation {
         if req.max_steps == 0 || req.execute == 0 {
             return Err(WorkstationError::Invalid("a rollout needs at least one step and one action per chunk".into()));
         }
+        let goal = self.shared.goal(req.task, variant)?;
         self.spawn(Job::Rollout, move |sh, cancel, _| {
-            let pol = sh.policy(req.task, memory.as_ref());
+            let pol = sh.policy(goal, memory.as_ref());
             let spec = sh.spec(req.task, req.setting, req.seed);
             let world = World::new(spec)?;
             let scene = Arc::new(describe(&world));
