@@ -13,7 +13,8 @@
 //! steps whose whole example (the action chunk and the future frames) lies inside an expert
 //! stretch become training examples ([`DaggerEpisode::draw_steps`]): they start where the
 //! policy's own steps led, and everything the model is asked to predict from there is the
-//! expert's, as in its recorded episodes.
+//! expert's, as in its recorded episodes. Measured (§27): that removes the harm and, at 100
+//! rollouts beside `data/train`, adds nothing beyond validation noise.
 //!
 //! Each labelled rollout is written with a human episode of the same scene and variant, as a
 //! paired dataset that the WAM's training stages read beside `wam datagen`'s.
