@@ -27,7 +27,7 @@ fn help_lists_every_subcommand_with_its_purpose() {
         ("imagine", "imagines"),
         ("rollout", "closed-loop"),
         ("memory", "library"),
-        ("dagger", "labels"),
+        ("dagger", "takes over"),
     ] {
         let line = out.lines().find(|l| l.trim_start().starts_with(&format!("{cmd} "))).unwrap_or_else(|| panic!("{cmd} missing from\n{out}"));
         assert!(line.contains(words), "{line}");
