@@ -236,13 +236,14 @@ fn labelled_rollout(model: &Loaded, cfg: &DaggerConfig, key: TrialKey, shown: us
     let label = Cell::new(None::<[f64; ACTION_DIM]>);
     let done = Cell::new(false);
     let period = cfg.policy_steps + cfg.expert_steps;
+    let expert_turn = |step: usize| cfg.expert_steps > 0 && step % period >= cfg.policy_steps;
     let mut takeover = |world: &World| {
         let e = expert.get_or_insert_with(|| RobotExpert::labeller(world, shown));
         // Whether the plan was done before this step's action, as an expert episode ends.
         done.set(e.done());
         let a = e.act(world);
         label.set(Some(a));
-        (cfg.expert_steps > 0 && world.steps() % period >= cfg.policy_steps).then_some(a)
+        expert_turn(world.steps()).then_some(a)
     };
     let mut scene = None;
     let mut steps = Vec::new();
@@ -266,9 +267,8 @@ fn labelled_rollout(model: &Loaded, cfg: &DaggerConfig, key: TrialKey, shown: us
         }
         let Some(l) = label.take() else { return };
         // With interventions the episode records what ran; without, the expert's label.
-        let expert_ran = cfg.expert_steps > 0 && world.steps() % period >= cfg.policy_steps;
         let recorded = if cfg.expert_steps > 0 { *action } else { l };
-        by_expert.push(expert_ran);
+        by_expert.push(expert_turn(world.steps()));
         steps.push(EpisodeStep { state: world.proprio(), action: Some(recorded.map(|v| v as f32)), frame: world.frame(), image: Some(frame.clone()) });
     };
     run_trial_observed(model, &cfg.eval, key, &mut on_event, &mut takeover, &stop)?;
