@@ -312,7 +312,7 @@ fn report(a: &EvalArgs, cfg: &EvalConfig, all: &[TrialResult], missing: &[(Metho
         md += &format!("**A diagnostic run, not the benchmark:** the scripted expert of the shown variant acted for the first {n} control steps of every rollout.\n\n");
     }
     md += &format!(
-        "{} trials ({} with {} human video(s) per trial in the tables below), wall time of this invocation {:.0} s on this machine ({} workers). Test scene seeds {}…{}.\n\n",
+        "{} trials ({} with {} human video(s) per trial in the tables below), wall time of this invocation {:.0} s on this machine ({} workers). Scene seeds {}…{}.\n\n",
         all.len(),
         results.len(),
         demos[0],
