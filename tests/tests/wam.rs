@@ -399,22 +399,30 @@ fn open_loop_scores_an_untrained_policy_as_worse_than_the_mean_action() {
     assert_eq!(apart.a, same.a);
 }
 
-#[test]
-fn examples_can_be_drawn_from_the_start_of_episodes() {
-    use wam_core::model::samples::{draw_batch, EncodedEpisode, SampleSpec};
-    let cfg = WamConfig::tiny();
-    let mut r = ChaCha8Rng::seed_from_u64(3);
-    // The state's first entry is the step, so a batch's states say where its examples were cut.
-    let eps: Vec<EncodedEpisode> = (0..2)
+/// Two 50-step episodes whose state's first entry is the step, so a batch's states say where its
+/// examples were cut.
+fn stepped_episodes(cfg: &WamConfig, seed: u64) -> Vec<wam_core::model::samples::EncodedEpisode> {
+    let mut r = ChaCha8Rng::seed_from_u64(seed);
+    (0..2)
         .map(|_| {
             let latents = randn(&[50, cfg.latent_grid, cfg.latent_grid, cfg.latent_channels], &mut r, &Device::Cpu).unwrap();
             recorded(latents, (0..50).map(|t| vec![t as f32, 0.0, 0.75]).collect(), vec![vec![0.0; cfg.action_dim]; 50])
         })
-        .collect();
-    let steps = |spec: SampleSpec| -> Vec<f32> {
-        let b = draw_batch(&eps, None, &cfg, &spec, 400, &mut ChaCha8Rng::seed_from_u64(4)).unwrap();
-        b.state.to_vec2::<f32>().unwrap().iter().map(|s| s[0]).collect()
-    };
+        .collect()
+}
+
+/// (episode, step) of each of 400 examples drawn from `eps` with draw seed `seed`.
+fn drawn(eps: &[wam_core::model::samples::EncodedEpisode], cfg: &WamConfig, spec: wam_core::model::samples::SampleSpec, seed: u64) -> Vec<(usize, f32)> {
+    let b = wam_core::model::samples::draw_batch(eps, None, cfg, &spec, 400, &mut ChaCha8Rng::seed_from_u64(seed)).unwrap();
+    b.episodes.iter().copied().zip(b.state.to_vec2::<f32>().unwrap().iter().map(|s| s[0])).collect()
+}
+
+#[test]
+fn examples_can_be_drawn_from_the_start_of_episodes() {
+    use wam_core::model::samples::SampleSpec;
+    let cfg = WamConfig::tiny();
+    let eps = stepped_episodes(&cfg, 3);
+    let steps = |spec: SampleSpec| -> Vec<f32> { drawn(&eps, &cfg, spec, 4).into_iter().map(|(_, t)| t).collect() };
     let uniform = steps(SampleSpec::uniform(2));
     assert!(uniform.iter().filter(|t| **t < 8.0).count() < 120, "a uniform draw lands in the first 8 of 50 steps about 16 % of the time");
     assert!(steps(SampleSpec { before: Some(8), ..SampleSpec::uniform(2) }).iter().all(|t| *t < 8.0));
@@ -429,24 +437,12 @@ fn examples_can_be_drawn_from_the_start_of_episodes() {
 
 #[test]
 fn an_episode_with_draw_steps_gives_examples_at_those_steps_only() {
-    use wam_core::model::samples::{draw_batch, EncodedEpisode, SampleSpec};
+    use wam_core::model::samples::{draw_batch, SampleSpec};
     let cfg = WamConfig::tiny();
-    let mut r = ChaCha8Rng::seed_from_u64(7);
-    let eps: Vec<EncodedEpisode> = (0..2)
-        .map(|i| {
-            let latents = randn(&[50, cfg.latent_grid, cfg.latent_grid, cfg.latent_channels], &mut r, &Device::Cpu).unwrap();
-            let mut ep = recorded(latents, (0..50).map(|t| vec![t as f32, 0.0, 0.75]).collect(), vec![vec![0.0; cfg.action_dim]; 50]);
-            // The second episode, as a DAgger episode with interventions: the expert's stretches.
-            if i == 1 {
-                ep.draw_steps = Some(vec![12, 13, 14, 40, 41]);
-            }
-            ep
-        })
-        .collect();
-    let drawn = |spec: SampleSpec| -> Vec<(usize, f32)> {
-        let b = draw_batch(&eps, None, &cfg, &spec, 400, &mut ChaCha8Rng::seed_from_u64(8)).unwrap();
-        b.episodes.iter().copied().zip(b.state.to_vec2::<f32>().unwrap().iter().map(|s| s[0])).collect()
-    };
+    let mut eps = stepped_episodes(&cfg, 7);
+    // The second episode, as a DAgger episode with interventions: the expert's stretches.
+    eps[1].draw_steps = Some(vec![12, 13, 14, 40, 41]);
+    let drawn = |spec: SampleSpec| drawn(&eps, &cfg, spec, 8);
     let all = drawn(SampleSpec::uniform(2));
     let restricted: Vec<f32> = all.iter().filter(|(e, _)| *e == 1).map(|(_, t)| *t).collect();
     assert!(restricted.len() > 150 && restricted.iter().all(|t| [12.0, 13.0, 14.0, 40.0, 41.0].contains(t)), "{restricted:?}");
@@ -457,7 +453,7 @@ fn an_episode_with_draw_steps_gives_examples_at_those_steps_only() {
     assert!(early.iter().filter(|(e, _)| *e == 1).all(|(_, t)| (12.0..15.0).contains(t)));
     let first = drawn(SampleSpec { before: Some(8), ..SampleSpec::uniform(2) });
     assert!(first.iter().filter(|(e, _)| *e == 1).all(|(_, t)| [12.0, 13.0, 14.0, 40.0, 41.0].contains(t)));
-    // Without draw steps the same draws as before they existed.
+    // Without draw steps the same episode draws anywhere.
     let mut plain = eps.clone();
     plain[1].draw_steps = None;
     let b = draw_batch(&plain, None, &cfg, &SampleSpec::uniform(2), 400, &mut ChaCha8Rng::seed_from_u64(8)).unwrap();
@@ -466,7 +462,7 @@ fn an_episode_with_draw_steps_gives_examples_at_those_steps_only() {
 
 #[test]
 fn examples_can_be_drawn_where_the_variants_part() {
-    use wam_core::model::samples::{draw_batch, mark_decision_steps, EncodedEpisode, SampleSpec};
+    use wam_core::model::samples::{mark_decision_steps, EncodedEpisode, SampleSpec};
     let cfg = WamConfig::tiny();
     let mut r = ChaCha8Rng::seed_from_u64(5);
     // deliver-drink: `left` moves on dx from the start; `center` and `right` move alike on dy
@@ -493,10 +489,7 @@ fn examples_can_be_drawn_where_the_variants_part() {
     mark_decision_steps(&mut eps);
     let steps: Vec<usize> = eps.iter().map(|e| e.decision_step).collect();
     assert_eq!(steps, [0, 0, 20, 20, 20, 20], "left parts at once; center and right part at 20, the latest of their partings");
-    let drawn = |eps: &[EncodedEpisode], spec: SampleSpec| -> Vec<(usize, f32)> {
-        let b = draw_batch(eps, None, &cfg, &spec, 400, &mut ChaCha8Rng::seed_from_u64(6)).unwrap();
-        b.episodes.iter().copied().zip(b.state.to_vec2::<f32>().unwrap().iter().map(|s| s[0])).collect()
-    };
+    let drawn = |eps: &[EncodedEpisode], spec: SampleSpec| drawn(eps, &cfg, spec, 6);
     let all = drawn(&eps, SampleSpec { decision_frac: 1.0, early_steps: 8, ..SampleSpec::uniform(2) });
     assert!(
         all.iter().all(|(e, t)| {
