@@ -9,8 +9,12 @@ use wam_core::workstation::{AdaptRequest, Event, Job, Options, Outcome, PreviewR
 use wam_tests::{human_video, shipped_model};
 
 fn open(dir: &std::path::Path) -> Workstation {
+    open_with(dir, shipped_model())
+}
+
+fn open_with(dir: &std::path::Path, model: wam_core::workstation::Model) -> Workstation {
     let lib = dir.join("library");
-    Workstation::new(shipped_model(), &lib, Options::for_library(&lib)).unwrap()
+    Workstation::new(model, &lib, Options::for_library(&lib)).unwrap()
 }
 
 /// Every event up to and including the job's `Finished`.
@@ -402,12 +406,11 @@ fn a_replay_and_a_shown_scene_are_jobs_that_nothing_interleaves_with() {
 fn the_oracle_rolls_out_the_variant_it_is_given_and_asks_for_one() {
     // An oracle's goal names the variant; the workstation once gave it the task's index, which
     // in the oracle's goal table is another task's variant (table-bussing got transfer-bottle's
-    // far box, and scored 0).
+    // far box).
     let asset = |f: &str| std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets").join(f);
     let model = wam_core::workstation::Model::load(&asset("wam-oracle.safetensors"), &asset("ae.safetensors")).unwrap();
     let dir = tempfile::tempdir().unwrap();
-    let lib = dir.path().join("library");
-    let ws = Workstation::new(model, &lib, Options::for_library(&lib)).unwrap();
+    let ws = open_with(dir.path(), model);
     let rx = ws.subscribe();
     ws.rollout(RolloutRequest { variant: VariantChoice::Index(0), ..RolloutRequest::new(Task::TableBussing, Setting::Orig, 200000) }).unwrap();
     let (events, outcome) = until_finished(&rx);
