@@ -305,6 +305,11 @@ pub struct RolloutArgs {
     /// Video of the first episode.
     #[arg(long)]
     video: Option<PathBuf>,
+    /// Write every control step of every episode to this JSON-lines file: episode, seed, step,
+    /// progress, proprioception (`observation.state`), the action executed and each object's
+    /// position (the bodies named `obj_*`), to see where a rollout goes wrong.
+    #[arg(long)]
+    trace: Option<PathBuf>,
 }
 
 pub fn rollout(a: RolloutArgs) -> Result<()> {
@@ -317,6 +322,15 @@ pub fn rollout(a: RolloutArgs) -> Result<()> {
     let variant = ws.resolve_variant(p.task, choice).map_err(|e| anyhow::anyhow!("{e} (--variant)"))?;
     let log = p.rerun.start(&ws)?;
     let rx = ws.subscribe();
+    let mut trace = match &a.trace {
+        Some(path) => {
+            if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+                std::fs::create_dir_all(dir)?;
+            }
+            Some(std::io::BufWriter::new(std::fs::File::create(path).with_context(|| format!("creating the trace {}", path.display()))?))
+        }
+        None => None,
+    };
     let mut total = 0.0;
     let episodes = a.episodes.max(1);
     for e in 0..episodes {
@@ -325,13 +339,17 @@ pub fn rollout(a: RolloutArgs) -> Result<()> {
         let choice = variant.map(VariantChoice::Index).unwrap_or(VariantChoice::AsShown);
         let req = RolloutRequest { variant: choice, max_steps: a.max_steps.unwrap_or(p.task.horizon()), execute: a.execute, ..RolloutRequest::new(p.task, p.setting, seed) };
         ws.rollout(req)?;
-        follow(&rx, &mut |e| {
-            if let Event::Milestone { step, name, .. } = e {
-                println!("  step {step:>4}: {name}");
-            }
+        let mut steps = Vec::new();
+        follow(&rx, &mut |e| match e {
+            Event::Milestone { step, name, .. } => println!("  step {step:>4}: {name}"),
+            Event::SimState { poses, progress, state, action } if trace.is_some() && !action.is_empty() => steps.push((poses.clone(), *progress, state.clone(), action.clone())),
+            _ => {}
         })?;
         let s = ws.session();
         let r = s.rollout.as_ref().context("no rollout")?;
+        if let Some(w) = trace.as_mut() {
+            write_trace(w, e, seed, &r.scene, &steps).context("writing the trace")?;
+        }
         total += r.score.progress;
         let v = r.task.variants();
         let performed = r.performed.map(|p| v[p]).unwrap_or("none");
@@ -359,7 +377,25 @@ pub fn rollout(a: RolloutArgs) -> Result<()> {
         }
     }
     println!("mean progress {:.3} over {episodes} episodes ({} / {} / {})", total / episodes as f64, p.task, variant.map(|v| p.task.variants()[v]).unwrap_or("variant as performed"), p.setting);
+    if let (Some(mut w), Some(path)) = (trace, &a.trace) {
+        std::io::Write::flush(&mut w)?;
+        println!("wrote the trace of every step to {}", path.display());
+    }
     finish_log(log, &p.rerun)
+}
+
+/// One rollout step as the trace records it: the body poses, progress, state and action.
+type TraceStep = (std::sync::Arc<wam_core::sim::describe::PoseFrame>, f64, Vec<f32>, Vec<f64>);
+
+/// Writes one episode's steps as JSON lines (see `RolloutArgs::trace`).
+fn write_trace(w: &mut impl std::io::Write, episode: usize, seed: u64, scene: &wam_core::sim::describe::SceneDescription, steps: &[TraceStep]) -> Result<()> {
+    let objects: Vec<(usize, &str)> = scene.bodies.iter().enumerate().filter_map(|(i, b)| b.name.strip_prefix("obj_").map(|n| (i, n))).collect();
+    for (poses, progress, state, action) in steps {
+        let pos: serde_json::Map<String, serde_json::Value> = objects.iter().filter_map(|&(i, n)| poses.poses.get(i).map(|p| (n.to_string(), serde_json::json!(p.pos)))).collect();
+        let line = serde_json::json!({"episode": episode, "seed": seed, "step": poses.step, "progress": progress, "state": state, "action": action, "objects": pos});
+        writeln!(w, "{line}")?;
+    }
+    Ok(())
 }
 
 /// Flushes a Rerun log and says where it went.

@@ -240,6 +240,7 @@ fn datagen_then_inspect() {
     let v = video::decode(&preview, &DecodeOptions::default()).unwrap();
     assert_eq!(v.frames[0].width, 64, "demo and imagined frames side by side");
     let video_out = dir.path().join("roll.mp4");
+    let trace = dir.path().join("roll.jsonl");
     let args: Vec<&str> = [
         "rollout",
         "--memory",
@@ -256,6 +257,8 @@ fn datagen_then_inspect() {
         "2",
         "--video",
         video_out.to_str().unwrap(),
+        "--trace",
+        trace.to_str().unwrap(),
     ]
     .into_iter()
     .chain(m)
@@ -264,6 +267,25 @@ fn datagen_then_inspect() {
     assert!(ok, "{out}{err}");
     assert!(out.contains("episode 1 (seed 1): progress") && out.contains("object A picked up") && out.contains("mean progress"), "{out}");
     assert_eq!(video::decode(&video_out, &DecodeOptions::default()).unwrap().frames.len(), 12);
+    // The trace holds every step of both episodes: state, action and where the objects are.
+    let rows: Vec<serde_json::Value> = std::fs::read_to_string(&trace).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let keys: Vec<(u64, u64)> = rows.iter().map(|r| (r["seed"].as_u64().unwrap(), r["step"].as_u64().unwrap())).collect();
+    assert_eq!(keys, (0..2).flat_map(|s| (0..12).map(move |t| (s, t))).collect::<Vec<_>>());
+    for r in &rows {
+        assert_eq!((r["state"].as_array().unwrap().len(), r["action"].as_array().unwrap().len()), (10, 10), "{r}");
+        let objects = r["objects"].as_object().unwrap();
+        assert_eq!(objects.keys().collect::<Vec<_>>(), ["blue", "red"], "{r}");
+        assert!(objects["red"][2].as_f64().unwrap() > 0.5, "an object's position is a world position on the table: {r}");
+    }
+    // Each episode starts at the home pose, and each step's gripper state is the command the step
+    // before executed: state and action are recorded at the same step.
+    for e in rows.chunks(12) {
+        let s0: Vec<f64> = e[0]["state"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+        assert!((s0[0] + 0.22).abs() < 1e-3 && (s0[5] - 0.22).abs() < 1e-3, "{s0:?}");
+        for w in e.windows(2) {
+            assert_eq!((&w[1]["state"][4], &w[1]["state"][9]), (&w[0]["action"][4], &w[0]["action"][9]), "{} then {}", w[0], w[1]);
+        }
+    }
     // A memory is refused by another model.
     let args: Vec<&str> = ["rollout", "--memory", mem.to_str().unwrap(), "--task", "swap-place", "--max-steps", "2", "--model", pre.to_str().unwrap(), "--ae", ae].into_iter().collect();
     let (ok, _, err) = wam(&args);
