@@ -44,6 +44,11 @@ pub struct TrainAeArgs {
     /// Latent channels.
     #[arg(long, default_value_t = AeConfig::cpu_small().channels)]
     channels: usize,
+    /// Weight of small detail in the loss (0: plain MSE): each pixel counts 1 + DETAIL · s / mean(s),
+    /// s its difference from its 7×7 neighbourhood, so the few pixels of an object or a moving
+    /// hand are not drowned by the flat table (a cube is 0.1 % of a frame).
+    #[arg(long, default_value_t = 0.0)]
+    detail: f32,
     /// Seed.
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -75,6 +80,7 @@ pub fn train_ae(a: TrainAeArgs) -> Result<()> {
         cfg,
         &frames,
         &opts,
+        a.detail,
         &dev,
         &mut |s| {
             let e = ema.map_or(s.loss, |e| 0.95 * e + 0.05 * s.loss);

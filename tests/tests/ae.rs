@@ -110,15 +110,15 @@ fn a_tiny_autoencoder_overfits_and_training_is_reproducible() {
     let dev = Device::Cpu;
     let fr = frames(4, 16);
     let mut losses = Vec::new();
-    let m = train::train_ae(tiny(), &fr, &opts(150, 3), &dev, &mut |s| losses.push(s.loss), &AtomicBool::new(false)).unwrap();
+    let m = train::train_ae(tiny(), &fr, &opts(150, 3), 0.0, &dev, &mut |s| losses.push(s.loss), &AtomicBool::new(false)).unwrap();
     let first: f64 = losses[..5].iter().sum::<f64>() / 5.0;
     let last = train::ae_error(&m, &fr, &dev).unwrap();
     assert!(last < first / 5.0, "loss should fall by a large factor: {first} → {last}");
     let mut again = Vec::new();
-    train::train_ae(tiny(), &fr, &opts(150, 3), &dev, &mut |s| again.push(s.loss), &AtomicBool::new(false)).unwrap();
+    train::train_ae(tiny(), &fr, &opts(150, 3), 0.0, &dev, &mut |s| again.push(s.loss), &AtomicBool::new(false)).unwrap();
     assert_eq!(losses, again, "same seed, same run");
     let mut other = Vec::new();
-    train::train_ae(tiny(), &fr, &opts(150, 4), &dev, &mut |s| other.push(s.loss), &AtomicBool::new(false)).unwrap();
+    train::train_ae(tiny(), &fr, &opts(150, 4), 0.0, &dev, &mut |s| other.push(s.loss), &AtomicBool::new(false)).unwrap();
     assert_ne!(losses, other);
 }
 
@@ -127,7 +127,7 @@ fn checkpoints_round_trip_and_refuse_bad_files() {
     let dev = Device::Cpu;
     let dir = tempfile::tempdir().unwrap();
     let fr = frames(4, 16);
-    let mut m = train::train_ae(tiny(), &fr, &opts(10, 1), &dev, &mut |_| {}, &AtomicBool::new(false)).unwrap();
+    let mut m = train::train_ae(tiny(), &fr, &opts(10, 1), 0.0, &dev, &mut |_| {}, &AtomicBool::new(false)).unwrap();
     let p = dir.path().join("ae.safetensors");
     let fp = m.save(&p, &BTreeMap::new()).unwrap();
     let back = TrainedAe::load(&p, &dev).unwrap();
@@ -157,4 +157,37 @@ fn checkpoints_round_trip_and_refuse_bad_files() {
     std::fs::write(&tampered, &bad).unwrap();
     let e = TrainedAe::load(&tampered, &dev).err().unwrap();
     assert!(e.to_string().contains("fingerprint"), "{e}");
+}
+
+#[test]
+fn detail_weights_raise_a_small_object_above_the_flat_table_and_ones_give_the_plain_loss() {
+    let (w, h) = (16u32, 16u32);
+    let mut img = Image { width: w, height: h, rgb: vec![180; (w * h * 3) as usize] };
+    assert!(ae::detail_weights(&img, 8.0).iter().all(|&v| v == 1.0), "a flat frame: all ones");
+    // A 2×2 red cube at (5, 9).
+    for (x, y) in [(5, 9), (6, 9), (5, 10), (6, 10)] {
+        let i = ((y * w + x) * 3) as usize;
+        img.rgb[i..i + 3].copy_from_slice(&[220, 40, 40]);
+    }
+    let wt = ae::detail_weights(&img, 8.0);
+    let at = |x: u32, y: u32| wt[(y * w + x) as usize];
+    assert!(at(5, 9) > 20.0 * at(0, 0) && at(0, 0) == 1.0, "cube {} against far table {}", at(5, 9), at(0, 0));
+    assert!(ae::detail_weights(&img, 0.0).iter().all(|&v| v == 1.0), "alpha 0: plain MSE");
+    // The weighted loss with all-ones weights is the plain loss; weights move it.
+    let dev = Device::Cpu;
+    let m = train::train_ae(tiny(), &frames(2, 16), &opts(3, 1), 0.0, &dev, &mut |_| {}, &AtomicBool::new(false)).unwrap();
+    let x = ae::images_to_tensor(&[&img], 16, &dev).unwrap();
+    let plain = m.ae.loss(&x).unwrap().to_scalar::<f32>().unwrap();
+    let ones = m.ae.weighted_loss(&x, &Tensor::ones((1, 16, 16, 1), DType::F32, &dev).unwrap()).unwrap().to_scalar::<f32>().unwrap();
+    assert!((plain - ones).abs() < 1e-6 * plain.max(1.0), "{plain} vs {ones}");
+    let wts = Tensor::from_vec(wt, (1, 16, 16, 1), &dev).unwrap();
+    let weighted = m.ae.weighted_loss(&x, &wts).unwrap().to_scalar::<f32>().unwrap();
+    assert!((weighted - plain).abs() > 1e-4 * plain, "the weights change the loss: {plain} vs {weighted}");
+    // Training with them runs and is reproducible.
+    let run = |seed| {
+        let mut l = Vec::new();
+        train::train_ae(tiny(), &frames(2, 16), &opts(5, seed), 8.0, &dev, &mut |s| l.push(s.loss), &AtomicBool::new(false)).unwrap();
+        l
+    };
+    assert_eq!(run(1), run(1));
 }

@@ -176,6 +176,46 @@ impl Autoencoder {
     pub fn loss(&self, x: &Tensor) -> Result<Tensor> {
         (self.decode(&self.encode(x)?)? - x)?.sqr()?.mean_all()
     }
+
+    /// Σ w·err² / Σ w of a batch, with per-pixel weights `w` `[B, R, R, 1]` (see
+    /// [`detail_weights`]); all-ones weights give [`Autoencoder::loss`].
+    pub fn weighted_loss(&self, x: &Tensor, w: &Tensor) -> Result<Tensor> {
+        let err = (self.decode(&self.encode(x)?)? - x)?.sqr()?;
+        let c = x.dim(3)? as f64;
+        err.broadcast_mul(w)?.sum_all()? / (w.sum_all()?.to_scalar::<f32>()? as f64 * c)
+    }
+}
+
+/// Per-pixel loss weights that make small objects count: `1 + alpha · s / mean(s)`, where `s`
+/// is a pixel's mean absolute difference (over RGB) from its 7×7 neighbourhood's mean. With a
+/// plain MSE a 3-pixel cube is 0.1 % of a 64×64 frame's loss, so the autoencoder learns the
+/// table and the resting arms and blurs the objects and moving hands a policy has to find;
+/// the weights raise what differs from its surroundings (objects, edges, hands) above the flat
+/// table. A flat frame, or `alpha` 0, gives all ones.
+pub fn detail_weights(img: &Image, alpha: f32) -> Vec<f32> {
+    let (w, h) = (img.width as usize, img.height as usize);
+    const R: usize = 3;
+    let mut s = vec![0.0f32; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            let (y0, y1, x0, x1) = (y.saturating_sub(R), (y + R).min(h - 1), x.saturating_sub(R), (x + R).min(w - 1));
+            let n = ((y1 - y0 + 1) * (x1 - x0 + 1)) as f32;
+            for ch in 0..3 {
+                let mut sum = 0.0f32;
+                for yy in y0..=y1 {
+                    for xx in x0..=x1 {
+                        sum += img.rgb[(yy * w + xx) * 3 + ch] as f32;
+                    }
+                }
+                s[y * w + x] += (img.rgb[(y * w + x) * 3 + ch] as f32 - sum / n).abs() / (3.0 * 255.0);
+            }
+        }
+    }
+    let mean = s.iter().sum::<f32>() / s.len().max(1) as f32;
+    if mean <= 1e-6 || alpha == 0.0 {
+        return vec![1.0; w * h];
+    }
+    s.iter().map(|v| 1.0 + alpha * v / mean).collect()
 }
 
 /// RGB images (all `resolution`², else an error) → `[B, R, R, 3]` in [−1, 1].

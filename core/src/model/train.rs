@@ -125,9 +125,10 @@ pub fn dataset_frames(root: &Path, stride: usize) -> std::result::Result<Vec<Ima
     Ok(out)
 }
 
-/// Trains an autoencoder on frames. `on_step` sees every step's log; `cancel` stops early (the
-/// model trained so far is returned).
-pub fn train_ae(cfg: AeConfig, frames: &[Image], opts: &TrainOptions, device: &Device, on_step: &mut dyn FnMut(&StepLog), cancel: &AtomicBool) -> Result<TrainedAe> {
+/// Trains an autoencoder on frames: plain MSE, or with `detail` > 0 the MSE weighted by
+/// [`ae::detail_weights`] (`alpha` = `detail`). `on_step` sees every step's log; `cancel` stops
+/// early (the model trained so far is returned).
+pub fn train_ae(cfg: AeConfig, frames: &[Image], opts: &TrainOptions, detail: f32, device: &Device, on_step: &mut dyn FnMut(&StepLog), cancel: &AtomicBool) -> Result<TrainedAe> {
     if let Err(e) = cfg.validate() {
         candle_core::bail!("{e}");
     }
@@ -138,15 +139,25 @@ pub fn train_ae(cfg: AeConfig, frames: &[Image], opts: &TrainOptions, device: &D
     let vars = model.varmap.all_vars();
     let mut opt = AdamW::new(vars.clone(), ParamsAdamW { lr: opts.lr, weight_decay: opts.weight_decay, ..Default::default() })?;
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
+    // Computed once: they depend on the frame only.
+    let weights: Option<Vec<Vec<f32>>> = (detail > 0.0).then(|| frames.iter().map(|f| ae::detail_weights(f, detail)).collect());
     for step in 0..opts.steps {
         if cancel.load(Ordering::Relaxed) {
             break;
         }
         let lr = cosine_lr(step, opts.steps, opts.warmup, opts.lr, opts.min_lr);
         opt.set_learning_rate(lr);
-        let batch: Vec<&Image> = (0..opts.batch).map(|_| &frames[rng.gen_range(0..frames.len())]).collect();
+        let picks: Vec<usize> = (0..opts.batch).map(|_| rng.gen_range(0..frames.len())).collect();
+        let batch: Vec<&Image> = picks.iter().map(|&i| &frames[i]).collect();
         let x = ae::images_to_tensor(&batch, cfg.resolution, device)?;
-        let loss = model.ae.loss(&x)?;
+        let loss = match &weights {
+            Some(w) => {
+                let r = cfg.resolution;
+                let w = candle_core::Tensor::from_vec(picks.iter().flat_map(|&i| w[i].iter().copied()).collect::<Vec<f32>>(), (picks.len(), r, r, 1), device)?;
+                model.ae.weighted_loss(&x, &w)?
+            }
+            None => model.ae.loss(&x)?,
+        };
         let mut grads = loss.backward()?;
         let grad_norm = clip_grad_norm(&mut grads, &vars, opts.clip)?;
         opt.step(&grads)?;
