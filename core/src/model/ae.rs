@@ -194,6 +194,10 @@ impl Autoencoder {
 /// table. A flat frame, or `alpha` 0, gives all ones.
 pub fn detail_weights(img: &Image, alpha: f32) -> Vec<f32> {
     let (w, h) = (img.width as usize, img.height as usize);
+    if w == 0 || h == 0 || img.rgb.len() != w * h * 3 {
+        // A malformed frame: `images_to_tensor` refuses it with a clear error.
+        return vec![1.0; w * h];
+    }
     const R: usize = 3;
     let mut s = vec![0.0f32; w * h];
     for y in 0..h {
