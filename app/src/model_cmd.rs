@@ -65,6 +65,9 @@ pub struct TrainAeArgs {
 
 pub fn train_ae(a: TrainAeArgs) -> Result<()> {
     let t0 = Instant::now();
+    if !(a.detail.is_finite() && a.detail >= 0.0) {
+        anyhow::bail!("--detail wants a weight of 0 (plain MSE) or more, got {}", a.detail);
+    }
     let frames = train::dataset_frames(&a.data, a.stride).with_context(|| format!("reading frames from {}", a.data.display()))?;
     let res = frames.first().map(|f| f.width as usize).context("the dataset has no frames")?;
     let cfg = AeConfig { resolution: res, width: a.width, channels: a.channels, ..AeConfig::cpu_small() };

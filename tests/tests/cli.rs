@@ -300,6 +300,7 @@ fn bad_input_fails_clearly_without_a_panic() {
         (vec!["render", "--task", "pour-water"], "transfer-bottle"),
         (vec!["render", "--task", "swap-place", "--variant", "green-first", "--step", "3"], "red-first"),
         (vec!["render", "--setting", "moon"], "orig, new"),
+        (vec!["train-ae", "--data", "/nonexistent/dataset", "--detail=-1"], "--detail wants a weight"),
     ] {
         let (ok, _, err) = wam(&args);
         assert!(!ok, "{args:?} should fail");
