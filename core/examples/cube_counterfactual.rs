@@ -16,7 +16,7 @@ use wam_core::model::policy::{Combine, Policy};
 use wam_core::model::samples::goal_index;
 use wam_core::model::stages::TrainedWam;
 use wam_core::sim::scene::Layout;
-use wam_core::sim::{Embodiment, SceneSpec, Setting, Task, World};
+use wam_core::sim::{Embodiment, Hand, SceneSpec, Setting, Task, World};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -38,8 +38,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let mut staged = start.clone();
             let buf = &start.fixtures[0];
             staged.objects[a].pos = [buf.pos[0], buf.pos[1], buf.top() + start.objects[a].shape.rest_height()];
-            let hand_of = |x: f64| if x < 0.0 { 0 } else { 1 }; // left arm for the left half
-            let (ha, hb) = (hand_of(start.objects[a].pos[0]), hand_of(start.objects[b].pos[0]));
+            // The hand on each object's side, as the expert's plan picks it.
+            let (ha, hb) = (Hand::for_x(start.objects[a].pos[0]).idx(), Hand::for_x(start.objects[b].pos[0]).idx());
             let policy = Policy {
                 wam: &wam.wam,
                 ae: &ae,
