@@ -109,7 +109,7 @@ fn measure(o: &ModelBench) -> Result<Value> {
     let b = o.batch;
     let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(0);
     let video = randn(&[b, c.video_tokens(), c.token_dim()], &mut r, &dev)?;
-    let state = randn(&[b, c.state_dim], &mut r, &dev)?;
+    let state = randn(&[b, c.state_input_dim()], &mut r, &dev)?;
     let actions = randn(&[b, c.chunk, c.action_dim], &mut r, &dev)?;
     let goal = Tensor::new(vec![0u32; b].as_slice(), &dev)?;
     let fb = FlowBatch { video: &video, state: Some(&state), actions: Some(&actions), goal: &goal, context: None };

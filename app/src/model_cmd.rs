@@ -251,6 +251,11 @@ pub struct PretrainArgs {
     /// alone.
     #[arg(long, value_delimiter = ',', conflicts_with_all = ["init", "resume"])]
     ttt_blocks: Option<Vec<usize>>,
+    /// Give the policy the episode's clock (control steps since the start, as saturating
+    /// ramps) beside its proprioception. With `--init`, a model without one gets it with a
+    /// zero-initialised input, so training starts from the same actions.
+    #[arg(long)]
+    clock: bool,
     /// Continue training this pretrained model on `--data` as a new run (step 0, a fresh
     /// learning-rate schedule, its own proprioception statistics kept): e.g. fine-tuning on
     /// more or noisier demonstrations.
@@ -312,6 +317,10 @@ pub struct MetaTrainArgs {
     /// step and the W_N a memory file holds differ).
     #[arg(long, value_parser = positive_gain)]
     read_gain: Option<f64>,
+    /// Give the policy the episode's clock (when starting from --init; see `pretrain
+    /// --clock`): a model without one gets it with a zero-initialised input.
+    #[arg(long)]
+    clock: bool,
 }
 
 fn positive_gain(s: &str) -> std::result::Result<f64, String> {
@@ -640,14 +649,23 @@ pub fn pretrain(a: PretrainArgs) -> Result<()> {
     }
     let ae = TrainedAe::load(&a.stage.ae, &dev).with_context(|| format!("loading the autoencoder {}", a.stage.ae.display()))?;
     let eps = a.stage.robot_episodes(&ae, &dev)?;
+    if a.clock && a.stage.resume.is_some() {
+        anyhow::bail!("--clock changes the model: a resumed run keeps its own (it has a clock if it was started with one)");
+    }
     let mut model = if let Some(init) = &a.init {
         let mut m = start_model(&a.stage, Some(init), &ae, &dev)?;
         if m.stage != "pretrain" {
             anyhow::bail!("--init wants a pretrained model; {} is from stage {:?}", init.display(), m.stage);
         }
+        if a.clock && !m.wam.cfg.clock {
+            let cfg = WamConfig { clock: true, ..m.wam.cfg.clone() };
+            let (adopted, fresh) = TrainedWam::adopt(init, cfg, &dev, a.stage.seed).with_context(|| format!("starting from {}", init.display()))?;
+            println!("pretrain: {} gets a clock; new (zero) weights: {}", init.display(), fresh.join(", "));
+            m = TrainedWam { stage: m.stage, ..adopted };
+        }
         m.step = 0;
         m
-    } else if a.stage.resume.is_none() && (!a.raw_state || a.oracle || a.ttt_blocks.is_some()) {
+    } else if a.stage.resume.is_none() && (!a.raw_state || a.oracle || a.ttt_blocks.is_some() || a.clock) {
         let mut cfg = a.stage.preset.config();
         if !a.raw_state {
             // Standardised proprioception: the statistics of the training episodes, heights
@@ -662,6 +680,7 @@ pub fn pretrain(a: PretrainArgs) -> Result<()> {
             cfg.variant_goals = true;
             cfg.goals = wam_core::model::samples::variant_goal_count();
         }
+        cfg.clock = a.clock;
         if a.variant_at_ttt {
             if cfg.ttt.as_ref().is_none_or(|(_, blocks)| blocks.is_empty()) {
                 anyhow::bail!("--variant-at-ttt needs a model with TTT blocks");
@@ -684,7 +703,7 @@ pub fn meta_train(a: MetaTrainArgs) -> Result<()> {
     }
     let ae = TrainedAe::load(&a.stage.ae, &dev).with_context(|| format!("loading the autoencoder {}", a.stage.ae.display()))?;
     let pairs = a.stage.pairs(&ae, &dev)?;
-    let changes_layers = a.fast.is_some() || a.qk_norm || a.read_delta || a.read_gain.is_some();
+    let changes_layers = a.fast.is_some() || a.qk_norm || a.read_delta || a.read_gain.is_some() || a.clock;
     // The model started from (a new run), read once: its configuration decides how to adopt it.
     let base = match (&a.init, &a.stage.resume) {
         (Some(init), None) => Some(TrainedWam::load(init, &dev).with_context(|| format!("loading {}", init.display()))?),
@@ -715,15 +734,22 @@ pub fn meta_train(a: MetaTrainArgs) -> Result<()> {
             if let Some(g) = a.read_gain {
                 tc.read_gain = g;
             }
-            // The fast network's weights keep their shapes: every tensor carries over.
+            let new_clock = a.clock && !cfg.clock;
+            cfg.clock |= a.clock;
+            // The fast network's weights keep their shapes: every tensor carries over, but for
+            // a new clock's input (zero, so the policy starts as it was).
             let (m, fresh) = TrainedWam::adopt(init, cfg, &dev, a.stage.seed).with_context(|| format!("starting from {}", init.display()))?;
-            if !fresh.is_empty() {
-                anyhow::bail!("{} lacks {} for this model", init.display(), fresh.join(", "));
+            let missing: Vec<&String> = fresh.iter().filter(|n| !(new_clock && n.starts_with("clock_in."))).collect();
+            if !missing.is_empty() {
+                anyhow::bail!("{} lacks {} for this model", init.display(), missing.iter().map(|n| n.as_str()).collect::<Vec<_>>().join(", "));
+            }
+            if new_clock {
+                println!("meta-train: {} gets a clock (a zero-initialised input)", init.display());
             }
             same_ae(&m, &a.stage, &ae)?;
             m
         }
-        (true, _, _) => anyhow::bail!("--fast, --qk-norm, --read-delta and --read-gain change the model started from --init; a resumed run keeps its own"),
+        (true, _, _) => anyhow::bail!("--fast, --qk-norm, --read-delta, --read-gain and --clock change the model started from --init; a resumed run keeps its own"),
         (false, _, _) => start_model(&a.stage, a.init.as_ref(), &ae, &dev)?,
     };
     if model.wam.ttt_blocks().is_empty() {

@@ -151,6 +151,21 @@ fn datagen_then_inspect() {
     assert!(!ok && err.contains("--vg off --human-clips 2"), "{err}");
     let m = wam_core::model::stages::TrainedWam::load(&meta, &wam_core::model::candle_core::Device::Cpu).unwrap();
     assert_eq!((m.stage.as_str(), m.step), ("meta-train", 2));
+    // A clock given to a pretrained and to a meta-trained model (`--clock` with --init); a
+    // resumed run keeps its own.
+    let clocked = dir.path().join("clock.safetensors");
+    let args: Vec<&str> = ["pretrain", "--steps", "1", "--clock", "--init", pre.to_str().unwrap(), "--out", clocked.to_str().unwrap()].into_iter().chain(common).collect();
+    let (ok, out, err) = wam(&args);
+    assert!(ok && out.contains("gets a clock"), "{out}{err}");
+    assert!(wam_core::model::stages::TrainedWam::load(&clocked, &wam_core::model::candle_core::Device::Cpu).unwrap().wam.cfg.clock);
+    let meta_clocked = dir.path().join("meta-clock.safetensors");
+    let args: Vec<&str> = ["meta-train", "--steps", "1", "--clock", "--init", meta.to_str().unwrap(), "--out", meta_clocked.to_str().unwrap()].into_iter().chain(common).collect();
+    let (ok, out, err) = wam(&args);
+    assert!(ok && out.contains("gets a clock"), "{out}{err}");
+    let m = wam_core::model::stages::TrainedWam::load(&meta_clocked, &wam_core::model::candle_core::Device::Cpu).unwrap();
+    assert!(m.wam.cfg.clock && m.inner.is_some());
+    let (ok, _, err) = wam(&["pretrain", "--clock", "--resume", clocked.to_str().unwrap(), "--steps", "2", "--out", clocked.to_str().unwrap(), "--data", ds, "--ae", ae]);
+    assert!(!ok && err.contains("--clock"), "{err}");
     // The diagnostic oracle with the variant where the memory's read-out enters (here with the
     // TTT branch on both blocks, not the preset's last one): meta-training from it drops the
     // variant vectors, so the goal names the task only, and keeps the TTT blocks.

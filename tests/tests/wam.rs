@@ -604,3 +604,77 @@ fn the_medoid_of_draws_is_the_draw_nearest_their_mean() {
     assert_eq!(medoid, act(4, Combine::Medoid, 3));
     assert_ne!(medoid, act(4, Combine::Medoid, 4));
 }
+
+#[test]
+fn a_clock_model_reads_the_step_and_starts_from_the_model_it_was_given_to() {
+    use wam_core::model::ae::{AeConfig, TrainedAe};
+    use wam_core::model::policy::{Combine, Policy};
+    use wam_core::model::samples::SampleSpec;
+    use wam_core::model::stages::TrainedWam;
+    use wam_core::model::wam::{clock_features, CLOCK_FEATURES};
+    use wam_core::sim::world::Image;
+    let dev = Device::Cpu;
+    // The ramps start at −1, never fall, stay in [−1, 1], move until the longest saturates,
+    // and stay at 1 after.
+    assert_eq!(clock_features(0), [-1.0; CLOCK_FEATURES]);
+    assert_eq!(clock_features(400), [1.0; CLOCK_FEATURES]);
+    for t in 0..300 {
+        let (a, b) = (clock_features(t), clock_features(t + 1));
+        assert!(a.iter().zip(&b).all(|(x, y)| x <= y && (-1.0..=1.0).contains(y)), "step {t}: {a:?} {b:?}");
+        assert_eq!(a != b, t < 256, "step {t}");
+    }
+    // A model without a clock is written as before.
+    assert!(!serde_json::to_string(&WamConfig::cpu_small()).unwrap().contains("clock"));
+
+    // A clock given to a trained model: only the clock's input is new, at zero, so the actions
+    // are the model's at every step until it learns to read the clock.
+    let dir = tempfile::tempdir().unwrap();
+    let mut base = TrainedWam::new(WamConfig::tiny(), &dev, 16, "abc").unwrap();
+    wam_core::model::seeded_init(&base.varmap, 17, |_, _| 0.2).unwrap();
+    let p = dir.path().join("base.safetensors");
+    base.save(&p, &Default::default()).unwrap();
+    let (clocked, fresh) = TrainedWam::adopt(&p, WamConfig { clock: true, ..WamConfig::tiny() }, &dev, 0).unwrap();
+    assert_eq!(fresh, ["clock_in.bias", "clock_in.weight"]);
+    let d = data(18);
+    let t = Tensor::new(&[0.4f32, 0.9], &dev).unwrap();
+    let at = |step: usize| -> Tensor {
+        let c: Vec<f32> = [clock_features(step), clock_features(step)].concat();
+        Tensor::cat(&[&d.state, &Tensor::from_vec(c, (2, CLOCK_FEATURES), &dev).unwrap()], 1).unwrap()
+    };
+    let actions = |w: &Wam, state: &Tensor| flat(&w.forward(&WamInput { state: Some(state), ..input(&d, &t, Mode::Policy) }, None).unwrap().actions.unwrap());
+    let plain = actions(&base.wam, &d.state);
+    assert_eq!(actions(&clocked.wam, &at(0)), plain);
+    assert_eq!(actions(&clocked.wam, &at(120)), plain);
+    // Once its input is not zero, the clock reaches the actions.
+    let w = clocked.varmap.data().lock().unwrap().get("clock_in.weight").unwrap().clone();
+    w.set(&randn(&[CLOCK_FEATURES, WamConfig::tiny().dim], &mut ChaCha8Rng::seed_from_u64(5), &dev).unwrap()).unwrap();
+    let (early, late) = (actions(&clocked.wam, &at(0)), actions(&clocked.wam, &at(120)));
+    assert!(early.iter().zip(&late).any(|(a, b)| (a - b).abs() > 1e-4), "the clock moves the actions");
+    // The plain proprioception is refused by a clock model, and the clock's by a plain one.
+    let e = clocked.wam.forward(&input(&d, &t, Mode::Policy), None).err().expect("a state without the clock").to_string();
+    assert!(e.contains("3 values") && e.contains("reads 9"), "{e}");
+    assert!(base.wam.forward(&WamInput { state: Some(&at(0)), ..input(&d, &t, Mode::Policy) }, None).is_err());
+
+    // Training examples carry the step they were cut at.
+    let eps = stepped_episodes(&clocked.wam.cfg, 3);
+    let b = wam_core::model::samples::draw_batch(&eps, None, &clocked.wam.cfg, &SampleSpec::uniform(2), 64, &mut ChaCha8Rng::seed_from_u64(4)).unwrap();
+    for s in b.state.to_vec2::<f32>().unwrap() {
+        assert_eq!(s.len(), 3 + CLOCK_FEATURES);
+        assert_eq!(s[3..], clock_features(s[0] as usize), "the clock of step {}", s[0]);
+    }
+
+    // A rollout's policy reads its clock from the length of the frame history: one latent per
+    // control step since the start.
+    let ae = TrainedAe::new(AeConfig { resolution: 16, latent: 4, channels: 2, width: 8 }, &dev, 5).unwrap().frozen(&dev).unwrap();
+    let cfg = WamConfig { context_frames: 2, future_frames: 2, clock: true, ..WamConfig::tiny() };
+    let wam = TrainedWam::new(cfg.clone(), &dev, 6, "").unwrap();
+    wam_core::model::seeded_init(&wam.varmap, 7, |_, _| 0.2).unwrap();
+    let frame = Image { width: 16, height: 16, rgb: (0..16 * 16 * 3).map(|i| (i * 7 % 256) as u8).collect() };
+    let pol = Policy { wam: &wam.wam, ae: &ae, fast: None, context: None, stride: 1, ode_steps: 2, goal: 0, samples: 1, combine: Combine::Mean, temperature: 1.0 };
+    let act = |steps: usize| {
+        let hist = vec![pol.encode(&frame).unwrap(); steps];
+        pol.act(&hist, &vec![0.1; cfg.state_dim], 0.75, &mut ChaCha8Rng::seed_from_u64(3)).unwrap().0
+    };
+    assert_eq!(act(2), act(2));
+    assert_ne!(act(2), act(100), "the same frames and state, 98 steps later");
+}

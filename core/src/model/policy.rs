@@ -172,7 +172,9 @@ impl Policy<'_> {
     }
 
     /// One policy call: the action chunk (robot units) and the imagined future frames, from
-    /// the frame history, the proprioception and the table-top height it is measured against.
+    /// the frame history (one latent per control step since the episode began, oldest first:
+    /// its length is a [`super::wam::WamConfig::clock`] model's clock), the proprioception and
+    /// the table-top height it is measured against.
     pub fn act(&self, history: &[Tensor], state: &[f32], table_h: f64, rng: &mut ChaCha8Rng) -> Result<(Vec<[f64; ACTION_DIM]>, Vec<Image>)> {
         if history.is_empty() {
             candle_core::bail!("the policy needs at least one frame");
@@ -189,7 +191,8 @@ impl Policy<'_> {
             }
         };
         let ctx = rep(&self.context(history)?)?;
-        let st = rep(&Tensor::from_vec(cfg.normalize_state(state, table_h), (1, cfg.state_dim), &dev)?)?;
+        // history holds one latent per control step since the episode started: the clock.
+        let st = rep(&Tensor::from_vec(cfg.state_input(state, table_h, history.len() - 1), (1, cfg.state_input_dim()), &dev)?)?;
         let goal = Tensor::new(vec![self.goal; k].as_slice(), &dev)?;
         let human = self.context.as_ref().map(rep).transpose()?;
         let (fut, acts) = sample(self.wam, &ctx, human.as_ref(), Some(&st), &goal, Mode::Policy, self.fast.as_deref(), self.ode_steps, self.temperature, rng)?;

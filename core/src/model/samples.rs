@@ -393,7 +393,7 @@ pub fn video_clips(latents: &Tensor, cfg: &WamConfig, stride: usize, max_clips: 
 pub struct Batch {
     /// Robot video tokens `[B, Lv, token_dim]`.
     pub video: Tensor,
-    /// States `[B, state_dim]`.
+    /// Proprioception inputs `[B, state_input_dim]` ([`WamConfig::state_input`]).
     pub state: Tensor,
     /// Action chunks `[B, k, action_dim]`.
     pub actions: Tensor,
@@ -469,7 +469,7 @@ pub fn draw_batch(robot: &[EncodedEpisode], human: Option<HumanSide>, cfg: &WamC
             }
         };
         vids.push(video_tokens(ep, t, cfg, spec.frame_stride)?);
-        states.extend(cfg.normalize_state(&ep.states[t], ep.table_h).into_iter().take(cfg.state_dim));
+        states.extend(cfg.state_input(&ep.states[t], ep.table_h, t));
         acts.extend(action_chunk(ep, t, cfg));
         goals.push(if cfg.variant_goals { goal_index(cfg, &ep.task, variant_index(&ep.task, &ep.variant)) } else { ep.goal });
         if let Some((hs, pairs, which)) = human {
@@ -496,7 +496,7 @@ pub fn draw_batch(robot: &[EncodedEpisode], human: Option<HumanSide>, cfg: &WamC
     }
     Ok(Batch {
         video: Tensor::cat(&vids, 0)?,
-        state: Tensor::from_vec(states, (b, cfg.state_dim), &dev)?,
+        state: Tensor::from_vec(states, (b, cfg.state_input_dim()), &dev)?,
         actions: Tensor::from_vec(acts, (b, cfg.chunk, cfg.action_dim), &dev)?,
         goal: Tensor::from_vec(goals, b, &dev)?,
         human: if hum.is_empty() { None } else { Some(Tensor::cat(&hum, 0)?) },

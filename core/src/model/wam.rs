@@ -75,6 +75,30 @@ pub struct WamConfig {
     /// (Not written when 4, the stride of every checkpoint from before it was recorded.)
     #[serde(default = "default_frame_stride", skip_serializing_if = "is_default_frame_stride")]
     pub frame_stride: usize,
+    /// The proprioception token also gets the episode's clock: the control steps since the
+    /// episode started, as [`clock_features`] (`pretrain --clock`). A robot knows how long it
+    /// has been acting; the camera and the arms do not always say it (once both arms are back
+    /// home, swap-place's scene differs from its start only in where two 4-cm cubes stand).
+    /// (Not written when false.)
+    #[serde(default, skip_serializing_if = "is_false")]
+    pub clock: bool,
+}
+
+/// How many values [`clock_features`] gives.
+pub const CLOCK_FEATURES: usize = 6;
+
+/// The clock of a [`WamConfig::clock`] model at control step `t`: ramps min(t / T, 1) for
+/// T = 8, 16, …, 256 steps, each mapped to [−1, 1]. They saturate instead of growing or
+/// wrapping, so a rollout slower than any training episode (swap-place may run 400 steps, its
+/// demonstrations 200) feeds values seen in training; the short ramps resolve the first steps,
+/// the long ones the phases of the longest task.
+pub fn clock_features(t: usize) -> [f32; CLOCK_FEATURES] {
+    let mut f = [0f32; CLOCK_FEATURES];
+    for (i, v) in f.iter_mut().enumerate() {
+        let span = (8usize << i) as f32;
+        *v = 2.0 * (t as f32 / span).min(1.0) - 1.0;
+    }
+    f
 }
 
 fn is_false(b: &bool) -> bool {
@@ -131,6 +155,22 @@ impl WamConfig {
         }
     }
 
+    /// Width of the model's proprioception input: the state, then the clock's features for a
+    /// [`WamConfig::clock`] model.
+    pub fn state_input_dim(&self) -> usize {
+        self.state_dim + if self.clock { CLOCK_FEATURES } else { 0 }
+    }
+
+    /// The proprioception input at control step `t` of an episode: the state in the model's
+    /// units ([`WamConfig::normalize_state`]), then the clock if the model reads one.
+    pub fn state_input(&self, s: &[f32], table_h: f64, t: usize) -> Vec<f32> {
+        let mut v: Vec<f32> = self.normalize_state(s, table_h).into_iter().take(self.state_dim).collect();
+        if self.clock {
+            v.extend(clock_features(t));
+        }
+        v
+    }
+
     /// Tokens per frame.
     pub fn tokens_per_frame(&self) -> usize {
         (self.latent_grid / self.patch).pow(2)
@@ -172,6 +212,7 @@ impl WamConfig {
             variant_goals: false,
             variant_at_ttt: false,
             frame_stride: DEFAULT_FRAME_STRIDE,
+            clock: false,
         }
     }
 
@@ -197,6 +238,7 @@ impl WamConfig {
             variant_goals: false,
             variant_at_ttt: false,
             frame_stride: DEFAULT_FRAME_STRIDE,
+            clock: false,
         }
     }
 }
@@ -371,7 +413,7 @@ pub fn time_embedding(t: &Tensor, dim: usize) -> Result<Tensor> {
 pub struct WamInput<'a> {
     /// Video tokens `[B, Lv, token_dim]`: context frames clean, future frames noised.
     pub video: &'a Tensor,
-    /// Proprioception `[B, state_dim]` (policy mode).
+    /// Proprioception `[B, state_input_dim]` (policy mode; [`WamConfig::state_input`]).
     pub state: Option<&'a Tensor>,
     /// Noised action chunk `[B, k, action_dim]` (policy mode).
     pub actions: Option<&'a Tensor>,
@@ -408,6 +450,8 @@ pub struct Wam {
     pub cfg: WamConfig,
     video_in: Lin,
     state_in: Lin,
+    /// The clock's features into the proprioception token ([`WamConfig::clock`]).
+    clock_in: Option<Lin>,
     action_in: Lin,
     video_pos: Tensor,
     action_pos: Tensor,
@@ -431,6 +475,7 @@ impl Wam {
         Ok(Wam {
             video_in: Lin::new(cfg.token_dim(), d, vb.pp("video_in"))?,
             state_in: Lin::new(cfg.state_dim, d, vb.pp("state_in"))?,
+            clock_in: if cfg.clock { Some(Lin::new(CLOCK_FEATURES, d, vb.pp("clock_in"))?) } else { None },
             action_in: Lin::new(cfg.action_dim, d, vb.pp("action_in"))?,
             video_pos: vb.get((cfg.video_tokens(), d), "video_pos")?,
             action_pos: vb.get((cfg.chunk + 1, d), "action_pos")?,
@@ -456,10 +501,12 @@ impl Wam {
     }
 
     /// The standard deviation each parameter starts from (for [`super::seeded_init`]):
-    /// AdaLN modulations, output heads, θ_O and the variant vectors at zero (AdaLN-Zero: each
-    /// block starts as the identity and a fresh TTT branch adds nothing), embeddings small, weights He-normal.
+    /// AdaLN modulations, output heads, θ_O, the variant vectors and the clock's input at zero
+    /// (AdaLN-Zero: each block starts as the identity, a fresh TTT branch adds nothing, and a
+    /// clock added to a trained model leaves its actions as they were), embeddings small,
+    /// weights He-normal.
     pub fn init_std(name: &str, dims: &[usize]) -> f64 {
-        if name.ends_with("bias") || name.contains(".ada.") || name.contains("_out.") || name.ends_with("theta_o") || name.ends_with("variant_read") {
+        if name.ends_with("bias") || name.contains(".ada.") || name.contains("_out.") || name.ends_with("theta_o") || name.ends_with("variant_read") || name.starts_with("clock_in.") {
             0.0
         } else if name.ends_with("_pos") || name.ends_with("_emb") || name.ends_with("w2_init") {
             0.02
@@ -502,7 +549,15 @@ impl Wam {
         let mut x = match inp.mode {
             Mode::Policy => {
                 let (Some(s), Some(a)) = (inp.state, inp.actions) else { candle_core::bail!("policy mode needs the state and the noised action chunk") };
-                let tokens = Tensor::cat(&[self.state_in.forward(s)?.unsqueeze(1)?, self.action_in.forward(a)?], 1)?;
+                let width = s.dim(D::Minus1)?;
+                if width != self.cfg.state_input_dim() {
+                    candle_core::bail!("the proprioception input has {width} values; this model reads {}", self.cfg.state_input_dim());
+                }
+                let st = match &self.clock_in {
+                    Some(c) => (self.state_in.forward(&s.narrow(1, 0, self.cfg.state_dim)?.contiguous()?)? + c.forward(&s.narrow(1, self.cfg.state_dim, CLOCK_FEATURES)?.contiguous()?)?)?,
+                    None => self.state_in.forward(s)?,
+                };
+                let tokens = Tensor::cat(&[st.unsqueeze(1)?, self.action_in.forward(a)?], 1)?;
                 Some(tokens.broadcast_add(&self.action_pos)?)
             }
             Mode::VideoGen => None,
@@ -608,7 +663,7 @@ pub fn unpatchify(tokens: &Tensor, frames: usize, g: usize, p: usize) -> Result<
 pub struct FlowBatch<'a> {
     /// Clean video tokens `[B, Lv, token_dim]` (context then future frames).
     pub video: &'a Tensor,
-    /// Proprioception `[B, state_dim]` (policy mode).
+    /// Proprioception `[B, state_input_dim]` (policy mode; [`WamConfig::state_input`]).
     pub state: Option<&'a Tensor>,
     /// Clean action chunk `[B, k, action_dim]` (policy mode).
     pub actions: Option<&'a Tensor>,
