@@ -256,6 +256,10 @@ pub struct PretrainArgs {
     /// zero-initialised input, so training starts from the same actions.
     #[arg(long)]
     clock: bool,
+    /// A new model: one more context frame, the episode's first, beside the preset's (which
+    /// end at the current step), so the policy sees where things stood at the start.
+    #[arg(long, conflicts_with_all = ["init", "resume"])]
+    first_frame: bool,
     /// Continue training this pretrained model on `--data` as a new run (step 0, a fresh
     /// learning-rate schedule, its own proprioception statistics kept): e.g. fine-tuning on
     /// more or noisier demonstrations.
@@ -665,7 +669,7 @@ pub fn pretrain(a: PretrainArgs) -> Result<()> {
         }
         m.step = 0;
         m
-    } else if a.stage.resume.is_none() && (!a.raw_state || a.oracle || a.ttt_blocks.is_some() || a.clock) {
+    } else if a.stage.resume.is_none() && (!a.raw_state || a.oracle || a.ttt_blocks.is_some() || a.clock || a.first_frame) {
         let mut cfg = a.stage.preset.config();
         if !a.raw_state {
             // Standardised proprioception: the statistics of the training episodes, heights
@@ -681,6 +685,10 @@ pub fn pretrain(a: PretrainArgs) -> Result<()> {
             cfg.goals = wam_core::model::samples::variant_goal_count();
         }
         cfg.clock = a.clock;
+        if a.first_frame {
+            cfg.first_frame = true;
+            cfg.context_frames += 1;
+        }
         if a.variant_at_ttt {
             if cfg.ttt.as_ref().is_none_or(|(_, blocks)| blocks.is_empty()) {
                 anyhow::bail!("--variant-at-ttt needs a model with TTT blocks");

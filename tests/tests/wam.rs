@@ -678,3 +678,36 @@ fn a_clock_model_reads_the_step_and_starts_from_the_model_it_was_given_to() {
     assert_eq!(act(2), act(2));
     assert_ne!(act(2), act(100), "the same frames and state, 98 steps later");
 }
+
+#[test]
+fn a_first_frame_model_keeps_the_episodes_first_frame_in_its_context() {
+    use wam_core::model::ae::{AeConfig, TrainedAe};
+    use wam_core::model::policy::{Combine, Policy};
+    use wam_core::model::samples::frame_indices;
+    use wam_core::model::stages::TrainedWam;
+    use wam_core::sim::world::Image;
+    let dev = Device::Cpu;
+    let plain = WamConfig { context_frames: 3, future_frames: 2, ..WamConfig::tiny() };
+    let first = WamConfig { first_frame: true, ..plain.clone() };
+    assert_eq!(frame_indices(40, 100, &plain, 4), [32, 36, 40, 44, 48]);
+    assert_eq!(frame_indices(40, 100, &first, 4), [0, 36, 40, 44, 48]);
+    assert_eq!(frame_indices(2, 100, &first, 4), [0, 0, 2, 6, 10]);
+    assert!(!serde_json::to_string(&plain).unwrap().contains("first_frame"));
+    // In a rollout the first frame is the history's first: histories that differ there alone
+    // move a first-frame model's actions and not a plain one's.
+    let ae = TrainedAe::new(AeConfig { resolution: 16, latent: 4, channels: 2, width: 8 }, &dev, 5).unwrap().frozen(&dev).unwrap();
+    let frame = |m: usize| Image { width: 16, height: 16, rgb: (0..16 * 16 * 3).map(|i| (i * m % 256) as u8).collect() };
+    let act = |cfg: &WamConfig, start: &Image| {
+        let cfg = WamConfig { context_frames: 2, future_frames: 2, ..cfg.clone() };
+        let wam = TrainedWam::new(cfg.clone(), &dev, 6, "").unwrap();
+        wam_core::model::seeded_init(&wam.varmap, 7, |_, _| 0.2).unwrap();
+        let pol = Policy { wam: &wam.wam, ae: &ae, fast: None, context: None, stride: 1, ode_steps: 2, goal: 0, samples: 1, combine: Combine::Mean, temperature: 1.0 };
+        let mut hist = vec![pol.encode(start).unwrap()];
+        hist.extend(vec![pol.encode(&frame(7)).unwrap(); 9]);
+        pol.act(&hist, &vec![0.1; cfg.state_dim], 0.75, &mut ChaCha8Rng::seed_from_u64(3)).unwrap().0
+    };
+    let tiny = WamConfig::tiny();
+    let tiny_first = WamConfig { first_frame: true, ..tiny.clone() };
+    assert_eq!(act(&tiny, &frame(7)), act(&tiny, &frame(13)), "a plain model sees the last frames only");
+    assert_ne!(act(&tiny_first, &frame(7)), act(&tiny_first, &frame(13)), "a first-frame model sees the start");
+}

@@ -163,11 +163,13 @@ impl Policy<'_> {
         tensor_to_images(&self.ae.ae.decode(&lat.broadcast_mul(&s)?.broadcast_add(&m)?)?)
     }
 
-    /// Context tokens `[1, Lc, token_dim]` from the latest latents (`history` oldest first).
+    /// Context tokens `[1, Lc, token_dim]` from the latest latents (`history` oldest first; a
+    /// [`super::wam::WamConfig::first_frame`] model's oldest context frame is `history[0]`).
     fn context(&self, history: &[Tensor]) -> Result<Tensor> {
         let c = self.wam.cfg.context_frames;
         let last = history.len().saturating_sub(1);
-        let frames: Vec<Tensor> = (0..c).map(|k| history[last.saturating_sub((c - 1 - k) * self.stride)].clone()).collect();
+        let first = self.wam.cfg.first_frame;
+        let frames: Vec<Tensor> = (0..c).map(|k| if first && k == 0 { history[0].clone() } else { history[last.saturating_sub((c - 1 - k) * self.stride)].clone() }).collect();
         patchify(&Tensor::stack(&frames, 0)?.unsqueeze(0)?, self.wam.cfg.patch)
     }
 

@@ -272,11 +272,12 @@ fn table_height(layout_json: &str) -> Option<f64> {
 }
 
 /// Frame indices of an example at step `t`: context frames ending at t, future frames after it,
-/// `stride` steps apart, clamped to the episode.
+/// `stride` steps apart, clamped to the episode; for a [`WamConfig::first_frame`] model the
+/// oldest context frame is the episode's first.
 pub fn frame_indices(t: usize, len: usize, cfg: &WamConfig, stride: usize) -> Vec<usize> {
     let c = cfg.context_frames as i64;
     let f = cfg.future_frames as i64;
-    (-(c - 1)..=f).map(|k| (t as i64 + k * stride as i64).clamp(0, len as i64 - 1) as usize).collect()
+    (-(c - 1)..=f).map(|k| if cfg.first_frame && k == -(c - 1) { 0 } else { (t as i64 + k * stride as i64).clamp(0, len as i64 - 1) as usize }).collect()
 }
 
 /// Video tokens `[1, Lv, token_dim]` of an episode around step `t`.

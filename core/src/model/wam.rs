@@ -82,6 +82,13 @@ pub struct WamConfig {
     /// (Not written when false.)
     #[serde(default, skip_serializing_if = "is_false")]
     pub clock: bool,
+    /// The oldest context frame is the episode's first frame, whatever the step; the other
+    /// context frames end at the step as before (`pretrain --first-frame` adds it as one more
+    /// context frame). What a scene looked like at the start is gone from the last frames once
+    /// objects have moved: swap-place's second phase carries B to where A *was*.
+    /// (Not written when false.)
+    #[serde(default, skip_serializing_if = "is_false")]
+    pub first_frame: bool,
 }
 
 /// How many values [`clock_features`] gives.
@@ -213,6 +220,7 @@ impl WamConfig {
             variant_at_ttt: false,
             frame_stride: DEFAULT_FRAME_STRIDE,
             clock: false,
+            first_frame: false,
         }
     }
 
@@ -239,6 +247,7 @@ impl WamConfig {
             variant_at_ttt: false,
             frame_stride: DEFAULT_FRAME_STRIDE,
             clock: false,
+            first_frame: false,
         }
     }
 }
