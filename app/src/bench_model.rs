@@ -249,7 +249,7 @@ fn measure(o: &ModelBench) -> Result<Value> {
     let history = vec![frame; 8];
     let st: Vec<f32> = vec![0.0; c.state_dim];
     let t = time(o.reps, &mut || {
-        policy.act(&history, &st, 0.75, &mut r)?;
+        policy.act(&history, std::slice::from_ref(&st), 0.75, &mut r)?;
         Ok(())
     })?;
     put(&mut out, "policy_step", t, 8.0 * forward_flops(&c, 1, lv, lf, la, has_ttt));

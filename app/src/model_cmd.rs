@@ -260,6 +260,12 @@ pub struct PretrainArgs {
     /// end at the current step), so the policy sees where things stood at the start.
     #[arg(long, conflicts_with_all = ["init", "resume"])]
     first_frame: bool,
+    /// A new model: give the policy the arms' recent path beside its proprioception (where each
+    /// hand was, and whether it held, 2, 4, …, 128 control steps ago), so states that recur in
+    /// an episode (a hand over the spot it started from, before and after its errand) are told
+    /// apart by what happened since.
+    #[arg(long, conflicts_with_all = ["init", "resume"])]
+    motion_history: bool,
     /// Continue training this pretrained model on `--data` as a new run (step 0, a fresh
     /// learning-rate schedule, its own proprioception statistics kept): e.g. fine-tuning on
     /// more or noisier demonstrations.
@@ -669,7 +675,7 @@ pub fn pretrain(a: PretrainArgs) -> Result<()> {
         }
         m.step = 0;
         m
-    } else if a.stage.resume.is_none() && (!a.raw_state || a.oracle || a.ttt_blocks.is_some() || a.clock || a.first_frame) {
+    } else if a.stage.resume.is_none() && (!a.raw_state || a.oracle || a.ttt_blocks.is_some() || a.clock || a.first_frame || a.motion_history) {
         let mut cfg = a.stage.preset.config();
         if !a.raw_state {
             // Standardised proprioception: the statistics of the training episodes, heights
@@ -685,6 +691,7 @@ pub fn pretrain(a: PretrainArgs) -> Result<()> {
             cfg.goals = wam_core::model::samples::variant_goal_count();
         }
         cfg.clock = a.clock;
+        cfg.motion_history = a.motion_history;
         if a.first_frame {
             cfg.first_frame = true;
             cfg.context_frames += 1;

@@ -62,7 +62,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 let (mut ma, mut mb) = (0.0, 0.0);
                 for d in 0..DRAWS {
                     let mut rng = ChaCha8Rng::seed_from_u64(seed * 10 + d);
-                    let (chunk, _) = policy.act(&history, &p, start.table_h, &mut rng)?;
+                    let (chunk, _) = policy.act(&history, &[p.to_vec()], start.table_h, &mut rng)?;
                     let towards = |hand: usize, target: [f64; 3]| {
                         let o = 5 * hand;
                         let (dx, dy): (f64, f64) = chunk.iter().fold((0.0, 0.0), |(x, y), a| (x + a[o], y + a[o + 1]));

@@ -166,6 +166,14 @@ fn datagen_then_inspect() {
     assert!(m.wam.cfg.clock && m.inner.is_some());
     let (ok, _, err) = wam(&["pretrain", "--clock", "--resume", clocked.to_str().unwrap(), "--steps", "2", "--out", clocked.to_str().unwrap(), "--data", ds, "--ae", ae]);
     assert!(!ok && err.contains("--clock"), "{err}");
+    // A new model that reads the arms' path, rolled out: the rollout gives it every step's state.
+    let moving = dir.path().join("motion.safetensors");
+    let args: Vec<&str> = ["pretrain", "--steps", "1", "--motion-history", "--out", moving.to_str().unwrap()].into_iter().chain(common).collect();
+    let (ok, out, err) = wam(&args);
+    assert!(ok, "{out}{err}");
+    assert!(wam_core::model::stages::TrainedWam::load(&moving, &wam_core::model::candle_core::Device::Cpu).unwrap().wam.cfg.motion_history);
+    let (ok, out, err) = wam(&["rollout", "--model", moving.to_str().unwrap(), "--ae", ae, "--task", "stamp-paper", "--variant", "left-mark", "--max-steps", "6", "--ode-steps", "1"]);
+    assert!(ok && out.contains("mean progress"), "{out}{err}");
     // The diagnostic oracle with the variant where the memory's read-out enters (here with the
     // TTT branch on both blocks, not the preset's last one): meta-training from it drops the
     // variant vectors, so the goal names the task only, and keeps the TTT blocks.

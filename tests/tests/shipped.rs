@@ -72,7 +72,7 @@ fn shipped_models_load_and_fit_together() {
     let pol = Policy { wam: &wam.wam, ae: &ae, fast: Some(wam.wam.init_fast(1).unwrap()), context: None, stride: 4, ode_steps: 4, goal: 2, samples: 1, combine: Combine::Mean, temperature: 1.0 };
     let hist = vec![pol.encode(&img).unwrap()];
     let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(0);
-    let (chunk, imagined) = pol.act(&hist, &world.proprio(), world.layout().table_h, &mut rng).unwrap();
+    let (chunk, imagined) = pol.act(&hist, &[world.proprio().to_vec()], world.layout().table_h, &mut rng).unwrap();
     assert_eq!(chunk.len(), wam.wam.cfg.chunk);
     assert!(chunk.iter().flatten().all(|v| v.is_finite() && v.abs() <= 1.0));
     assert_eq!(imagined.len(), wam.wam.cfg.future_frames);

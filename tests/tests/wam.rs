@@ -596,7 +596,7 @@ fn the_medoid_of_draws_is_the_draw_nearest_their_mean() {
     let act = |samples: usize, combine: Combine, seed: u64| {
         let pol = Policy { wam: &wam.wam, ae: &ae, fast: None, context: None, stride: 1, ode_steps: 2, goal: 0, samples, combine, temperature: 1.0 };
         let hist = vec![pol.encode(&frame).unwrap(); 2];
-        pol.act(&hist, &vec![0.1; cfg.state_dim], 0.75, &mut ChaCha8Rng::seed_from_u64(seed)).unwrap().0
+        pol.act(&hist, &[vec![0.1; cfg.state_dim]], 0.75, &mut ChaCha8Rng::seed_from_u64(seed)).unwrap().0
     };
     assert_eq!(act(1, Combine::Mean, 3), act(1, Combine::Medoid, 3));
     let (mean, medoid) = (act(4, Combine::Mean, 3), act(4, Combine::Medoid, 3));
@@ -673,7 +673,7 @@ fn a_clock_model_reads_the_step_and_starts_from_the_model_it_was_given_to() {
     let pol = Policy { wam: &wam.wam, ae: &ae, fast: None, context: None, stride: 1, ode_steps: 2, goal: 0, samples: 1, combine: Combine::Mean, temperature: 1.0 };
     let act = |steps: usize| {
         let hist = vec![pol.encode(&frame).unwrap(); steps];
-        pol.act(&hist, &vec![0.1; cfg.state_dim], 0.75, &mut ChaCha8Rng::seed_from_u64(3)).unwrap().0
+        pol.act(&hist, &[vec![0.1; cfg.state_dim]], 0.75, &mut ChaCha8Rng::seed_from_u64(3)).unwrap().0
     };
     assert_eq!(act(2), act(2));
     assert_ne!(act(2), act(100), "the same frames and state, 98 steps later");
@@ -704,10 +704,68 @@ fn a_first_frame_model_keeps_the_episodes_first_frame_in_its_context() {
         let pol = Policy { wam: &wam.wam, ae: &ae, fast: None, context: None, stride: 1, ode_steps: 2, goal: 0, samples: 1, combine: Combine::Mean, temperature: 1.0 };
         let mut hist = vec![pol.encode(start).unwrap()];
         hist.extend(vec![pol.encode(&frame(7)).unwrap(); 9]);
-        pol.act(&hist, &vec![0.1; cfg.state_dim], 0.75, &mut ChaCha8Rng::seed_from_u64(3)).unwrap().0
+        pol.act(&hist, &[vec![0.1; cfg.state_dim]], 0.75, &mut ChaCha8Rng::seed_from_u64(3)).unwrap().0
     };
     let tiny = WamConfig::tiny();
     let tiny_first = WamConfig { first_frame: true, ..tiny.clone() };
     assert_eq!(act(&tiny, &frame(7)), act(&tiny, &frame(13)), "a plain model sees the last frames only");
     assert_ne!(act(&tiny_first, &frame(7)), act(&tiny_first, &frame(13)), "a first-frame model sees the start");
+}
+
+#[test]
+fn a_motion_history_model_reads_where_the_arms_have_been() {
+    use wam_core::model::ae::{AeConfig, TrainedAe};
+    use wam_core::model::policy::{Combine, Policy};
+    use wam_core::model::samples::SampleSpec;
+    use wam_core::model::stages::TrainedWam;
+    use wam_core::model::wam::{motion_features, MOTION_FEATURES, MOTION_LAGS};
+    use wam_core::sim::world::Image;
+    let dev = Device::Cpu;
+    // A right hand that moves 1 cm in +x a step, gripper closed from step 10; the left stands.
+    let path: Vec<Vec<f32>> = (0..60).map(|t| vec![-0.2, 0.0, 0.9, 0.0, 0.0, 0.01 * t as f32, 0.1, 0.95, 0.0, if t >= 10 { 1.0 } else { 0.0 }]).collect();
+    let f = motion_features(&path, 40);
+    assert_eq!(f.len(), MOTION_FEATURES);
+    for (i, lag) in MOTION_LAGS.into_iter().enumerate() {
+        let (left, right) = (&f[8 * i..8 * i + 4], &f[8 * i + 4..8 * i + 8]);
+        assert_eq!(left, [0.0, 0.0, 0.0, -1.0], "lag {lag}: the left arm stood still, open");
+        let back = lag.min(40) as f32;
+        assert!((right[0] + 0.1 * back).abs() < 1e-5, "lag {lag}: {right:?}");
+        assert_eq!(right[1..3], [0.0, 0.0]);
+        assert_eq!(right[3], if 40 - lag.min(40) >= 10 { 1.0 } else { -1.0 }, "lag {lag}: gripper then");
+    }
+    // Before the start, the arm stood where it started.
+    assert_eq!(motion_features(&path, 0), [0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0].repeat(MOTION_LAGS.len()));
+    assert!(!serde_json::to_string(&WamConfig::cpu_small()).unwrap().contains("motion_history"));
+    let two_arms = WamConfig { context_frames: 2, future_frames: 2, state_dim: 10, action_dim: 10, ..WamConfig::tiny() };
+    let with = WamConfig { motion_history: true, ..two_arms.clone() };
+    assert_eq!(with.state_input_dim(), 10 + MOTION_FEATURES);
+    assert_eq!(with.state_input(&path, 40, 0.75)[10..], f[..]);
+    let e = TrainedWam::new(WamConfig { motion_history: true, ..WamConfig::tiny() }, &dev, 0, "").err().expect("one arm's state").to_string();
+    assert!(e.contains("10 values"), "{e}");
+
+    // In a rollout the path comes from the states given: the same last state after different
+    // paths moves a motion-history model's actions and not a plain one's.
+    let ae = TrainedAe::new(AeConfig { resolution: 16, latent: 4, channels: 2, width: 8 }, &dev, 5).unwrap().frozen(&dev).unwrap();
+    let frame = Image { width: 16, height: 16, rgb: (0..16 * 16 * 3).map(|i| (i * 7 % 256) as u8).collect() };
+    let still: Vec<Vec<f32>> = vec![path[40].clone(); 41];
+    let act = |cfg: &WamConfig, states: &[Vec<f32>]| {
+        let wam = TrainedWam::new(cfg.clone(), &dev, 6, "").unwrap();
+        wam_core::model::seeded_init(&wam.varmap, 7, |_, _| 0.2).unwrap();
+        let pol = Policy { wam: &wam.wam, ae: &ae, fast: None, context: None, stride: 1, ode_steps: 2, goal: 0, samples: 1, combine: Combine::Mean, temperature: 1.0 };
+        let hist = vec![pol.encode(&frame).unwrap(); states.len()];
+        pol.act(&hist, states, 0.75, &mut ChaCha8Rng::seed_from_u64(3)).unwrap().0
+    };
+    assert_eq!(act(&two_arms, &path[..41]), act(&two_arms, &still), "a plain model reads the current state only");
+    assert_ne!(act(&with, &path[..41]), act(&with, &still), "a motion-history model reads the path");
+
+    // Training examples carry the path before the step they were cut at (the left hand's x
+    // is the step).
+    let mut r = ChaCha8Rng::seed_from_u64(3);
+    let states: Vec<Vec<f32>> = (0..50).map(|t| [vec![t as f32, 0.0, 0.9, 0.0, 0.0], path[t][5..].to_vec()].concat()).collect();
+    let latents = randn(&[50, with.latent_grid, with.latent_grid, with.latent_channels], &mut r, &dev).unwrap();
+    let eps = vec![recorded(latents, states.clone(), vec![vec![0.0; 10]; 50])];
+    let b = wam_core::model::samples::draw_batch(&eps, None, &with, &SampleSpec::uniform(2), 64, &mut ChaCha8Rng::seed_from_u64(4)).unwrap();
+    for s in b.state.to_vec2::<f32>().unwrap() {
+        assert_eq!(s[10..], motion_features(&states, s[0] as usize), "the path before step {}", s[0]);
+    }
 }

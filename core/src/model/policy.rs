@@ -175,11 +175,13 @@ impl Policy<'_> {
 
     /// One policy call: the action chunk (robot units) and the imagined future frames, from
     /// the frame history (one latent per control step since the episode began, oldest first:
-    /// its length is a [`super::wam::WamConfig::clock`] model's clock), the proprioception and
-    /// the table-top height it is measured against.
-    pub fn act(&self, history: &[Tensor], state: &[f32], table_h: f64, rng: &mut ChaCha8Rng) -> Result<(Vec<[f64; ACTION_DIM]>, Vec<Image>)> {
-        if history.is_empty() {
-            candle_core::bail!("the policy needs at least one frame");
+    /// its length is a [`super::wam::WamConfig::clock`] model's clock), the proprioception
+    /// (`states`, oldest first, the current one last: a
+    /// [`super::wam::WamConfig::motion_history`] model reads the arms' path from it, any other
+    /// only the last) and the table-top height it is measured against.
+    pub fn act(&self, history: &[Tensor], states: &[Vec<f32>], table_h: f64, rng: &mut ChaCha8Rng) -> Result<(Vec<[f64; ACTION_DIM]>, Vec<Image>)> {
+        if history.is_empty() || states.is_empty() {
+            candle_core::bail!("the policy needs at least one frame and one state");
         }
         let cfg = &self.wam.cfg;
         let dev = Device::Cpu;
@@ -193,8 +195,14 @@ impl Policy<'_> {
             }
         };
         let ctx = rep(&self.context(history)?)?;
-        // history holds one latent per control step since the episode started: the clock.
-        let st = rep(&Tensor::from_vec(cfg.state_input(state, table_h, history.len() - 1), (1, cfg.state_input_dim()), &dev)?)?;
+        // history holds one latent per control step since the episode started: the clock. (A
+        // preview's history grows while its arms stand still, so the clock counts frames.)
+        let mut input = cfg.state_input(states, states.len() - 1, table_h);
+        if cfg.clock {
+            let c = cfg.state_dim;
+            input[c..c + super::wam::CLOCK_FEATURES].copy_from_slice(&super::wam::clock_features(history.len() - 1));
+        }
+        let st = rep(&Tensor::from_vec(input, (1, cfg.state_input_dim()), &dev)?)?;
         let goal = Tensor::new(vec![self.goal; k].as_slice(), &dev)?;
         let human = self.context.as_ref().map(rep).transpose()?;
         let (fut, acts) = sample(self.wam, &ctx, human.as_ref(), Some(&st), &goal, Mode::Policy, self.fast.as_deref(), self.ode_steps, self.temperature, rng)?;
@@ -289,6 +297,7 @@ pub fn rollout(
     let mut tracker = Tracker::new(world.layout(), variant);
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut history = Vec::new();
+    let mut states: Vec<Vec<f32>> = Vec::new();
     let mut frames = Vec::new();
     let mut plan: Vec<[f64; ACTION_DIM]> = Vec::new();
     let mut steps = 0;
@@ -303,6 +312,7 @@ pub fn rollout(
         }
         let img = world.render()?;
         history.push(policy.encode(&img)?);
+        states.push(world.proprio().to_vec());
         rubric_frames.push(world.frame());
         for i in tracker.update(&world.frame()) {
             let s = tracker.score();
@@ -313,7 +323,7 @@ pub fn rollout(
             a
         } else {
             if plan.is_empty() {
-                let (chunk, _) = policy.act(&history, &world.proprio(), world.layout().table_h, &mut rng)?;
+                let (chunk, _) = policy.act(&history, &states, world.layout().table_h, &mut rng)?;
                 plan = chunk.into_iter().take(execute.max(1)).rev().collect();
             }
             plan.pop().unwrap_or([0.0; ACTION_DIM])
@@ -352,7 +362,8 @@ pub fn rollout(
 pub fn imagine(policy: &Policy, spec: SceneSpec, chunks: usize, seed: u64, on_frame: &mut dyn FnMut(usize, &Image), cancel: &AtomicBool) -> std::result::Result<Vec<Image>, PolicyError> {
     let mut world = World::new(spec)?;
     let first = world.render()?;
-    let state = world.proprio();
+    // Nothing moves in the sim: the arms stand where they started.
+    let state = vec![world.proprio().to_vec()];
     let table_h = world.layout().table_h;
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut history = vec![policy.encode(&first)?];

@@ -89,6 +89,14 @@ pub struct WamConfig {
     /// (Not written when false.)
     #[serde(default, skip_serializing_if = "is_false")]
     pub first_frame: bool,
+    /// The proprioception token also gets the arms' recent path: where each hand was, and
+    /// whether it held, [`MOTION_LAGS`] control steps ago, as [`motion_features`]
+    /// (`pretrain --motion-history`). Two frames 4 steps apart alias states that recur in an
+    /// episode: stamp-paper's hand lifts the stamp where it found it and, at the end, lowers it
+    /// there again; it hovers above the ink pad before and after the dip. The path since then
+    /// tells them apart from what happened, not from how long it took. (Not written when false.)
+    #[serde(default, skip_serializing_if = "is_false")]
+    pub motion_history: bool,
 }
 
 /// How many values [`clock_features`] gives.
@@ -104,6 +112,37 @@ pub fn clock_features(t: usize) -> [f32; CLOCK_FEATURES] {
     for (i, v) in f.iter_mut().enumerate() {
         let span = (8usize << i) as f32;
         *v = 2.0 * (t as f32 / span).min(1.0) - 1.0;
+    }
+    f
+}
+
+/// How far back [`motion_features`] looks, in control steps: doubling, so the last few steps
+/// are resolved finely and a whole phase of the longest task (swap-place's ≈ 65) coarsely.
+pub const MOTION_LAGS: [usize; 7] = [2, 4, 8, 16, 32, 64, 128];
+
+/// How many values [`motion_features`] gives: per lag and arm, the hand's displacement (3)
+/// and its gripper command (1).
+pub const MOTION_FEATURES: usize = MOTION_LAGS.len() * 8;
+
+/// The scale of [`motion_features`]' displacements: a hand's moves across the workspace are
+/// 0.1–0.3 m, so they enter at order one.
+const MOTION_SCALE: f32 = 0.1;
+
+/// The arms' path before control step `t` of an episode whose proprioception (two arms, each
+/// x, y, z, yaw, gripper; robot units) is `states[0..=t]`: for each of [`MOTION_LAGS`] and each arm,
+/// the hand's position then minus now over [`MOTION_SCALE`] and its gripper then mapped to
+/// [−1, 1]. Steps before the episode's start read as its first state (the arm stood still).
+/// Differences, so the table's height cancels.
+pub fn motion_features(states: &[Vec<f32>], t: usize) -> Vec<f32> {
+    let now = &states[t];
+    let mut f = Vec::with_capacity(MOTION_FEATURES);
+    for lag in MOTION_LAGS {
+        let then = &states[t.saturating_sub(lag)];
+        for arm in 0..2 {
+            let o = 5 * arm;
+            f.extend((0..3).map(|k| (then[o + k] - now[o + k]) / MOTION_SCALE));
+            f.push(2.0 * then[o + 4] - 1.0);
+        }
     }
     f
 }
@@ -163,17 +202,22 @@ impl WamConfig {
     }
 
     /// Width of the model's proprioception input: the state, then the clock's features for a
-    /// [`WamConfig::clock`] model.
+    /// [`WamConfig::clock`] model, then the arms' path for a [`WamConfig::motion_history`] one.
     pub fn state_input_dim(&self) -> usize {
-        self.state_dim + if self.clock { CLOCK_FEATURES } else { 0 }
+        self.state_dim + if self.clock { CLOCK_FEATURES } else { 0 } + if self.motion_history { MOTION_FEATURES } else { 0 }
     }
 
-    /// The proprioception input at control step `t` of an episode: the state in the model's
-    /// units ([`WamConfig::normalize_state`]), then the clock if the model reads one.
-    pub fn state_input(&self, s: &[f32], table_h: f64, t: usize) -> Vec<f32> {
-        let mut v: Vec<f32> = self.normalize_state(s, table_h).into_iter().take(self.state_dim).collect();
+    /// The proprioception input at control step `t` of an episode whose states so far are
+    /// `states[0..=t]` (robot units): the state in the model's units
+    /// ([`WamConfig::normalize_state`]), then the clock and the arms' path if the model reads
+    /// them.
+    pub fn state_input(&self, states: &[Vec<f32>], t: usize, table_h: f64) -> Vec<f32> {
+        let mut v: Vec<f32> = self.normalize_state(&states[t], table_h).into_iter().take(self.state_dim).collect();
         if self.clock {
             v.extend(clock_features(t));
+        }
+        if self.motion_history {
+            v.extend(motion_features(states, t));
         }
         v
     }
@@ -220,6 +264,7 @@ impl WamConfig {
             variant_at_ttt: false,
             frame_stride: DEFAULT_FRAME_STRIDE,
             clock: false,
+            motion_history: false,
             first_frame: false,
         }
     }
@@ -247,6 +292,7 @@ impl WamConfig {
             variant_at_ttt: false,
             frame_stride: DEFAULT_FRAME_STRIDE,
             clock: false,
+            motion_history: false,
             first_frame: false,
         }
     }
@@ -461,6 +507,8 @@ pub struct Wam {
     state_in: Lin,
     /// The clock's features into the proprioception token ([`WamConfig::clock`]).
     clock_in: Option<Lin>,
+    /// The arms' path into the proprioception token ([`WamConfig::motion_history`]).
+    motion_in: Option<Lin>,
     action_in: Lin,
     video_pos: Tensor,
     action_pos: Tensor,
@@ -481,10 +529,14 @@ impl Wam {
     /// Creates or loads the model.
     pub fn new(cfg: WamConfig, vb: VarBuilder) -> Result<Wam> {
         let d = cfg.dim;
+        if cfg.motion_history && cfg.state_dim != 10 {
+            candle_core::bail!("the arms' path (motion_history) reads two arms' proprioception, 10 values, not {}", cfg.state_dim);
+        }
         Ok(Wam {
             video_in: Lin::new(cfg.token_dim(), d, vb.pp("video_in"))?,
             state_in: Lin::new(cfg.state_dim, d, vb.pp("state_in"))?,
             clock_in: if cfg.clock { Some(Lin::new(CLOCK_FEATURES, d, vb.pp("clock_in"))?) } else { None },
+            motion_in: if cfg.motion_history { Some(Lin::new(MOTION_FEATURES, d, vb.pp("motion_in"))?) } else { None },
             action_in: Lin::new(cfg.action_dim, d, vb.pp("action_in"))?,
             video_pos: vb.get((cfg.video_tokens(), d), "video_pos")?,
             action_pos: vb.get((cfg.chunk + 1, d), "action_pos")?,
@@ -510,12 +562,20 @@ impl Wam {
     }
 
     /// The standard deviation each parameter starts from (for [`super::seeded_init`]):
-    /// AdaLN modulations, output heads, θ_O, the variant vectors and the clock's input at zero
-    /// (AdaLN-Zero: each block starts as the identity, a fresh TTT branch adds nothing, and a
-    /// clock added to a trained model leaves its actions as they were), embeddings small,
+    /// AdaLN modulations, output heads, θ_O, the variant vectors and the inputs of the clock
+    /// and the arms' path at zero (AdaLN-Zero: each block starts as the identity, a fresh TTT
+    /// branch adds nothing, and a clock added to a trained model leaves its actions as they
+    /// were), embeddings small,
     /// weights He-normal.
     pub fn init_std(name: &str, dims: &[usize]) -> f64 {
-        if name.ends_with("bias") || name.contains(".ada.") || name.contains("_out.") || name.ends_with("theta_o") || name.ends_with("variant_read") || name.starts_with("clock_in.") {
+        if name.ends_with("bias")
+            || name.contains(".ada.")
+            || name.contains("_out.")
+            || name.ends_with("theta_o")
+            || name.ends_with("variant_read")
+            || name.starts_with("clock_in.")
+            || name.starts_with("motion_in.")
+        {
             0.0
         } else if name.ends_with("_pos") || name.ends_with("_emb") || name.ends_with("w2_init") {
             0.02
@@ -562,10 +622,16 @@ impl Wam {
                 if width != self.cfg.state_input_dim() {
                     candle_core::bail!("the proprioception input has {width} values; this model reads {}", self.cfg.state_input_dim());
                 }
-                let st = match &self.clock_in {
-                    Some(c) => (self.state_in.forward(&s.narrow(1, 0, self.cfg.state_dim)?.contiguous()?)? + c.forward(&s.narrow(1, self.cfg.state_dim, CLOCK_FEATURES)?.contiguous()?)?)?,
-                    None => self.state_in.forward(s)?,
-                };
+                // The state, the clock and the arms' path lie side by side in `s`, each with
+                // its own input (the extras zero-initialised), summed into one token.
+                let mut st = self.state_in.forward(&s.narrow(1, 0, self.cfg.state_dim)?.contiguous()?)?;
+                let mut at = self.cfg.state_dim;
+                for (lin, n) in [(&self.clock_in, CLOCK_FEATURES), (&self.motion_in, MOTION_FEATURES)] {
+                    if let Some(lin) = lin {
+                        st = (st + lin.forward(&s.narrow(1, at, n)?.contiguous()?)?)?;
+                        at += n;
+                    }
+                }
                 let tokens = Tensor::cat(&[st.unsqueeze(1)?, self.action_in.forward(a)?], 1)?;
                 Some(tokens.broadcast_add(&self.action_pos)?)
             }
