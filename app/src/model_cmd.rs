@@ -261,7 +261,7 @@ pub struct PretrainArgs {
     #[arg(long, conflicts_with_all = ["init", "resume"])]
     first_frame: bool,
     /// A new model: give the policy the arms' recent path beside its proprioception (where each
-    /// hand was, and whether it held, 2, 4, …, 128 control steps ago), so states that recur in
+    /// hand was, and whether it held, 8, 16, …, 128 control steps ago), so states that recur in
     /// an episode (a hand over the spot it started from, before and after its errand) are told
     /// apart by what happened since.
     #[arg(long, conflicts_with_all = ["init", "resume"])]

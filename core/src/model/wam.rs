@@ -116,9 +116,12 @@ pub fn clock_features(t: usize) -> [f32; CLOCK_FEATURES] {
     f
 }
 
-/// How far back [`motion_features`] looks, in control steps: doubling, so the last few steps
-/// are resolved finely and a whole phase of the longest task (swap-place's ≈ 65) coarsely.
-pub const MOTION_LAGS: [usize; 7] = [2, 4, 8, 16, 32, 64, 128];
+/// How far back [`motion_features`] looks, in control steps: doubling, so the recent past is
+/// resolved finely and a whole phase of the longest task (swap-place's ≈ 65) coarsely. Nothing
+/// nearer than 8 steps: the experts move in straight segments, so the last step or two would
+/// hand the policy its previous action, which it could copy instead of deciding (behaviour
+/// cloning's copycat shortcut), and the two context frames already show the last 4 steps.
+pub const MOTION_LAGS: [usize; 5] = [8, 16, 32, 64, 128];
 
 /// How many values [`motion_features`] gives: per lag and arm, the hand's displacement (3)
 /// and its gripper command (1).
