@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Reproduces the model files shipped in assets/ on a 2-core CPU, in order: the data, the frame
 # autoencoder, the pretrained WAM, the meta-trained WAM and the baselines. Every step is seeded.
-# Wall times measured on this machine (2 cores) are in the comments; about 5 h in all.
+# Wall times measured on this machine (2 cores) are in the comments; about 5.5 h in all.
 # Usage: scripts/train-default.sh [PRETRAIN_STEPS]   (wam-pretrain's steps; default 12000)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -44,11 +44,12 @@ $W meta-train --data data/train --init out/wam-variant-at-ttt.safetensors --step
 # scratch with one goal per task × variant and half the examples from the first 16 steps of
 # their episode, where three of the five tasks are decided (a 600-step fine-tune of
 # wam-pretrain, `train-baseline oracle`, learns to ignore its goal: results §5). 12 000 steps
-# (docs/results.md §15: 3 000 left the policy undertrained), 0.14 s a step, 28 min. The shipped
-# file ran its first 3 000 steps with session 12's build and resumed (`--resume`) with
-# session 13's, whose gradient sums add in another order: a run of this line gives the same
-# losses to float rounding, not the same bits.
-$W pretrain --oracle --data data/train --steps 12000 --early-frac 0.5 --seed 0 \
+# (docs/results.md §15: 3 000 left the policy undertrained). Its proprioception token also reads
+# the arms' path, where each hand was 8 to 128 steps ago (`--motion-history`, §30: stamp-paper
+# no longer puts the stamp back where it found it, and comes down at the shown mark). 2 952 s
+# (49 min) on this machine, 0.25 s a step, sharing it with evaluations part of the time; the
+# shipped file is this line's run (fingerprint 5c8139e1e030668b).
+$W pretrain --oracle --motion-history --data data/train --steps 12000 --early-frac 0.5 --seed 0 \
   --out assets/wam-oracle.safetensors --log out/train-oracle.jsonl
 # The paper's other baselines, from wam-pretrain with wam's meta-training settings: 3 000 steps,
 # half the examples from the first 16 steps, the WAM at 1e-4 (lora's adapter, in the TTT branch,

@@ -49,7 +49,8 @@ fn shipped_models_load_and_fit_together() {
     // The oracle diagnostic: pretrained on the same frames, one goal per task × variant.
     let oracle = TrainedWam::load(&asset("wam-oracle.safetensors"), &dev).expect("assets/wam-oracle.safetensors (the oracle diagnostic)");
     assert_eq!((oracle.ae_fingerprint.as_str(), oracle.stage.as_str()), (afp.as_str(), "pretrain"));
-    assert!(oracle.wam.cfg.variant_goals && !oracle.wam.cfg.variant_at_ttt);
+    // It reads the arms' recent path (results §30), as scripts/train-default.sh trains it.
+    assert!(oracle.wam.cfg.variant_goals && !oracle.wam.cfg.variant_at_ttt && oracle.wam.cfg.motion_history);
     assert_eq!(oracle.wam.cfg.goals, wam_core::model::samples::variant_goal_count());
     // cotrain, icl and lora are trained from the shipped wam-pretrain (results §22): its model,
     // with icl's clips in context, and lora's rank-4 adapters in place of the TTT memory,
