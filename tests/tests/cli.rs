@@ -174,6 +174,13 @@ fn datagen_then_inspect() {
     assert!(wam_core::model::stages::TrainedWam::load(&moving, &wam_core::model::candle_core::Device::Cpu).unwrap().wam.cfg.motion_history);
     let (ok, out, err) = wam(&["rollout", "--model", moving.to_str().unwrap(), "--ae", ae, "--task", "stamp-paper", "--variant", "left-mark", "--max-steps", "6", "--ode-steps", "1"]);
     assert!(ok && out.contains("mean progress"), "{out}{err}");
+    // Meta-trained from it, the memory model keeps reading the path.
+    let meta_moving = dir.path().join("meta-motion.safetensors");
+    let args: Vec<&str> = ["meta-train", "--steps", "1", "--init", moving.to_str().unwrap(), "--out", meta_moving.to_str().unwrap()].into_iter().chain(common).collect();
+    let (ok, out, err) = wam(&args);
+    assert!(ok, "{out}{err}");
+    let m = wam_core::model::stages::TrainedWam::load(&meta_moving, &wam_core::model::candle_core::Device::Cpu).unwrap();
+    assert!(m.wam.cfg.motion_history && m.inner.is_some());
     // The diagnostic oracle with the variant where the memory's read-out enters (here with the
     // TTT branch on both blocks, not the preset's last one): meta-training from it drops the
     // variant vectors, so the goal names the task only, and keeps the TTT blocks.
