@@ -739,7 +739,7 @@ fn a_motion_history_model_reads_where_the_arms_have_been() {
     let two_arms = WamConfig { context_frames: 2, future_frames: 2, state_dim: 10, action_dim: 10, ..WamConfig::tiny() };
     let with = WamConfig { motion_history: true, ..two_arms.clone() };
     assert_eq!(with.state_input_dim(), 10 + MOTION_FEATURES);
-    assert_eq!(with.state_input(&path, 40, 0.75)[10..], f[..]);
+    assert_eq!(with.state_input(&path, 40, 40, 0.75)[10..], f[..]);
     let e = TrainedWam::new(WamConfig { motion_history: true, ..WamConfig::tiny() }, &dev, 0, "").err().expect("one arm's state").to_string();
     assert!(e.contains("10 values"), "{e}");
 

@@ -197,11 +197,7 @@ impl Policy<'_> {
         let ctx = rep(&self.context(history)?)?;
         // history holds one latent per control step since the episode started: the clock. (A
         // preview's history grows while its arms stand still, so the clock counts frames.)
-        let mut input = cfg.state_input(states, states.len() - 1, table_h);
-        if cfg.clock {
-            let c = cfg.state_dim;
-            input[c..c + super::wam::CLOCK_FEATURES].copy_from_slice(&super::wam::clock_features(history.len() - 1));
-        }
+        let input = cfg.state_input(states, states.len() - 1, history.len() - 1, table_h);
         let st = rep(&Tensor::from_vec(input, (1, cfg.state_input_dim()), &dev)?)?;
         let goal = Tensor::new(vec![self.goal; k].as_slice(), &dev)?;
         let human = self.context.as_ref().map(rep).transpose()?;

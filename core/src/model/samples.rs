@@ -470,7 +470,7 @@ pub fn draw_batch(robot: &[EncodedEpisode], human: Option<HumanSide>, cfg: &WamC
             }
         };
         vids.push(video_tokens(ep, t, cfg, spec.frame_stride)?);
-        states.extend(cfg.state_input(&ep.states, t, ep.table_h));
+        states.extend(cfg.state_input(&ep.states, t, t, ep.table_h));
         acts.extend(action_chunk(ep, t, cfg));
         goals.push(if cfg.variant_goals { goal_index(cfg, &ep.task, variant_index(&ep.task, &ep.variant)) } else { ep.goal });
         if let Some((hs, pairs, which)) = human {

@@ -210,14 +210,14 @@ impl WamConfig {
         self.state_dim + if self.clock { CLOCK_FEATURES } else { 0 } + if self.motion_history { MOTION_FEATURES } else { 0 }
     }
 
-    /// The proprioception input at control step `t` of an episode whose states so far are
-    /// `states[0..=t]` (robot units): the state in the model's units
-    /// ([`WamConfig::normalize_state`]), then the clock and the arms' path if the model reads
-    /// them.
-    pub fn state_input(&self, states: &[Vec<f32>], t: usize, table_h: f64) -> Vec<f32> {
+    /// The proprioception input at step `t` of states `states[0..=t]` (robot units) and clock
+    /// `clock` (control steps since the episode started; `t` itself in a recorded episode): the
+    /// state in the model's units ([`WamConfig::normalize_state`]), then the clock and the
+    /// arms' path if the model reads them.
+    pub fn state_input(&self, states: &[Vec<f32>], t: usize, clock: usize, table_h: f64) -> Vec<f32> {
         let mut v: Vec<f32> = self.normalize_state(&states[t], table_h).into_iter().take(self.state_dim).collect();
         if self.clock {
-            v.extend(clock_features(t));
+            v.extend(clock_features(clock));
         }
         if self.motion_history {
             v.extend(motion_features(states, t));
