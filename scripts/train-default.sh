@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Reproduces the model files shipped in assets/ on a 2-core CPU, in order: the data, the frame
 # autoencoder, the pretrained WAM, the meta-trained WAM and the baselines. Every step is seeded.
-# Wall times measured on this machine (2 cores) are in the comments; about 5.5 h in all.
+# Wall times measured on this machine (2 cores) are in the comments; about 6.5 h in all.
 # Usage: scripts/train-default.sh [PRETRAIN_STEPS]   (wam-pretrain's steps; default 12000)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -28,16 +28,25 @@ $W pretrain --data data/train --steps "$PRE" --early-frac 0.5 --seed 0 --out ass
 # video, can tell the policy what they told it: the inner loop the memory is written with at test
 # time too (the checkpoint records it): N = 1, η = 1, λ = 10, no L_vg step, 4 clips spread over
 # the paired human video, normalised keys and queries; the WAM outside the TTT branch learns at
-# 1e-4, the branch 10× faster. 3000 steps, 0.64 s a step, 34 min.
-$W pretrain --oracle --variant-at-ttt --data data/train --steps 12000 --early-frac 0.5 --seed 0 \
+# 1e-4, the branch 10× faster. The policy's proprioception token also reads the arms' path,
+# where each hand was 8 to 128 steps ago (`--motion-history`, results §30–§31; it carries over
+# into meta-training). The shipped file's pretraining ran in two parts, 3 000 steps and then
+# `--resume` to 12 000 (the first run, left going, logged the same losses to the bit over the
+# 1 574 steps both ran), about 50 min with the machine shared part of the time; its
+# meta-training 2 881 s (48 min, 0.96 s a step); fingerprint 27cb9d5c6a9c8a61.
+$W pretrain --oracle --variant-at-ttt --motion-history --data data/train --steps 12000 --early-frac 0.5 --seed 0 \
   --out out/wam-variant-at-ttt.safetensors --log out/pretrain-variant-at-ttt.jsonl
 $W meta-train --data data/train --init out/wam-variant-at-ttt.safetensors --steps 3000 --seed 0 \
   --eta 1 --lambda 10 --vg off --human-clips 4 --qk-norm --early-frac 0.5 --lr 1e-4 --ttt-lr-scale 10 \
   --out assets/wam.safetensors --log out/meta-train.jsonl
-# The no-kvm baseline (paper Table 2, λ = 0): wam's meta-training above, from the same policy, with
-# the KVM term dropped, so the inner step is the L_vg step alone (`--vg first-order`; with
-# `--vg off` and λ = 0 it would write nothing, results §14's N0). 3 000 steps, 1.1 s a step, 55 min.
-$W meta-train --data data/train --init out/wam-variant-at-ttt.safetensors --steps 3000 --seed 0 \
+# The no-kvm baseline (paper Table 2, λ = 0): wam's meta-training, with the KVM term dropped, so
+# the inner step is the L_vg step alone (`--vg first-order`; with `--vg off` and λ = 0 it would
+# write nothing, results §14's N0). It is not yet retrained on the backbone that reads the arms'
+# path: it starts from wam's previous backbone, the same pretraining without `--motion-history`
+# (0.155 s a step, 31 min). 3 000 steps, 1.1 s a step, 55 min.
+$W pretrain --oracle --variant-at-ttt --data data/train --steps 12000 --early-frac 0.5 --seed 0 \
+  --out out/wam-variant-at-ttt-no-path.safetensors --log out/pretrain-variant-at-ttt-no-path.jsonl
+$W meta-train --data data/train --init out/wam-variant-at-ttt-no-path.safetensors --steps 3000 --seed 0 \
   --eta 1 --lambda 0 --vg first-order --human-clips 4 --qk-norm --early-frac 0.5 --lr 1e-4 --ttt-lr-scale 10 \
   --out assets/wam-no-kvm.safetensors --log out/meta-train-no-kvm.jsonl
 # The oracle diagnostic (the variant in the goal; not a method of the paper): pretrained from

@@ -30,7 +30,8 @@ fn outputs() -> serde_json::Value {
     let c = &w.cfg;
     let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(42);
     let ctx = randn(&[1, c.context_frames * c.tokens_per_frame(), c.token_dim()], &mut r, &dev).unwrap();
-    let state = randn(&[1, c.state_dim], &mut r, &dev).unwrap();
+    // The policy's whole proprioception input (the state, and the clock or the arms' path where the model reads them).
+    let state = randn(&[1, c.state_input_dim()], &mut r, &dev).unwrap();
     let goal = Tensor::new(&[2u32], &dev).unwrap();
     let clips = randn(&[4, c.video_tokens(), c.token_dim()], &mut r, &dev).unwrap();
     let g4 = Tensor::new(&[2u32; 4], &dev).unwrap();

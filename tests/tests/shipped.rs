@@ -23,8 +23,10 @@ fn shipped_models_load_and_fit_together() {
     assert_eq!(pre.ae_fingerprint, afp);
     assert_eq!(wam.ae_fingerprint, afp);
     // The no-kvm baseline is wam's meta-training with λ = 0, so its inner step is the L_vg step
-    // alone (first-order): the same model and inner loop otherwise (results §20).
-    assert_eq!((no_kvm.ae_fingerprint.as_str(), no_kvm.stage.as_str(), &no_kvm.wam.cfg), (afp.as_str(), "meta-train", &wam.wam.cfg));
+    // alone (first-order): the same model and inner loop otherwise (results §20), from wam's
+    // previous backbone, which did not read the arms' path (results §31).
+    let wam_without_path = wam_core::model::wam::WamConfig { motion_history: false, ..wam.wam.cfg.clone() };
+    assert_eq!((no_kvm.ae_fingerprint.as_str(), no_kvm.stage.as_str(), &no_kvm.wam.cfg), (afp.as_str(), "meta-train", &wam_without_path));
     let nk = no_kvm.inner.expect("no-kvm records its inner loop");
     assert_eq!((nk.eta, nk.lambda, nk.vg, nk.human_clips), (1.0, 0.0, wam_core::model::meta::VgGrad::FirstOrder, 4));
     assert!(wam.wam.cfg.state_norm.is_some(), "the shipped WAM standardises its proprioception");
@@ -40,10 +42,11 @@ fn shipped_models_load_and_fit_together() {
     assert_eq!((pre.stage.as_str(), wam.stage.as_str()), ("pretrain", "meta-train"));
     // Meta-trained from a policy pretrained with the variant at the TTT blocks (results §12–§13),
     // whose variant vectors were dropped: the conditioning names the task only, as
-    // wam-pretrain's does, and the TTT layers normalise their keys and queries.
+    // wam-pretrain's does, the TTT layers normalise their keys and queries, and the policy reads
+    // the arms' recent path (results §31).
     let mut ttt = pre.wam.cfg.ttt.clone().unwrap();
     ttt.0.qk_norm = true;
-    assert_eq!(wam.wam.cfg, wam_core::model::wam::WamConfig { ttt: Some(ttt), ..pre.wam.cfg.clone() });
+    assert_eq!(wam.wam.cfg, wam_core::model::wam::WamConfig { ttt: Some(ttt), motion_history: true, ..pre.wam.cfg.clone() });
     assert!(!wam.wam.cfg.variant_at_ttt && !wam.wam.cfg.variant_goals);
     assert!(!wam.wam.ttt_blocks().is_empty());
     // The oracle diagnostic: pretrained on the same frames, one goal per task × variant.
