@@ -123,10 +123,10 @@ fn measure(o: &ModelBench) -> Result<Value> {
             return Ok(());
         }
         let human = randn(&[b, lv, c.token_dim()], &mut rand_chacha::ChaCha8Rng::seed_from_u64(1), &dev)?;
-        let cfg = MetaConfig { steps: 1, eta: 0.1, lambda: 0.04, vg: VgGrad::Exact, human_clips: 0 };
+        let cfg = MetaConfig { steps: 1, eta: 0.1, lambda: 0.04, vg: VgGrad::Exact, human_clips: 0, teacher_weight: 0.0 };
         let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(2);
         let t = time(o.reps, &mut || {
-            meta_loss(&m.wam, &human, &fb, &cfg, &mut r)?.outer.backward()?;
+            meta_loss(&m.wam, &human, &fb, &cfg, None, &mut r)?.outer.backward()?;
             Ok(())
         })?;
         put(out, "meta_step_exact_b16", t, 0.0);
@@ -151,9 +151,9 @@ fn measure(o: &ModelBench) -> Result<Value> {
     put(&mut out, "train_step_b16", t, 3.0 * fwd_flops);
     if has_ttt {
         let human = randn(&[b, lv, c.token_dim()], &mut r, &dev)?;
-        let cfg = MetaConfig { steps: 1, eta: 0.1, lambda: 0.04, vg: VgGrad::FirstOrder, human_clips: 0 };
+        let cfg = MetaConfig { steps: 1, eta: 0.1, lambda: 0.04, vg: VgGrad::FirstOrder, human_clips: 0, teacher_weight: 0.0 };
         let t = time(o.reps, &mut || {
-            meta_loss(&m.wam, &human, &fb, &cfg, &mut r)?.outer.backward()?;
+            meta_loss(&m.wam, &human, &fb, &cfg, None, &mut r)?.outer.backward()?;
             Ok(())
         })?;
         put(&mut out, "meta_step_first_order_b16", t, 0.0);

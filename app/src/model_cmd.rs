@@ -4,11 +4,11 @@ use anyhow::{Context, Result};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::collections::BTreeMap;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
 use std::time::Instant;
 use wam_core::model::ae::AeConfig;
-use wam_core::model::candle_core::Device;
+use wam_core::model::candle_core::{Device, Tensor};
 use wam_core::model::train::{self, JsonlLog, TrainOptions};
 use wam_core::video;
 
@@ -331,6 +331,44 @@ pub struct MetaTrainArgs {
     /// --clock`): a model without one gets it with a zero-initialised input.
     #[arg(long)]
     clock: bool,
+    /// A training-only teacher for the memory's read-out: a backbone pretrained with `pretrain
+    /// --oracle --variant-at-ttt` (usually the --init model itself). Its variant vectors, the
+    /// ones --init's model loses, become targets: each TTT block's read-out of the adapted
+    /// memory on the robot clip is pulled towards the vector of the variant the example
+    /// performs (a squared error relative to the vectors' size, weighted --teacher-weight, on
+    /// the TTT branch only). Test time does not change: the memory is written from the human
+    /// video alone. A resumed run needs it again.
+    #[arg(long)]
+    variant_teacher: Option<PathBuf>,
+    /// Weight of the variant teacher's term in the outer loss (with --variant-teacher).
+    #[arg(long, default_value_t = 1.0, requires = "variant_teacher")]
+    teacher_weight: f64,
+}
+
+/// The variant vectors of a `--variant-teacher` checkpoint, checked against the model they
+/// will teach (the same TTT blocks and width).
+fn teacher_vectors(path: &Path, model: &TrainedWam, dev: &Device) -> Result<Vec<Tensor>> {
+    let t = TrainedWam::load(path, dev).with_context(|| format!("loading the variant teacher {}", path.display()))?;
+    if !t.wam.cfg.variant_at_ttt {
+        anyhow::bail!("--variant-teacher {} was not pretrained with --oracle --variant-at-ttt: it has no variant vectors", path.display());
+    }
+    if t.wam.ttt_blocks() != model.wam.ttt_blocks() || t.wam.cfg.dim != model.wam.cfg.dim {
+        anyhow::bail!(
+            "--variant-teacher {} has TTT blocks {:?} of width {}; the model meta-trained has {:?} of width {}",
+            path.display(),
+            t.wam.ttt_blocks(),
+            t.wam.cfg.dim,
+            model.wam.ttt_blocks(),
+            model.wam.cfg.dim
+        );
+    }
+    let vectors = t.wam.variant_vectors();
+    let goals = wam_core::model::samples::variant_goal_count();
+    if let Some(v) = vectors.iter().find(|v| v.dim(0).ok() != Some(goals)) {
+        anyhow::bail!("--variant-teacher {}: a variant vector table has {:?} rows, not one per task × variant ({goals})", path.display(), v.dims());
+    }
+    // Constants: the teacher does not train.
+    Ok(vectors.iter().map(|v| v.detach()).collect())
 }
 
 fn positive_gain(s: &str) -> std::result::Result<f64, String> {
@@ -432,9 +470,9 @@ pub fn train_baseline(a: TrainBaselineArgs) -> Result<()> {
             run_stage(&a.stage, "icl-train", &mut model, StageData::InContext(&pairs, clips))
         }
         Baseline::Lora => {
-            let meta = MetaConfig { steps: 1, eta: a.eta, lambda: 0.0, vg: VgGrad::FirstOrder, human_clips: 0 };
+            let meta = MetaConfig { steps: 1, eta: a.eta, lambda: 0.0, vg: VgGrad::FirstOrder, human_clips: 0, teacher_weight: 0.0 };
             model.inner = Some(meta);
-            run_stage(&a.stage, "meta-train", &mut model, StageData::Paired(&pairs, meta))
+            run_stage(&a.stage, "meta-train", &mut model, StageData::Paired(&pairs, meta, None))
         }
     }
 }
@@ -593,7 +631,7 @@ fn run_stage(a: &StageArgs, stage: &str, model: &mut TrainedWam, data: StageData
         // Checkpoints every `save_every` steps, so an interrupted run can --resume.
         let stop_at = (model.step + a.save_every.max(1)).min(a.steps);
         let mut cb = |s: &WamStep| {
-            bar.set_message(format!("{stage} loss {:.4}", s.loss));
+            bar.set_message(if s.teacher > 0.0 { format!("{stage} loss {:.4} teacher {:.3}", s.loss, s.teacher) } else { format!("{stage} loss {:.4}", s.loss) });
             bar.set_position(s.step as u64 + 1);
             log.write(&serde_json::to_value(s).unwrap_or_default());
             last = Some(*s);
@@ -774,13 +812,21 @@ pub fn meta_train(a: MetaTrainArgs) -> Result<()> {
         // --init starts a new run, also from a model meta-trained already.
         model.step = 0;
     }
-    let meta = MetaConfig { steps: a.inner_steps, eta: a.eta, lambda: a.lambda, vg, human_clips: a.human_clips };
+    if !(a.teacher_weight.is_finite() && a.teacher_weight > 0.0) {
+        anyhow::bail!("--teacher-weight wants a positive number, got {}", a.teacher_weight);
+    }
+    if a.variant_teacher.is_some() && vg != VgGrad::Off {
+        anyhow::bail!("--variant-teacher needs an inner step of the KVM term alone: pass --vg off");
+    }
+    let teacher = a.variant_teacher.as_deref().map(|p| teacher_vectors(p, &model, &dev)).transpose()?;
+    let meta = MetaConfig { steps: a.inner_steps, eta: a.eta, lambda: a.lambda, vg, human_clips: a.human_clips, teacher_weight: if teacher.is_some() { a.teacher_weight } else { 0.0 } };
     // A resumed run is the interrupted run: it may not change its inner loop on the way.
     if let (Some(from), Some(saved)) = (&a.stage.resume, model.inner) {
         if saved != meta {
             let vg = serde_json::to_value(saved.vg).ok().and_then(|v| v.as_str().map(str::to_string)).unwrap_or_default();
+            let teacher = if saved.teacher_weight > 0.0 { format!(" --variant-teacher CKPT --teacher-weight {}", saved.teacher_weight) } else { String::new() };
             anyhow::bail!(
-                "{} was meta-trained with --inner-steps {} --eta {} --lambda {} --vg {vg} --human-clips {}; a resumed run continues with the same inner loop, so pass those (or start a new run with --init)",
+                "{} was meta-trained with --inner-steps {} --eta {} --lambda {} --vg {vg} --human-clips {}{teacher}; a resumed run continues with the same inner loop, so pass those (or start a new run with --init)",
                 from.display(),
                 saved.steps,
                 saved.eta,
@@ -792,7 +838,10 @@ pub fn meta_train(a: MetaTrainArgs) -> Result<()> {
     model.inner = Some(meta);
     let context = if meta.human_clips == 0 { "the phase-synchronised human clip".to_string() } else { format!("{} human clips spread over the paired video", meta.human_clips) };
     println!("meta-train: {} robot / {} human episodes; inner N={} η={} λ={} ({:?}) on {context}", pairs.robot.len(), pairs.human.len(), meta.steps, meta.eta, meta.lambda, meta.vg);
-    run_stage(&a.stage, "meta-train", &mut model, StageData::Paired(&pairs, meta))
+    if meta.teacher_weight > 0.0 {
+        println!("meta-train: the variant teacher's vectors pull the memory's read-out, weight {}", meta.teacher_weight);
+    }
+    run_stage(&a.stage, "meta-train", &mut model, StageData::Paired(&pairs, meta, teacher.as_deref()))
 }
 
 fn count(m: &TrainedWam) -> usize {

@@ -204,6 +204,46 @@ fn datagen_then_inspect() {
     assert!(!m.wam.cfg.variant_at_ttt && !m.wam.cfg.variant_goals);
     assert_eq!(m.wam.cfg.goals, wam_core::sim::Task::ALL.len());
     assert_eq!(m.wam.ttt_blocks(), vec![0, 1]);
+    // Its variant vectors can teach the memory's read-out instead (a training-only term the
+    // log and the checkpoint record); a model without them cannot teach, and a resumed run
+    // needs its teacher again.
+    let vtt = dir.path().join("variant-teacher-meta.safetensors");
+    let vtt_log = dir.path().join("variant-teacher-meta.jsonl");
+    let args: Vec<&str> = [
+        "meta-train",
+        "--steps",
+        "2",
+        "--vg",
+        "off",
+        "--init",
+        vt.to_str().unwrap(),
+        "--variant-teacher",
+        vt.to_str().unwrap(),
+        "--teacher-weight",
+        "0.5",
+        "--out",
+        vtt.to_str().unwrap(),
+        "--log",
+        vtt_log.to_str().unwrap(),
+    ]
+    .into_iter()
+    .chain(common)
+    .collect();
+    let (ok, out, err) = wam(&args);
+    assert!(ok && out.contains("variant teacher"), "{out}{err}");
+    let m = wam_core::model::stages::TrainedWam::load(&vtt, &wam_core::model::candle_core::Device::Cpu).unwrap();
+    assert_eq!(m.inner.map(|i| i.teacher_weight), Some(0.5));
+    let logged: Vec<wam_core::model::stages::WamStep> = std::fs::read_to_string(&vtt_log).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert!(logged.len() == 2 && logged.iter().all(|s| s.teacher.is_finite() && s.teacher > 0.0), "{logged:?}");
+    let (ok, _, err) = wam(&["meta-train", "--resume", vtt.to_str().unwrap(), "--vg", "off", "--steps", "3", "--out", vtt.to_str().unwrap(), "--data", ds, "--ae", ae]);
+    assert!(!ok && err.contains("--variant-teacher CKPT --teacher-weight 0.5"), "{err}");
+    let args: Vec<&str> =
+        ["meta-train", "--steps", "1", "--vg", "off", "--init", vt.to_str().unwrap(), "--variant-teacher", pre.to_str().unwrap(), "--out", vtt.to_str().unwrap()].into_iter().chain(common).collect();
+    let (ok, _, err) = wam(&args);
+    assert!(!ok && err.contains("has no variant vectors"), "{err}");
+    let args: Vec<&str> = ["meta-train", "--steps", "1", "--init", vt.to_str().unwrap(), "--variant-teacher", vt.to_str().unwrap(), "--out", vtt.to_str().unwrap()].into_iter().chain(common).collect();
+    let (ok, _, err) = wam(&args);
+    assert!(!ok && err.contains("--vg off"), "{err}");
     let (ok, _, err) = wam(&["pretrain", "--variant-at-ttt", "--steps", "1", "--out", vt.to_str().unwrap(), "--data", ds, "--ae", ae]);
     assert!(!ok && err.contains("--oracle"), "{err}");
     // The three baselines train from the pretrained model with their own architectures.

@@ -42,7 +42,7 @@ fn loss(s: &Setup, cfg: &MetaConfig) -> Tensor {
     // Rebuilt from the VarMap every time, so a perturbed variable is seen everywhere.
     let w = Wam::new(WamConfig::tiny(), VarBuilder::from_varmap(&s.vm, DType::F64, &Device::Cpu)).unwrap();
     let robot = FlowBatch { video: &s.video, state: Some(&s.state), actions: Some(&s.actions), goal: &s.goal, context: None };
-    meta_loss(&w, &s.human, &robot, cfg, &mut ChaCha8Rng::seed_from_u64(23)).unwrap().outer
+    meta_loss(&w, &s.human, &robot, cfg, None, &mut ChaCha8Rng::seed_from_u64(23)).unwrap().outer
 }
 
 const CHECKED: [&str; 4] = ["block1.ttt.w1_init", "block1.ttt.theta_k", "block1.ttt.theta_v", "block1.ttt.theta_q"];
@@ -54,7 +54,7 @@ fn grads(s: &Setup, cfg: &MetaConfig) -> Vec<Vec<f64>> {
 }
 
 fn cfg(vg: VgGrad) -> MetaConfig {
-    MetaConfig { steps: 1, eta: 0.3, lambda: 0.5, vg, human_clips: 0 }
+    MetaConfig { steps: 1, eta: 0.3, lambda: 0.5, vg, human_clips: 0, teacher_weight: 0.0 }
 }
 
 #[test]
@@ -65,7 +65,7 @@ fn exact_path_needs_second_order_autodiff() {
     let s = setup();
     let w = Wam::new(WamConfig::tiny(), VarBuilder::from_varmap(&s.vm, DType::F64, &Device::Cpu)).unwrap();
     let robot = FlowBatch { video: &s.video, state: Some(&s.state), actions: Some(&s.actions), goal: &s.goal, context: None };
-    let e = meta_loss(&w, &s.human, &robot, &cfg(VgGrad::Exact), &mut ChaCha8Rng::seed_from_u64(1)).err().unwrap();
+    let e = meta_loss(&w, &s.human, &robot, &cfg(VgGrad::Exact), None, &mut ChaCha8Rng::seed_from_u64(1)).err().unwrap();
     assert!(e.to_string().contains("CANDLE_GRAD_DO_NOT_DETACH"), "{e}");
 }
 
@@ -186,4 +186,69 @@ fn a_test_time_step_without_l_vg_writes_what_meta_trainings_vg_off_step_writes()
     assert!(a.len() == b.len() && d < 1e-9, "the test-time KVM step differs from meta-training's by {d}");
     let with_vg = at_test(1.0);
     assert!(with_vg.iter().zip(&b).any(|(x, y)| (x - y).abs() > 1e-6), "L_vg's step changed nothing");
+}
+
+/// The variant teacher (a training-only term): with θ_O at zero the read-out is zero and the
+/// term is each example's vector's mean square relative to all vectors'; its gradient reaches
+/// the TTT branch alone (the read-out's input and the human clips' tokens are held fixed);
+/// and descending it on the branch lowers it.
+#[test]
+fn the_variant_teacher_trains_the_ttt_branch_alone() {
+    use wam_core::model::meta::VariantTeacher;
+    let s = setup();
+    let d = &Device::Cpu;
+    let c = WamConfig::tiny();
+    let blocks = Wam::new(c.clone(), VarBuilder::from_varmap(&s.vm, DType::F64, d)).unwrap().ttt_blocks().len();
+    let mut r = ChaCha8Rng::seed_from_u64(31);
+    let vectors: Vec<Tensor> = (0..blocks).map(|_| randn(&[12, c.dim], &mut r, d).unwrap().to_dtype(DType::F64).unwrap()).collect();
+    let goal = Tensor::new(&[3u32, 7], d).unwrap();
+    let meta = MetaConfig { teacher_weight: 1.0, ..cfg(VgGrad::Off) };
+    let term = |vm: &VarMap| -> Tensor {
+        let w = Wam::new(WamConfig::tiny(), VarBuilder::from_varmap(vm, DType::F64, d)).unwrap();
+        let robot = FlowBatch { video: &s.video, state: Some(&s.state), actions: Some(&s.actions), goal: &s.goal, context: None };
+        meta_loss(&w, &s.human, &robot, &meta, Some(&VariantTeacher { vectors: &vectors, goal: &goal }), &mut ChaCha8Rng::seed_from_u64(23)).unwrap().teacher.unwrap()
+    };
+    let ms = |t: &Tensor| t.sqr().unwrap().mean_all().unwrap().to_scalar::<f64>().unwrap();
+    let var = |name: &str| s.vm.data().lock().unwrap()[name].clone();
+
+    // θ_O = 0: a zero read-out.
+    let theta_o: Vec<_> = (0..c.blocks).filter_map(|b| s.vm.data().lock().unwrap().get(&format!("block{b}.ttt.theta_o")).cloned()).collect();
+    let saved: Vec<Tensor> = theta_o.iter().map(|v| v.as_tensor().copy().unwrap()).collect();
+    for v in &theta_o {
+        v.set(&v.as_tensor().zeros_like().unwrap()).unwrap();
+    }
+    let expect: f64 = vectors.iter().map(|v| (0..2).map(|i| ms(&v.get([3, 7][i]).unwrap())).sum::<f64>() / 2.0 / ms(v)).sum::<f64>() / blocks as f64;
+    let got = term(&s.vm).to_scalar::<f64>().unwrap();
+    assert!((got - expect).abs() < 1e-9, "{got} vs {expect}");
+    for (v, t) in theta_o.iter().zip(&saved) {
+        v.set(t).unwrap();
+    }
+
+    // Its gradient: on the TTT branch, nowhere else.
+    let g = term(&s.vm).backward().unwrap();
+    let names: Vec<String> = s.vm.data().lock().unwrap().keys().cloned().collect();
+    let mut reached = 0;
+    for n in &names {
+        let size = g.get(var(n).as_tensor()).map_or(0.0, |g| g.abs().unwrap().max_all().unwrap().to_scalar::<f64>().unwrap());
+        if n.contains(".ttt.") {
+            reached += usize::from(size > 0.0);
+        } else {
+            assert_eq!(size, 0.0, "{n} has a teacher gradient");
+        }
+    }
+    assert!(reached >= 4, "the teacher reaches {reached} TTT tensors");
+
+    // Plain gradient descent on the branch lowers the term.
+    let start = term(&s.vm).to_scalar::<f64>().unwrap();
+    for _ in 0..20 {
+        let g = term(&s.vm).backward().unwrap();
+        for n in names.iter().filter(|n| n.contains(".ttt.")) {
+            let v = var(n);
+            if let Some(gv) = g.get(v.as_tensor()) {
+                v.set(&(v.as_tensor() - (gv * 0.02).unwrap()).unwrap()).unwrap();
+            }
+        }
+    }
+    let end = term(&s.vm).to_scalar::<f64>().unwrap();
+    assert!(end < 0.8 * start, "{start} → {end}");
 }

@@ -95,6 +95,18 @@ pub fn adapt_losses_with(wam: &Wam, videos: &Tensor, goal: &Tensor, kv: &Context
 /// the memory's keys do not shift while it is being written. The pass stops at the last TTT
 /// block's input.
 pub fn context_keys_values<'a>(wam: &'a Wam, videos: &Tensor, goal: &Tensor) -> Result<ContextKv<'a>> {
+    context_inputs(wam, videos, goal)?
+        .into_iter()
+        .map(|(layer, h)| {
+            let (k, v) = layer.keys_values(&h)?;
+            Ok((layer, k, v))
+        })
+        .collect()
+}
+
+/// Each TTT layer and the context videos' tokens at its block's input `[B, Lv, D]`, what
+/// [`context_keys_values`] projects (see there).
+pub fn context_inputs<'a>(wam: &'a Wam, videos: &Tensor, goal: &Tensor) -> Result<Vec<(&'a super::ttt::TttLayer, Tensor)>> {
     let blocks = wam.ttt_blocks();
     let Some(&last) = blocks.last() else { return Ok(Vec::new()) };
     let b = videos.dim(0)?;
@@ -104,8 +116,7 @@ pub fn context_keys_values<'a>(wam: &'a Wam, videos: &Tensor, goal: &Tensor) -> 
         .into_iter()
         .map(|bi| {
             let layer = wam.blocks[bi].ttt.as_ref().ok_or_else(|| candle_core::Error::Msg("TTT block without layer".into()))?;
-            let (k, v) = layer.keys_values(&inputs[bi])?;
-            Ok((layer, k, v))
+            Ok((layer, inputs[bi].clone()))
         })
         .collect()
 }

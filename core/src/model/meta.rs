@@ -10,9 +10,9 @@
 //! [`VgGrad::Exact`] keeps it differentiable, which candle does only when the process starts
 //! with `CANDLE_GRAD_DO_NOT_DETACH=1`.
 
-use super::adapt::context_keys_values;
+use super::adapt::context_inputs;
 use super::ttt::FastWeights;
-use super::wam::{flow_loss, FlowBatch, Mode, Wam};
+use super::wam::{flow_loss, flow_loss_with_inputs, FlowBatch, Mode, Wam};
 use candle_core::{Result, Tensor, Var};
 use serde::{Deserialize, Serialize};
 
@@ -45,10 +45,32 @@ pub struct MetaConfig {
     /// configurations of models from before it existed read back unchanged.)
     #[serde(default, skip_serializing_if = "is_zero")]
     pub human_clips: usize,
+    /// Weight of the variant teacher's term in the outer loss ([`VariantTeacher`]; 0: none,
+    /// the paper's outer loss; not written when 0).
+    #[serde(default, skip_serializing_if = "is_zero_f64")]
+    pub teacher_weight: f64,
 }
 
 fn is_zero(n: &usize) -> bool {
     *n == 0
+}
+
+fn is_zero_f64(x: &f64) -> bool {
+    *x == 0.0
+}
+
+/// A training-only signal for the memory's read-out: the variant vectors of a backbone
+/// pretrained with the variant added where the read-out enters ([`super::wam::WamConfig::variant_at_ttt`]),
+/// one `[task × variant goals, D]` per TTT block. Its term pulls each TTT block's read-out
+/// θ_O f_{W_N}(θ_Q z) on the robot clip towards the vector of the variant the example performs,
+/// so that the memory written from the human video hands the policy what the vector handed it
+/// during pretraining. It reaches the TTT branch only (the read-out's input z is held fixed),
+/// and nothing of it exists at test time: the memory is still written from the human video alone.
+pub struct VariantTeacher<'a> {
+    /// The vectors, one tensor per TTT block in block order (constants).
+    pub vectors: &'a [Tensor],
+    /// Each example's task × variant goal `[B]` (u32).
+    pub goal: &'a Tensor,
 }
 
 /// Whether this process computes exact second-order gradients (read by candle per thread).
@@ -73,6 +95,9 @@ pub struct MetaLoss {
     /// Inner Σ L_KVM at W_N: below `inner_kvm` when the inner step writes the human keys and
     /// values into the memory, above it when the step overshoots (η λ too large for the keys).
     pub inner_kvm_after: f64,
+    /// The variant teacher's term (unweighted, a relative squared error: 1 is a read-out of
+    /// zero, 0 the vectors exactly), when a teacher is given.
+    pub teacher: Option<Tensor>,
 }
 
 fn scalar(t: &Tensor) -> Result<f64> {
@@ -97,8 +122,28 @@ fn repeat_each(t: &Tensor, n: usize) -> Result<Tensor> {
 /// differentiable w.r.t. the slow parameters (see [`VgGrad`]). Also returns the inner losses
 /// at W_0.
 pub fn inner_adapt(wam: &Wam, human: &Tensor, goal: &Tensor, cfg: &MetaConfig, rng: &mut impl rand::Rng) -> Result<(Vec<FastWeights>, f64, f64, f64)> {
+    let a = adapt_inner(wam, human, goal, cfg, false, rng)?;
+    Ok((a.w, a.vg0, a.kvm0, a.kvm_n))
+}
+
+/// What the inner loop of a batch gives.
+struct Inner {
+    /// W_N, differentiable w.r.t. the WAM and θ.
+    w: Vec<FastWeights>,
+    /// W_N again, with the human clips' tokens at the TTT blocks held fixed: differentiable
+    /// w.r.t. the TTT branch alone (θ_K, θ_V, W_init), for the variant teacher's term.
+    branch_only: Option<Vec<FastWeights>>,
+    vg0: f64,
+    kvm0: f64,
+    kvm_n: f64,
+}
+
+fn adapt_inner(wam: &Wam, human: &Tensor, goal: &Tensor, cfg: &MetaConfig, branch_only: bool, rng: &mut impl rand::Rng) -> Result<Inner> {
     if cfg.vg == VgGrad::Exact && !second_order_enabled() {
         candle_core::bail!("exact second-order meta-gradients need CANDLE_GRAD_DO_NOT_DETACH=1 in the environment when the process starts");
+    }
+    if branch_only && cfg.vg != VgGrad::Off {
+        candle_core::bail!("the variant teacher needs an inner step of the KVM term alone (--vg off)");
     }
     let (b, l, td) = human.dims3()?;
     let lv = wam.cfg.video_tokens();
@@ -109,16 +154,30 @@ pub fn inner_adapt(wam: &Wam, human: &Tensor, goal: &Tensor, cfg: &MetaConfig, r
     let n = l / lv;
     let clips = human.reshape((b * n, lv, td))?;
     let clip_goal = repeat_each(goal, n)?;
-    let kv = context_keys_values(wam, &clips, &clip_goal)?;
+    let inputs = context_inputs(wam, &clips, &clip_goal)?;
     // Keys and values of an example's clips as one context `[B, H, n·Lv, d]`.
-    let kv: Vec<_> = kv
-        .into_iter()
-        .map(|(layer, k, v)| {
-            let (_, h, _, d) = k.dims4()?;
-            let group = |t: Tensor| -> Result<Tensor> { t.reshape((b, n, h, lv, d))?.transpose(1, 2)?.contiguous()?.reshape((b, h, n * lv, d)) };
-            Ok((layer, group(k)?, group(v)?))
-        })
-        .collect::<Result<_>>()?;
+    let keys_values = |fixed: bool| -> Result<Vec<_>> {
+        inputs
+            .iter()
+            .map(|(layer, h)| {
+                let (k, v) = layer.keys_values(&if fixed { h.detach() } else { h.clone() })?;
+                let (_, heads, _, d) = k.dims4()?;
+                let group = |t: Tensor| -> Result<Tensor> { t.reshape((b, n, heads, lv, d))?.transpose(1, 2)?.contiguous()?.reshape((b, heads, n * lv, d)) };
+                Ok((*layer, group(k)?, group(v)?))
+            })
+            .collect()
+    };
+    let kv = keys_values(false)?;
+    let branch_only = if branch_only {
+        let kv = keys_values(true)?;
+        let mut w = wam.init_fast(b)?;
+        for _ in 0..cfg.steps {
+            w = kv.iter().zip(&w).map(|((layer, k, v), wi)| wi.sgd(&layer.kvm_grad(wi, k, v)?, cfg.eta * cfg.lambda)).collect::<Result<_>>()?;
+        }
+        Some(w)
+    } else {
+        None
+    };
     let mut w = wam.init_fast(b)?;
     let (mut vg0, mut kvm0) = (0.0, 0.0);
     for step in 0..cfg.steps {
@@ -182,15 +241,43 @@ pub fn inner_adapt(wam: &Wam, human: &Tensor, goal: &Tensor, cfg: &MetaConfig, r
     for (i, (layer, k, v)) in kv.iter().enumerate() {
         kvm_n += scalar(&layer.kvm_loss(&w[i].detach(), &k.detach(), &v.detach())?.mean_all()?)?;
     }
-    Ok((w, vg0, kvm0, kvm_n))
+    Ok(Inner { w, branch_only, vg0, kvm0, kvm_n })
 }
 
 /// The meta-training loss of a batch: adapt on `human` (per example, its phase-synchronised
 /// clip or n spread clips, see [`MetaConfig::human_clips`]), then the robot flow-matching loss
 /// with the adapted weights.
-pub fn meta_loss(wam: &Wam, human: &Tensor, robot: &FlowBatch, cfg: &MetaConfig, rng: &mut impl rand::Rng) -> Result<MetaLoss> {
-    let (w, inner_vg, inner_kvm, inner_kvm_after) = inner_adapt(wam, human, robot.goal, cfg, rng)?;
-    let (lv, la) = flow_loss(wam, robot, Mode::Policy, Some(&w), rng)?;
+pub fn meta_loss(wam: &Wam, human: &Tensor, robot: &FlowBatch, cfg: &MetaConfig, teacher: Option<&VariantTeacher>, rng: &mut impl rand::Rng) -> Result<MetaLoss> {
+    let a = adapt_inner(wam, human, robot.goal, cfg, teacher.is_some(), rng)?;
+    let (lv, la, inputs) = flow_loss_with_inputs(wam, robot, Mode::Policy, Some(&a.w), rng)?;
     let la = la.ok_or_else(|| candle_core::Error::Msg("the robot batch needs actions".into()))?;
-    Ok(MetaLoss { video: scalar(&lv)?, action: scalar(&la)?, outer: (lv + &la)?, action_loss: la, inner_vg, inner_kvm, inner_kvm_after })
+    let teacher = match (teacher, &a.branch_only) {
+        (Some(t), Some(w)) => Some(teacher_loss(wam, w, &inputs, t)?),
+        _ => None,
+    };
+    Ok(MetaLoss { video: scalar(&lv)?, action: scalar(&la)?, outer: (lv + &la)?, action_loss: la, inner_vg: a.vg0, inner_kvm: a.kvm0, inner_kvm_after: a.kvm_n, teacher })
+}
+
+/// The variant teacher's term: per TTT block, the mean squared difference between the
+/// read-out of the adapted memory on the robot clip's tokens and the example's variant vector,
+/// relative to the vectors' mean square; averaged over the blocks.
+pub fn teacher_loss(wam: &Wam, fast: &[FastWeights], block_inputs: &[Tensor], teacher: &VariantTeacher) -> Result<Tensor> {
+    let layers: Vec<_> = wam.blocks.iter().enumerate().filter_map(|(i, b)| b.ttt.as_ref().map(|t| (i, t))).collect();
+    if teacher.vectors.len() != layers.len() || fast.len() != layers.len() {
+        candle_core::bail!("the variant teacher has vectors for {} TTT blocks; this model has {}", teacher.vectors.len(), layers.len());
+    }
+    let mut total: Option<Tensor> = None;
+    for (((bi, layer), w), v) in layers.into_iter().zip(fast).zip(teacher.vectors) {
+        let z = block_inputs.get(bi).ok_or_else(|| candle_core::Error::Msg(format!("no input of block {bi}")))?.detach();
+        let r = layer.readout(w, &z)?;
+        let target = v.index_select(teacher.goal, 0)?.unsqueeze(1)?;
+        let scale = scalar(&v.sqr()?.mean_all()?)?.max(1e-12);
+        let l = (r.broadcast_sub(&target)?.sqr()?.mean_all()? / scale)?;
+        total = Some(match total {
+            Some(t) => (t + l)?,
+            None => l,
+        });
+    }
+    let n = teacher.vectors.len() as f64;
+    total.ok_or_else(|| candle_core::Error::Msg("no TTT blocks to teach".into()))? / n
 }

@@ -117,6 +117,11 @@ pub fn goal_index(cfg: &WamConfig, task: &str, variant: usize) -> u32 {
     if !cfg.variant_goals {
         return goal_of(task);
     }
+    variant_goal(task, variant)
+}
+
+/// The task × variant goal of `task` performed as `variant` (see [`variant_goal_count`]).
+pub fn variant_goal(task: &str, variant: usize) -> u32 {
     let t = goal_of(task) as usize;
     (Task::ALL[..t].iter().map(|t| t.variants().len()).sum::<usize>() + variant) as u32
 }

@@ -3,12 +3,12 @@
 //! autoencoder it was trained on (by fingerprint), the stage and the step reached.
 
 use super::checkpoint::{self, CheckpointError};
-use super::meta::{meta_loss, MetaConfig};
+use super::meta::{meta_loss, MetaConfig, VariantTeacher};
 use super::optim::{Adam, AdamParams};
-use super::samples::{draw_batch, EncodedEpisode, EncodedPairs, HumanClips, SampleSpec};
+use super::samples::{draw_batch, variant_goal, variant_index, EncodedEpisode, EncodedPairs, HumanClips, SampleSpec};
 use super::train::{clip_grad_norm, cosine_lr, TrainOptions};
 use super::wam::{flow_loss, FlowBatch, Mode, Wam, WamConfig};
-use candle_core::{DType, Device, Result};
+use candle_core::{DType, Device, Result, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -166,6 +166,9 @@ pub struct WamStep {
     /// Inner Σ L_KVM at W_N (meta-training): below `inner_kvm` when the step writes the memory.
     #[serde(default)]
     pub inner_kvm_after: f64,
+    /// The variant teacher's term (meta-training with [`MetaConfig::teacher_weight`]; 0 without).
+    #[serde(default)]
+    pub teacher: f64,
     /// Learning rate.
     pub lr: f64,
     /// Gradient norm before clipping.
@@ -177,8 +180,9 @@ pub struct WamStep {
 pub enum StageData<'a> {
     /// Robot episodes (pretraining).
     Robot(&'a [EncodedEpisode]),
-    /// Paired episodes (meta-training) and the inner loop's settings.
-    Paired(&'a EncodedPairs, MetaConfig),
+    /// Paired episodes (meta-training), the inner loop's settings, and the variant teacher's
+    /// vectors when [`MetaConfig::teacher_weight`] is above 0 ([`super::meta::VariantTeacher`]).
+    Paired(&'a EncodedPairs, MetaConfig, Option<&'a [Tensor]>),
     /// Paired episodes for the `cotrain` baseline: the robot loss plus the video-generation loss
     /// on the human clips, no TTT branch in use.
     Cotrain(&'a EncodedPairs),
@@ -192,7 +196,7 @@ impl StageData<'_> {
     pub fn robot(&self) -> &[EncodedEpisode] {
         match self {
             StageData::Robot(eps) => eps,
-            StageData::Paired(p, _) | StageData::Cotrain(p) | StageData::InContext(p, _) => &p.robot,
+            StageData::Paired(p, _, _) | StageData::Cotrain(p) | StageData::InContext(p, _) => &p.robot,
         }
     }
 }
@@ -239,6 +243,7 @@ pub fn train_stage(
         let lr = cosine_lr(step, opts.steps, opts.warmup, opts.lr, opts.min_lr);
         opt.params.lr = lr;
         let scalar = |t: &candle_core::Tensor| -> Result<f64> { Ok(t.to_scalar::<f32>()? as f64) };
+        let mut teacher_term = 0.0;
         let (loss, log) = match &data {
             StageData::Robot(eps) => {
                 let b = draw_batch(eps, None, &cfg, spec, opts.batch, &mut rng)?;
@@ -247,13 +252,27 @@ pub fn train_stage(
                 let (v, a) = (scalar(&lv)?, scalar(&la)?);
                 ((lv + (la * opts.action_weight)?)?, (v, a, 0.0, 0.0, 0.0))
             }
-            StageData::Paired(p, meta) => {
+            StageData::Paired(p, meta, vectors) => {
                 let which = if meta.human_clips == 0 { HumanClips::Synced } else { HumanClips::Spread(meta.human_clips) };
                 let b = draw_batch(&p.robot, Some((&p.human, &p.pairs, which)), &cfg, spec, opts.batch, &mut rng)?;
                 let fb = b.robot(None);
                 let human = b.human.as_ref().ok_or_else(|| candle_core::Error::Msg("no human clips".into()))?;
-                let m = meta_loss(&model.wam, human, &fb, meta, &mut rng)?;
-                ((&m.outer + (&m.action_loss * (opts.action_weight - 1.0))?)?, (m.video, m.action, m.inner_vg, m.inner_kvm, m.inner_kvm_after))
+                let goal;
+                let teacher = match vectors.filter(|_| meta.teacher_weight > 0.0) {
+                    Some(vectors) => {
+                        let g: Vec<u32> = b.episodes.iter().map(|&e| variant_goal(&p.robot[e].task, variant_index(&p.robot[e].task, &p.robot[e].variant))).collect();
+                        goal = Tensor::new(g.as_slice(), b.goal.device())?;
+                        Some(VariantTeacher { vectors, goal: &goal })
+                    }
+                    None => None,
+                };
+                let m = meta_loss(&model.wam, human, &fb, meta, teacher.as_ref(), &mut rng)?;
+                let mut loss = (&m.outer + (&m.action_loss * (opts.action_weight - 1.0))?)?;
+                if let Some(t) = &m.teacher {
+                    teacher_term = scalar(t)?;
+                    loss = (loss + (t * meta.teacher_weight)?)?;
+                }
+                (loss, (m.video, m.action, m.inner_vg, m.inner_kvm, m.inner_kvm_after))
             }
             StageData::Cotrain(p) => {
                 let b = draw_batch(&p.robot, Some((&p.human, &p.pairs, HumanClips::Synced)), &cfg, spec, opts.batch, &mut rng)?;
@@ -278,7 +297,7 @@ pub fn train_stage(
         let grad_norm = clip_grad_norm(&mut grads, &vars, opts.clip)?;
         opt.step(&grads)?;
         model.step += 1;
-        on_step(&WamStep { step, loss: log.0 + log.1, video: log.0, action: log.1, inner_vg: log.2, inner_kvm: log.3, inner_kvm_after: log.4, lr, grad_norm });
+        on_step(&WamStep { step, loss: log.0 + log.1, video: log.0, action: log.1, inner_vg: log.2, inner_kvm: log.3, inner_kvm_after: log.4, teacher: teacher_term, lr, grad_norm });
     }
     Ok(())
 }

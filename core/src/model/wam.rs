@@ -597,6 +597,12 @@ impl Wam {
         self.blocks.iter().enumerate().filter(|(_, b)| b.ttt.is_some()).map(|(i, _)| i).collect()
     }
 
+    /// The variant vectors `[goals, D]` of every TTT block of a [`WamConfig::variant_at_ttt`]
+    /// model, in block order (empty for any other model).
+    pub fn variant_vectors(&self) -> Vec<Tensor> {
+        self.blocks.iter().filter_map(|b| b.variant_read.clone()).collect()
+    }
+
     /// W_init of every TTT block, for `b` memories.
     pub fn init_fast(&self, b: usize) -> Result<Vec<FastWeights>> {
         self.blocks.iter().filter_map(|bl| bl.ttt.as_ref()).map(|t| t.init_fast(b)).collect()
@@ -754,6 +760,13 @@ pub struct FlowBatch<'a> {
 /// The flow-matching losses of a batch: (video, action) mean squared velocity errors, the
 /// video loss over future tokens only. Times and noise come from `rng`.
 pub fn flow_loss(wam: &Wam, batch: &FlowBatch, mode: Mode, fast: Option<&[FastWeights]>, rng: &mut impl rand::Rng) -> Result<(Tensor, Option<Tensor>)> {
+    let (lv, la, _) = flow_loss_with_inputs(wam, batch, mode, fast, rng)?;
+    Ok((lv, la))
+}
+
+/// [`flow_loss`], and the video stream's input to every block of that pass (what a TTT
+/// read-out reads there; meta-training's variant teacher compares it).
+pub fn flow_loss_with_inputs(wam: &Wam, batch: &FlowBatch, mode: Mode, fast: Option<&[FastWeights]>, rng: &mut impl rand::Rng) -> Result<(Tensor, Option<Tensor>, Vec<Tensor>)> {
     let dev = batch.video.device();
     let (b, lv, td) = batch.video.dims3()?;
     let ctx = wam.cfg.context_frames * wam.cfg.tokens_per_frame();
@@ -778,7 +791,7 @@ pub fn flow_loss(wam: &Wam, batch: &FlowBatch, mode: Mode, fast: Option<&[FastWe
         (Some(p), Some(tgt)) => Some((p - tgt)?.sqr()?.mean_all()?),
         _ => None,
     };
-    Ok((lv_loss, la))
+    Ok((lv_loss, la, out.block_inputs))
 }
 
 /// Samples the future by Euler integration of the learned flow from noise (t = 0) to data
