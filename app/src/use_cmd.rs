@@ -179,6 +179,14 @@ pub fn adapt(a: AdaptArgs) -> Result<()> {
         }
         Event::AdaptDone { loss_before, loss_after, stats } => {
             println!("L_adapt {loss_before:.5} → {loss_after:.5}");
+            if loss_after > loss_before {
+                // A rising objective reads like a failure; say when it is the trained behaviour.
+                if (a.steps, eta, lambda) == (own.steps, own.eta, own.lambda) {
+                    println!("  (the objective rises: this is the inner step the model was meta-trained with, which overshoots the KVM fit; the memory is what meta-training taught the step to write, docs/results.md §12)");
+                } else {
+                    println!("  (the objective rises: the step overshoots; a smaller --eta writes a memory that fits the demos better, though not the one the model was meta-trained to read)");
+                }
+            }
             let list = |v: &[f64]| v.iter().map(|x| format!("{x:.2e}")).collect::<Vec<_>>().join(", ");
             println!("memory: ‖W_N − W_init‖ / ‖W_init‖ per TTT block: {}; TTT residual / block output on the demos: {}", list(&stats.change), list(&stats.residual_share));
         }

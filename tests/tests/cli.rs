@@ -400,6 +400,10 @@ fn the_memory_library_works_from_the_shell_with_the_default_model() {
     let (ok, out, err) = run(&["adapt", "--videos", demo.to_str().unwrap(), "--task", "stamp-paper", "--variant", "right-mark", "--save", "stamp-right"]);
     assert!(ok, "{err}");
     assert!(out.contains("saved memory stamp-right"), "{out}");
+    // A rising objective is said to be the step the model was meta-trained with, never silent.
+    let l = out.lines().find_map(|l| l.strip_prefix("L_adapt ")).unwrap_or_else(|| panic!("{out}"));
+    let (before, after) = l.split_once(" → ").map(|(b, a)| (b.parse::<f64>().unwrap(), a.parse::<f64>().unwrap())).unwrap();
+    assert_eq!(after > before, out.contains("the inner step the model was meta-trained with"), "{out}");
     let (ok, _, err) = run(&["adapt", "--videos", demo.to_str().unwrap(), "--task", "stamp-paper", "--save", "stamp-right"]);
     assert!(!ok && err.contains("already exists") && err.contains("--force"), "{err}");
     let (ok, _, err) = run(&["adapt", "--videos", demo.to_str().unwrap(), "--task", "stamp-paper", "--save", "../evil"]);
