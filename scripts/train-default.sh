@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Reproduces the model files shipped in assets/ on a 2-core CPU, in order: the data, the frame
 # autoencoder, the pretrained WAM, the meta-trained WAM and the baselines. Every step is seeded.
-# Wall times measured on this machine (2 cores) are in the comments; about 6.5 h in all.
+# Wall times measured on this machine (2 cores) are in the comments; about 6.7 h in all.
 # Usage: scripts/train-default.sh [PRETRAIN_STEPS]   (wam-pretrain's steps; default 12000)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -30,14 +30,19 @@ $W pretrain --data data/train --steps "$PRE" --early-frac 0.5 --seed 0 --out ass
 # the paired human video, normalised keys and queries; the WAM outside the TTT branch learns at
 # 1e-4, the branch 10× faster. The policy's proprioception token also reads the arms' path,
 # where each hand was 8 to 128 steps ago (`--motion-history`, results §30–§31; it carries over
-# into meta-training). The shipped file's pretraining ran in two parts, 3 000 steps and then
-# `--resume` to 12 000 (the first run, left going, logged the same losses to the bit over the
-# 1 574 steps both ran), about 50 min with the machine shared part of the time; its
-# meta-training 2 881 s (48 min, 0.96 s a step); fingerprint 27cb9d5c6a9c8a61.
+# into meta-training). The dropped vectors still teach (`--variant-teacher`, results §32): a
+# training-only term, weight 0.1, pulls each TTT block's read-out of the adapted memory on the
+# robot clip towards the vector of the variant the example performs, on the TTT branch alone; at
+# test time the memory is written from the human video alone. The shipped file's pretraining
+# ran in two parts, 3 000 steps and then `--resume` to 12 000 (the first run, left going, logged
+# the same losses to the bit over the 1 574 steps both ran), about 50 min with the machine
+# shared part of the time; its meta-training 3 531 s (59 min, 1.18 s a step, the machine shared
+# with evaluations part of the time); fingerprint 8c8bfad3080cae7c.
 $W pretrain --oracle --variant-at-ttt --motion-history --data data/train --steps 12000 --early-frac 0.5 --seed 0 \
   --out out/wam-variant-at-ttt.safetensors --log out/pretrain-variant-at-ttt.jsonl
 $W meta-train --data data/train --init out/wam-variant-at-ttt.safetensors --steps 3000 --seed 0 \
   --eta 1 --lambda 10 --vg off --human-clips 4 --qk-norm --early-frac 0.5 --lr 1e-4 --ttt-lr-scale 10 \
+  --variant-teacher out/wam-variant-at-ttt.safetensors --teacher-weight 0.1 \
   --out assets/wam.safetensors --log out/meta-train.jsonl
 # The no-kvm baseline (paper Table 2, λ = 0): wam's meta-training, with the KVM term dropped, so
 # the inner step is the L_vg step alone (`--vg first-order`; with `--vg off` and λ = 0 it would

@@ -31,9 +31,11 @@ fn shipped_models_load_and_fit_together() {
     assert_eq!((nk.eta, nk.lambda, nk.vg, nk.human_clips), (1.0, 0.0, wam_core::model::meta::VgGrad::FirstOrder, 4));
     assert!(wam.wam.cfg.state_norm.is_some(), "the shipped WAM standardises its proprioception");
     // The shipped WAM records the inner loop it was meta-trained with (η 1, λ 10, no L_vg
-    // step, 4 clips spread over the paired video); test time uses it.
+    // step, 4 clips spread over the paired video; its backbone's variant vectors teaching the
+    // read-out at weight 0.1, results §32, where no-kvm had no teacher); test time uses it.
     let inner = wam.inner.expect("the shipped WAM records its inner loop");
-    assert_eq!((inner.eta, inner.lambda, inner.vg, inner.human_clips), (1.0, 10.0, wam_core::model::meta::VgGrad::Off, 4));
+    assert_eq!((inner.eta, inner.lambda, inner.vg, inner.human_clips, inner.teacher_weight), (1.0, 10.0, wam_core::model::meta::VgGrad::Off, 4, 0.1));
+    assert_eq!(nk.teacher_weight, 0.0);
     assert_eq!((wam.adapt_config().eta, wam.adapt_config().lambda), (1.0, 10.0));
     // and a demo writes as many clips into a memory as each paired video did there; a model
     // meta-trained without spread clips, or not at all, takes 16.
