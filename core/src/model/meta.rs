@@ -64,8 +64,9 @@ fn is_zero_f64(x: &f64) -> bool {
 /// one `[task × variant goals, D]` per TTT block. Its term pulls each TTT block's read-out
 /// θ_O f_{W_N}(θ_Q z) on the robot clip towards the vector of the variant the example performs,
 /// so that the memory written from the human video hands the policy what the vector handed it
-/// during pretraining. It reaches the TTT branch only (the read-out's input z is held fixed),
-/// and nothing of it exists at test time: the memory is still written from the human video alone.
+/// during pretraining. It reaches the TTT branch only (the read-out's input z and the human
+/// clips' tokens the memory is written from are held fixed), and nothing of it exists at test
+/// time: the memory is still written from the human video alone.
 pub struct VariantTeacher<'a> {
     /// The vectors, one tensor per TTT block in block order (constants).
     pub vectors: &'a [Tensor],
