@@ -17,10 +17,10 @@ use std::time::Instant;
 use wam_core::model::adapt::{adapt, memory_stats, AdaptConfig};
 use wam_core::model::ae::{AeConfig, TrainedAe};
 use wam_core::model::candle_core::{Device, Tensor};
-use wam_core::model::meta::{meta_loss, second_order_enabled, MetaConfig, VgGrad};
+use wam_core::model::meta::{meta_loss, second_order_enabled, MetaConfig, VariantTeacher, VgGrad};
 use wam_core::model::pipeline::{memory_from_videos, videos_to_clips, weights_digest, DEMO_CLIPS};
 use wam_core::model::policy::{imagine, Combine, Policy};
-use wam_core::model::samples::goal_of;
+use wam_core::model::samples::{goal_of, variant_goal_count};
 use wam_core::model::stages::TrainedWam;
 use wam_core::model::wam::{flow_loss, randn, sample, FlowBatch, Mode, WamConfig};
 use wam_core::sim::expert::{human_episode, RecordOptions};
@@ -157,6 +157,27 @@ fn measure(o: &ModelBench) -> Result<Value> {
             Ok(())
         })?;
         put(&mut out, "meta_step_first_order_b16", t, 0.0);
+        // The step this model's own meta-training ran (the inner loop its checkpoint records:
+        // clips a demo, the inner objective, the variant teacher with vectors of the right
+        // shape), what `wam meta-train` with its recipe spends a step on.
+        if let Some(cfg) = m.inner.filter(|c| c.vg != VgGrad::Exact) {
+            let n = cfg.human_clips.max(1);
+            let human = randn(&[b, n * lv, c.token_dim()], &mut r, &dev)?;
+            let rows = variant_goal_count();
+            let vectors: Vec<Tensor> = m.wam.ttt_blocks().iter().map(|_| randn(&[rows, c.dim], &mut r, &dev)).collect::<Result<_, _>>()?;
+            let teacher_goal = Tensor::new((0..b).map(|i| (i % rows) as u32).collect::<Vec<_>>().as_slice(), &dev)?;
+            let teacher = (cfg.teacher_weight > 0.0).then(|| VariantTeacher { vectors: &vectors, goal: &teacher_goal });
+            let t = time(o.reps, &mut || {
+                let l = meta_loss(&m.wam, &human, &fb, &cfg, teacher.as_ref(), &mut r)?;
+                match &l.teacher {
+                    Some(tl) => (&l.outer + (tl * cfg.teacher_weight)?)?.backward()?,
+                    None => l.outer.backward()?,
+                };
+                Ok(())
+            })?;
+            put(&mut out, "meta_step_recipe_b16", t, 0.0);
+            out.insert("meta_step_recipe".into(), json!(cfg));
+        }
         if second_order_enabled() {
             meta_exact(&mut out)?;
         } else {
@@ -319,6 +340,7 @@ fn print_table(r: &Value) {
     row("training step (forward + backward), batch 16", "train_step_b16");
     row("meta-training step, first order, batch 16", "meta_step_first_order_b16");
     row("meta-training step, exact, batch 16", "meta_step_exact_b16");
+    row("meta-training step, the model's own recipe, batch 16", "meta_step_recipe_b16");
     row("adaptation, 10 s video (16 clips), N = 1", "adapt_10s");
     if let Some(n) = f("demo_to_memory_clips") {
         row(&format!("demo to memory (encode + inner loop, {n} clips)"), "demo_to_memory");
@@ -399,7 +421,17 @@ fn compare(o: &ModelBench, other: &Path) -> Result<()> {
         theirs.push(other_figures(other, o)?);
     }
     let best = |vs: &[Value], k: &str| vs.iter().filter_map(|v| v.get(k).and_then(|x| x.as_f64())).fold(None, |a: Option<f64>, x| Some(a.map_or(x, |a| a.min(x))));
-    let keys = ["policy_step_ms", "policy_sample_only_ms", "adapt_10s_ms", "preview_16_ms", "forward_b16_ms", "train_step_b16_ms", "meta_step_first_order_b16_ms", "meta_step_exact_b16_ms"];
+    let keys = [
+        "policy_step_ms",
+        "policy_sample_only_ms",
+        "adapt_10s_ms",
+        "preview_16_ms",
+        "forward_b16_ms",
+        "train_step_b16_ms",
+        "meta_step_first_order_b16_ms",
+        "meta_step_exact_b16_ms",
+        "meta_step_recipe_b16_ms",
+    ];
     let mut table = Map::new();
     // With --json, stdout holds the JSON alone (the table goes to stderr), so it parses.
     let mut text = format!("{:<32} {:>12} {:>12} {:>8}\n", format!("figure (best of {}, ms)", o.rounds), "this build", "other", "speed-up");

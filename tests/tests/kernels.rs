@@ -164,3 +164,35 @@ fn fused_bias_add_and_gated_residual_match_the_composed_ops_in_value_and_gradien
         assert!(bias_add(x.as_tensor(), &Tensor::zeros(7, dtype, &dev).unwrap()).is_err());
     }
 }
+
+#[test]
+fn batched_products_match_candle_in_value_and_gradients_on_strided_and_broadcast_operands() {
+    use wam_core::model::kernels::bmm;
+    let dev = Device::Cpu;
+    let mut r = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(9);
+    for (dtype, tol) in [(DType::F64, 1e-12), (DType::F32, 1e-5)] {
+        let mut t = |shape: &[usize]| Var::from_tensor(&wam_core::model::wam::randn(shape, &mut r, &dev).unwrap().to_dtype(dtype).unwrap()).unwrap();
+        // (lhs, rhs, the lhs read through its transpose): per-example memories [B, H, ·, ·]; a
+        // transposed view (Kᵀ in the KVM gradient); one memory read by a batch (batch 1
+        // broadcast); and plain 3-D.
+        let cases = [(t(&[3, 4, 5, 6]), t(&[3, 4, 6, 7]), false), (t(&[3, 4, 6, 5]), t(&[3, 4, 6, 7]), true), (t(&[3, 4, 5, 6]), t(&[1, 4, 6, 7]), false), (t(&[5, 9, 4]), t(&[5, 4, 3]), false)];
+        for (i, (a, b, transposed)) in cases.iter().enumerate() {
+            let lhs = if *transposed { a.as_tensor().t().unwrap() } else { a.as_tensor().clone() };
+            let ours = bmm(&lhs, b.as_tensor()).unwrap();
+            let theirs = lhs.broadcast_matmul(b.as_tensor()).unwrap();
+            assert_eq!(ours.dims(), theirs.dims(), "case {i}");
+            assert!(max_diff(&flat(&ours), &flat(&theirs)) < tol, "{dtype:?} case {i} value");
+            // A weighted sum, so every output element's gradient differs.
+            let w = (theirs.ones_like().unwrap().cumsum(theirs.rank() - 1).unwrap() * 0.1).unwrap();
+            let go = (ours * &w).unwrap().sum_all().unwrap().backward().unwrap();
+            let gt = (theirs * &w).unwrap().sum_all().unwrap().backward().unwrap();
+            for (v, name) in [(a, "lhs"), (b, "rhs")] {
+                let (x, y) = (go.get(v.as_tensor()).unwrap(), gt.get(v.as_tensor()).unwrap());
+                assert_eq!(x.dims(), v.dims(), "case {i} {name}");
+                assert!(max_diff(&flat(x), &flat(y)) < 10.0 * tol, "{dtype:?} case {i} {name} gradient");
+            }
+        }
+    }
+    let a = Tensor::zeros((2, 3, 4), DType::F32, &dev).unwrap();
+    assert!(bmm(&a, &Tensor::zeros((2, 5, 4), DType::F32, &dev).unwrap()).is_err(), "inner dimensions differ");
+}

@@ -330,6 +330,10 @@ fn the_workstation_eval_and_bench_write_the_same_memory_from_one_video() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["memory_digest"].as_str(), Some(from_ws.as_str()), "bench model timed another memory");
+    // The meta-training step of the shipped model's own recipe (its four clips a demo and its
+    // variant teacher), as the checkpoint records it.
+    assert!(v["meta_step_recipe_b16_ms"].as_f64().is_some_and(|t| t > 0.0), "{v}");
+    assert_eq!(v["meta_step_recipe"]["human_clips"].as_u64(), Some(4), "{v}");
     // Against another build (here the same binary), --json prints the ratios as JSON alone.
     let out = std::process::Command::new(wam_tests::wam_bin())
         .args([

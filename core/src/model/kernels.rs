@@ -808,6 +808,122 @@ pub fn attention_composed(qkv: &Tensor, heads: usize) -> Result<Tensor> {
     let d = d3 / 3;
     let split = |i: usize| -> Result<Tensor> { qkv.narrow(2, i * d, d)?.reshape((b, l, heads, d / heads))?.transpose(1, 2)?.contiguous() };
     let (q, k, v) = (split(0)?, split(1)?, split(2)?);
-    let att = softmax_scaled(&q.matmul(&k.transpose(2, 3)?.contiguous()?)?, 1.0 / ((d / heads) as f64).sqrt())?;
-    att.matmul(&v)?.transpose(1, 2)?.contiguous()?.reshape((b, l, d))
+    let att = softmax_scaled(&bmm(&q, &k.t()?)?, 1.0 / ((d / heads) as f64).sqrt())?;
+    bmm(&att, &v)?.transpose(1, 2)?.contiguous()?.reshape((b, l, d))
+}
+
+// ----- Batched matrix products -----
+//
+// The memory is one small matrix per (example, head): meta-training's inner step and read-out
+// multiply `[B, H, L, d]` by `[B, H, d, f]` (B·H = 64 products of 256 × 32 × 64 at batch 16 with
+// four clips), and the composed attention of the second-order path does the same per (example,
+// head). Candle runs a batched matmul as one GEMM after another, each below gemm's threading
+// threshold, so all of them run on one core, and copies every transposed operand first. Here each
+// matrix of the batch is a parallel task (a single-threaded GEMM) that reads its operands through
+// their strides, so a transposed view costs no copy and a broadcast operand (stride 0) none
+// either. The backward pass is two more of these products, dA = G Bᵀ and dB = Aᵀ G, so first-
+// and second-order autodiff stay exact.
+
+/// `[…, m, k] · […, k, n]` with equal leading dimensions.
+struct BatchMatmul;
+
+/// The leading dimensions and m, k, n of a batched product, checked.
+fn bmm_dims(l1: &Layout, l2: &Layout) -> Result<(usize, usize, usize, usize)> {
+    let (a, b) = (l1.shape().dims(), l2.shape().dims());
+    let r = a.len();
+    if r < 3 || b.len() != r || a[..r - 2] != b[..r - 2] || a[r - 1] != b[r - 2] {
+        candle_core::bail!("wam-batch-matmul: shapes {a:?} and {b:?} are not […, m, k] and […, k, n] with equal leading dimensions");
+    }
+    Ok((a[..r - 2].iter().product(), a[r - 2], a[r - 1], b[r - 1]))
+}
+
+/// The storage offset of each matrix of a batched operand (its leading dimensions may have any
+/// strides, 0 for a broadcast one).
+fn matrix_offsets(l: &Layout) -> Vec<usize> {
+    let (dims, strides) = (l.shape().dims(), l.stride());
+    let lead = dims.len() - 2;
+    let mut offsets = vec![l.start_offset()];
+    for j in 0..lead {
+        let prev = std::mem::take(&mut offsets);
+        offsets = prev.iter().flat_map(|&o| (0..dims[j]).map(move |i| o + i * strides[j])).collect();
+    }
+    offsets
+}
+
+fn bmm_impl<T: 'static + Copy + Send + Sync + Default>(a: &[T], la: &Layout, b: &[T], lb: &Layout, one: T) -> Result<Vec<T>> {
+    let (_, m, k, n) = bmm_dims(la, lb)?;
+    let (oa, ob) = (matrix_offsets(la), matrix_offsets(lb));
+    let r = la.stride().len();
+    let ((ars, acs), (brs, bcs)) = ((la.stride()[r - 2], la.stride()[r - 1]), (lb.stride()[r - 2], lb.stride()[r - 1]));
+    // The last element each matrix addresses must lie inside its storage (`mm`'s contract).
+    let last = |o: usize, rows: usize, cols: usize, rs: usize, cs: usize| o + rows.saturating_sub(1) * rs + cols.saturating_sub(1) * cs;
+    if oa.iter().any(|&o| last(o, m, k, ars, acs) >= a.len().max(1)) || ob.iter().any(|&o| last(o, k, n, brs, bcs) >= b.len().max(1)) {
+        candle_core::bail!("wam-batch-matmul: a layout addresses past its storage");
+    }
+    let mut out = vec![T::default(); oa.len() * m * n];
+    if m * n == 0 || k == 0 {
+        return Ok(out);
+    }
+    out.par_chunks_mut(m * n).zip(oa.par_iter().zip(&ob)).for_each(|(o, (&pa, &pb))| {
+        // SAFETY: the bounds of every matrix were checked above; each task owns its output.
+        unsafe { mm(m, n, k, (o.as_mut_ptr(), n, 1), (a.as_ptr().add(pa), ars, acs), (b.as_ptr().add(pb), brs, bcs), one) }
+    });
+    Ok(out)
+}
+
+fn cpu_values<'a>(s: &'a CpuStorage, what: &str) -> Result<CpuSlice<'a>> {
+    match s {
+        CpuStorage::F32(v) => Ok(CpuSlice::F32(v)),
+        CpuStorage::F64(v) => Ok(CpuSlice::F64(v)),
+        _ => candle_core::bail!("{what}: only f32 and f64 are supported"),
+    }
+}
+
+impl CustomOp2 for BatchMatmul {
+    fn name(&self) -> &'static str {
+        "wam-batch-matmul"
+    }
+    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<(CpuStorage, Shape)> {
+        bmm_dims(l1, l2)?;
+        let out = match (cpu_values(s1, self.name())?, cpu_values(s2, self.name())?) {
+            (CpuSlice::F32(a), CpuSlice::F32(b)) => CpuStorage::F32(bmm_impl(a, l1, b, l2, 1f32)?),
+            (CpuSlice::F64(a), CpuSlice::F64(b)) => CpuStorage::F64(bmm_impl(a, l1, b, l2, 1f64)?),
+            _ => candle_core::bail!("{}: mixed dtypes", self.name()),
+        };
+        let mut dims = l1.shape().dims().to_vec();
+        let r = dims.len();
+        dims[r - 1] = l2.shape().dims()[r - 1];
+        Ok((out, Shape::from(dims)))
+    }
+    fn bwd(&self, a: &Tensor, b: &Tensor, _res: &Tensor, g: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        Ok((Some(bmm(g, &b.t()?)?), Some(bmm(&a.t()?, g)?)))
+    }
+}
+
+/// A batched matrix product `[…, m, k] · […, k, n]`, leading dimensions broadcast as
+/// `broadcast_matmul` does: each matrix of the batch is one parallel task. Candle's matmul
+/// where the batch is one or two large products (gemm splits those over the cores itself), or
+/// off the CPU.
+pub fn bmm(a: &Tensor, b: &Tensor) -> Result<Tensor> {
+    let (ra, rb) = (a.rank(), b.rank());
+    let cpu_float = a.device().is_cpu() && a.dtype() == b.dtype() && matches!(a.dtype(), candle_core::DType::F32 | candle_core::DType::F64);
+    if !cpu_float || ra < 3 || ra != rb {
+        return a.broadcast_matmul(b);
+    }
+    let (da, db) = (a.dims(), b.dims());
+    let lead: Vec<usize> = da[..ra - 2].iter().zip(&db[..ra - 2]).map(|(&x, &y)| x.max(y)).collect();
+    let count: usize = lead.iter().product();
+    let (m, k, n) = (da[ra - 2], da[ra - 1], db[ra - 1]);
+    if count < 2 * rayon::current_num_threads() && m * k * n >= 48 * 48 * 256 {
+        return a.broadcast_matmul(b);
+    }
+    let widen = |t: &Tensor, d: &[usize]| -> Result<Tensor> {
+        if d[..ra - 2] == lead[..] {
+            return Ok(t.clone());
+        }
+        let mut to = lead.clone();
+        to.extend_from_slice(&d[ra - 2..]);
+        t.broadcast_as(to)
+    };
+    widen(a, da)?.apply_op2(&widen(b, db)?, BatchMatmul)
 }

@@ -132,6 +132,7 @@ impl FastWeights {
     }
 }
 
+use super::kernels::bmm;
 /// GELU (tanh form), fused ([`super::kernels`]).
 pub use super::kernels::{gelu, gelu_grad};
 
@@ -219,12 +220,12 @@ impl TttLayer {
 
     /// f_W(x) for per-head inputs `[B, H, L, d]`.
     pub fn apply(&self, fast: &FastWeights, x: &Tensor) -> Result<Tensor> {
+        // Broadcasting products: one memory (batch 1) can be read by many queries' batches.
         match (&self.cfg.kind, &fast.w2) {
-            // Broadcasting matmuls: one memory (batch 1) can be read by many queries' batches.
-            (FastKind::Linear, _) => x.broadcast_matmul(&fast.w1),
-            (FastKind::Mlp, Some(w2)) => x + gelu(&x.broadcast_matmul(&fast.w1)?)?.broadcast_matmul(w2)?,
-            (FastKind::MlpLn, Some(w2)) => x + head_norm(&gelu(&x.broadcast_matmul(&fast.w1)?)?.broadcast_matmul(w2)?)?.0,
-            (FastKind::LowRank, Some(w2)) => x.broadcast_matmul(&fast.w1)?.broadcast_matmul(w2),
+            (FastKind::Linear, _) => bmm(x, &fast.w1),
+            (FastKind::Mlp, Some(w2)) => x + bmm(&gelu(&bmm(x, &fast.w1)?)?, w2)?,
+            (FastKind::MlpLn, Some(w2)) => x + head_norm(&bmm(&gelu(&bmm(x, &fast.w1)?)?, w2)?)?.0,
+            (FastKind::LowRank, Some(w2)) => bmm(&bmm(x, &fast.w1)?, w2),
             (_, None) => candle_core::bail!("MLP and low-rank fast weights need W2"),
         }
     }
@@ -243,42 +244,42 @@ impl TttLayer {
     pub fn kvm_grad(&self, fast: &FastWeights, k: &Tensor, v: &Tensor) -> Result<FastWeights> {
         let (_, _, l, d) = k.dims4()?;
         let scale = 2.0 / (l * d) as f64;
-        let kt = k.transpose(2, 3)?.contiguous()?;
+        let kt = k.t()?;
         match (&self.cfg.kind, &fast.w2) {
             (FastKind::Linear, _) => {
                 // L = ‖K W − V‖² / (L d):  ∂L/∂W = (2 / (L d)) Kᵀ (K W − V)
-                let r = (k.matmul(&fast.w1)? - v)?;
-                Ok(FastWeights { w1: (kt.matmul(&r)? * scale)?, w2: None })
+                let r = (bmm(k, &fast.w1)? - v)?;
+                Ok(FastWeights { w1: (bmm(&kt, &r)? * scale)?, w2: None })
             }
             (FastKind::Mlp, Some(w2)) => {
-                let z = k.matmul(&fast.w1)?;
+                let z = bmm(k, &fast.w1)?;
                 let a = gelu(&z)?;
-                let r = ((k + a.matmul(w2)?)? - v)?;
+                let r = ((k + bmm(&a, w2)?)? - v)?;
                 let g = (r * scale)?; // ∂L/∂f
-                let gw2 = a.transpose(2, 3)?.contiguous()?.matmul(&g)?; // aᵀ g
-                let ga = g.matmul(&w2.transpose(2, 3)?.contiguous()?)?; // g W₂ᵀ
+                let gw2 = bmm(&a.t()?, &g)?; // aᵀ g
+                let ga = bmm(&g, &w2.t()?)?; // g W₂ᵀ
                 let gz = (ga * gelu_grad(&z)?)?;
-                Ok(FastWeights { w1: kt.matmul(&gz)?, w2: Some(gw2) })
+                Ok(FastWeights { w1: bmm(&kt, &gz)?, w2: Some(gw2) })
             }
             (FastKind::MlpLn, Some(w2)) => {
-                let z = k.matmul(&fast.w1)?;
+                let z = bmm(k, &fast.w1)?;
                 let a = gelu(&z)?;
-                let (n, inv) = head_norm(&a.matmul(w2)?)?;
+                let (n, inv) = head_norm(&bmm(&a, w2)?)?;
                 // ∂L/∂LN(y), then through the LayerNorm: ∂L/∂y = (g − mean(g) − n · mean(g ⊙ n)) / σ.
                 let g = (((k + &n)? - v)? * scale)?;
                 let gn = (&g * &n)?.mean_keepdim(D::Minus1)?;
                 let gy = g.broadcast_sub(&g.mean_keepdim(D::Minus1)?)?.sub(&n.broadcast_mul(&gn)?)?.broadcast_mul(&inv)?;
-                let gw2 = a.transpose(2, 3)?.contiguous()?.matmul(&gy)?;
-                let ga = gy.matmul(&w2.transpose(2, 3)?.contiguous()?)?;
+                let gw2 = bmm(&a.t()?, &gy)?;
+                let ga = bmm(&gy, &w2.t()?)?;
                 let gz = (ga * gelu_grad(&z)?)?;
-                Ok(FastWeights { w1: kt.matmul(&gz)?, w2: Some(gw2) })
+                Ok(FastWeights { w1: bmm(&kt, &gz)?, w2: Some(gw2) })
             }
             (FastKind::LowRank, Some(w2)) => {
                 // L = ‖K W₁ W₂ − V‖² / (L d):  ∂L/∂W₂ = (K W₁)ᵀ g,  ∂L/∂W₁ = Kᵀ g W₂ᵀ
-                let a = k.matmul(&fast.w1)?;
-                let g = ((a.matmul(w2)? - v)? * scale)?;
-                let gw2 = a.transpose(2, 3)?.contiguous()?.matmul(&g)?;
-                let gw1 = kt.matmul(&g.matmul(&w2.transpose(2, 3)?.contiguous()?)?)?;
+                let a = bmm(k, &fast.w1)?;
+                let g = ((bmm(&a, w2)? - v)? * scale)?;
+                let gw2 = bmm(&a.t()?, &g)?;
+                let gw1 = bmm(&kt, &bmm(&g, &w2.t()?)?)?;
                 Ok(FastWeights { w1: gw1, w2: Some(gw2) })
             }
             (_, None) => candle_core::bail!("MLP and low-rank fast weights need W2"),
