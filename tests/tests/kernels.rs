@@ -196,3 +196,20 @@ fn batched_products_match_candle_in_value_and_gradients_on_strided_and_broadcast
     let a = Tensor::zeros((2, 3, 4), DType::F32, &dev).unwrap();
     assert!(bmm(&a, &Tensor::zeros((2, 5, 4), DType::F32, &dev).unwrap()).is_err(), "inner dimensions differ");
 }
+
+#[test]
+fn the_kernels_exponential_is_within_f32_rounding_of_libm_over_its_range() {
+    use wam_core::model::kernels::exp_f32;
+    // Every 997th f32 in [−87, 88] and the ends, against libm's f64 exp.
+    let mut worst: f64 = 0.0;
+    let (lo, hi) = ((-87.0f32).to_bits(), 88.0f32.to_bits());
+    // Bit patterns from +0 up to 88 and from −0 down to −87.
+    let xs = (0..=hi).step_by(997).chain((0x8000_0000..=lo).step_by(997)).map(f32::from_bits).chain([-87.0, 0.0, 88.0]);
+    for x in xs {
+        let (ours, truth) = (exp_f32(x) as f64, (x as f64).exp());
+        worst = worst.max((ours - truth).abs() / truth);
+    }
+    assert!(worst < 4e-7, "worst relative error {worst:e}");
+    // Clamped outside, so GELU's tanh and the softmax saturate instead of overflowing.
+    assert!(exp_f32(1e4).is_finite() && exp_f32(-1e4) > 0.0 && exp_f32(-1e4) < 1e-37);
+}

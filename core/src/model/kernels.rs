@@ -30,6 +30,46 @@ enum Order {
     Second,
 }
 
+/// e^x in f32 from arithmetic alone, with no call into libm, so the loops around it vectorise
+/// (glibc's expf was 5 % of a meta-training step and kept GELU and the softmax scalar):
+/// x = n ln 2 + r with |r| ≤ ln 2 / 2, e^r by its Taylor series to r⁷ (truncation under 6e-9
+/// relative, below f32's rounding), 2ⁿ from the exponent bits. x is clamped to [−87, 88],
+/// where e^x stays a normal f32 (GELU's tanh and the softmax have saturated well before).
+#[inline(always)]
+pub fn exp_f32(x: f32) -> f32 {
+    // ln 2 in two parts: the first has 9 significant bits, so n · LN2_HI is exact for |n| ≤ 127.
+    const LN2_HI: f32 = 0.693_359_4;
+    const LN2_LO: f32 = -2.121_944_4e-4;
+    // Adding and taking away 1.5 · 2²³ rounds to the nearest integer in plain arithmetic
+    // (`f32::round` is a libm call on x86-64's baseline).
+    const ROUND: f32 = 12_582_912.0;
+    let x = x.clamp(-87.0, 88.0);
+    let n = (x * std::f32::consts::LOG2_E + ROUND) - ROUND;
+    let r = (x - n * LN2_HI) - n * LN2_LO;
+    let p = 1.0 + r * (1.0 + r * (0.5 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0 + r * (1.0 / 5040.0)))))));
+    p * f32::from_bits(((n as i32 + 127) << 23) as u32)
+}
+
+/// The exponential of our kernels: [`exp_f32`] in f32, libm's in f64 (the tests' reference
+/// precision).
+trait ExpK: Copy {
+    fn exp_k(self) -> Self;
+}
+
+impl ExpK for f32 {
+    #[inline(always)]
+    fn exp_k(self) -> f32 {
+        exp_f32(self)
+    }
+}
+
+impl ExpK for f64 {
+    #[inline(always)]
+    fn exp_k(self) -> f64 {
+        self.exp()
+    }
+}
+
 macro_rules! gelu_at {
     ($t:ty, $order:expr, $x:expr) => {{
         let x: $t = $x;
@@ -38,7 +78,7 @@ macro_rules! gelu_at {
         let x2 = x * x;
         // tanh from one exp: glibc's tanhf (built on expm1f) was a quarter of the model's
         // time; this form is exact to ~1e-7 absolute and saturates correctly (e^{2u} → ∞ or 0).
-        let t = 1.0 - 2.0 / ((2.0 * c * (x + a * x2 * x)).exp() + 1.0);
+        let t = 1.0 - 2.0 / ((2.0 * c * (x + a * x2 * x)).exp_k() + 1.0);
         match $order {
             Order::Value => 0.5 * x * (1.0 + t),
             Order::First => {
@@ -54,12 +94,47 @@ macro_rules! gelu_at {
     }};
 }
 
+/// One chunk of f32 GELU (or a derivative), one loop per order so that it vectorises.
+#[inline(always)]
+fn gelu_chunk_f32(o: &mut [f32], x: &[f32], order: Order) {
+    match order {
+        Order::Value => o.iter_mut().zip(x).for_each(|(o, &x)| *o = gelu_at!(f32, Order::Value, x)),
+        Order::First => o.iter_mut().zip(x).for_each(|(o, &x)| *o = gelu_at!(f32, Order::First, x)),
+        Order::Second => o.iter_mut().zip(x).for_each(|(o, &x)| *o = gelu_at!(f32, Order::Second, x)),
+    }
+}
+
+/// [`gelu_chunk_f32`] compiled for AVX2 and FMA (8 lanes instead of SSE's 4). Rust does not
+/// contract `a * b + c` into an FMA by itself, so both versions give the same bits.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn gelu_chunk_f32_avx2(o: &mut [f32], x: &[f32], order: Order) {
+    gelu_chunk_f32(o, x, order)
+}
+
+/// Whether this CPU runs the AVX2 versions (checked once; the answer is cached by std).
+fn avx2() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
 fn map_f32(xs: &[f32], order: Order) -> Vec<f32> {
     let mut out = vec![0f32; xs.len()];
+    let wide = avx2();
     out.par_chunks_mut(GRAIN).zip(xs.par_chunks(GRAIN)).for_each(|(o, x)| {
-        for (o, &x) in o.iter_mut().zip(x) {
-            *o = gelu_at!(f32, order, x);
+        #[cfg(target_arch = "x86_64")]
+        if wide {
+            // SAFETY: the CPU has AVX2 and FMA (checked above).
+            return unsafe { gelu_chunk_f32_avx2(o, x, order) };
         }
+        let _ = wide;
+        gelu_chunk_f32(o, x, order)
     });
     out
 }
@@ -299,11 +374,9 @@ macro_rules! softmax_row {
     ($t:ty, $row:expr, $s:expr) => {{
         let (r, s): (&mut [$t], $t) = ($row, $s);
         let m = r.iter().fold(<$t>::NEG_INFINITY, |a, &b| a.max(b));
-        let mut z = 0 as $t;
-        for v in r.iter_mut() {
-            *v = (s * (*v - m)).exp();
-            z += *v;
-        }
+        // The exponentials in a loop of their own, which vectorises; the sum in order after it.
+        r.iter_mut().for_each(|v| *v = (s * (*v - m)).exp_k());
+        let z: $t = r.iter().sum();
         let inv = 1.0 / z;
         r.iter_mut().for_each(|v| *v *= inv);
     }};
