@@ -16,9 +16,11 @@ $W train-ae --data data/ae --steps 2500 --warmup 100 --seed 0 --out assets/ae.sa
 [ -f data/train/manifest.json ] || $W datagen --episodes 24 --seed 20000 --out data/train
 # Pretraining (`wam-pretrain`, the no-ttt and no-meta baselines): proprioception standardised
 # from the data (heights relative to the table top), 12 000 steps of batch 16 with half the
-# examples from the first 16 steps of their episode: the recipe of wam's backbone below without
-# its variant vectors (docs/results.md §17), 0.19 s a step, 38 min.
-$W pretrain --data data/train --steps "$PRE" --early-frac 0.5 --seed 0 --out assets/wam-pretrain.safetensors --log out/pretrain.jsonl
+# examples from the first 16 steps of their episode, the proprioception token also reading the
+# arms' path (`--motion-history`): the recipe of wam's backbone below without its variant
+# vectors (docs/results.md §17, §31). 2 993 s (50 min) with the machine shared part of the time;
+# the shipped file is this line's run (session 26, fingerprint 4b2505199c203165).
+$W pretrain --motion-history --data data/train --steps "$PRE" --early-frac 0.5 --seed 0 --out assets/wam-pretrain.safetensors --log out/pretrain.jsonl
 # The method, `wam` (docs/results.md §12–§16): first a policy pretrained with the variant where
 # a memory's read-out enters (`--variant-at-ttt`: a learned vector per task × variant added to the
 # video tokens after each TTT block; privileged labels in pretraining only — the paper's
@@ -44,14 +46,12 @@ $W meta-train --data data/train --init out/wam-variant-at-ttt.safetensors --step
   --eta 1 --lambda 10 --vg off --human-clips 4 --qk-norm --early-frac 0.5 --lr 1e-4 --ttt-lr-scale 10 \
   --variant-teacher out/wam-variant-at-ttt.safetensors --teacher-weight 0.1 \
   --out assets/wam.safetensors --log out/meta-train.jsonl
-# The no-kvm baseline (paper Table 2, λ = 0): wam's meta-training, with the KVM term dropped, so
-# the inner step is the L_vg step alone (`--vg first-order`; with `--vg off` and λ = 0 it would
-# write nothing, results §14's N0). It is not yet retrained on the backbone that reads the arms'
-# path: it starts from wam's previous backbone, the same pretraining without `--motion-history`
-# (0.155 s a step, 31 min). 3 000 steps, 1.1 s a step, 55 min.
-$W pretrain --oracle --variant-at-ttt --data data/train --steps 12000 --early-frac 0.5 --seed 0 \
-  --out out/wam-variant-at-ttt-no-path.safetensors --log out/pretrain-variant-at-ttt-no-path.jsonl
-$W meta-train --data data/train --init out/wam-variant-at-ttt-no-path.safetensors --steps 3000 --seed 0 \
+# The no-kvm baseline (paper Table 2, λ = 0): wam's meta-training from the same backbone, with
+# the KVM term dropped, so the inner step is the L_vg step alone (`--vg first-order`; with
+# `--vg off` and λ = 0 it would write nothing, results §14's N0), and without the variant
+# teacher (its term pulls the read-out of the memory the KVM step writes). 3 000 steps,
+# NK_TIME.
+$W meta-train --data data/train --init out/wam-variant-at-ttt.safetensors --steps 3000 --seed 0 \
   --eta 1 --lambda 0 --vg first-order --human-clips 4 --qk-norm --early-frac 0.5 --lr 1e-4 --ttt-lr-scale 10 \
   --out assets/wam-no-kvm.safetensors --log out/meta-train-no-kvm.jsonl
 # The oracle diagnostic (the variant in the goal; not a method of the paper): pretrained from
