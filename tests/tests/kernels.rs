@@ -195,6 +195,9 @@ fn batched_products_match_candle_in_value_and_gradients_on_strided_and_broadcast
     }
     let a = Tensor::zeros((2, 3, 4), DType::F32, &dev).unwrap();
     assert!(bmm(&a, &Tensor::zeros((2, 5, 4), DType::F32, &dev).unwrap()).is_err(), "inner dimensions differ");
+    // An empty inner dimension gives zeros.
+    let e = bmm(&Tensor::zeros((2, 3, 0), DType::F32, &dev).unwrap(), &Tensor::zeros((2, 0, 4), DType::F32, &dev).unwrap()).unwrap();
+    assert_eq!((e.dims(), flat(&e).iter().all(|&v| v == 0.0)), (&[2, 3, 4][..], true));
 }
 
 #[test]

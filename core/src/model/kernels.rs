@@ -928,14 +928,14 @@ fn bmm_impl<T: 'static + Copy + Send + Sync + Default>(a: &[T], la: &Layout, b: 
     let (oa, ob) = (matrix_offsets(la), matrix_offsets(lb));
     let r = la.stride().len();
     let ((ars, acs), (brs, bcs)) = ((la.stride()[r - 2], la.stride()[r - 1]), (lb.stride()[r - 2], lb.stride()[r - 1]));
-    // The last element each matrix addresses must lie inside its storage (`mm`'s contract).
-    let last = |o: usize, rows: usize, cols: usize, rs: usize, cs: usize| o + rows.saturating_sub(1) * rs + cols.saturating_sub(1) * cs;
-    if oa.iter().any(|&o| last(o, m, k, ars, acs) >= a.len().max(1)) || ob.iter().any(|&o| last(o, k, n, brs, bcs) >= b.len().max(1)) {
-        candle_core::bail!("wam-batch-matmul: a layout addresses past its storage");
-    }
     let mut out = vec![T::default(); oa.len() * m * n];
     if m * n == 0 || k == 0 {
         return Ok(out);
+    }
+    // The last element each matrix addresses must lie inside its storage (`mm`'s contract).
+    let last = |o: usize, rows: usize, cols: usize, rs: usize, cs: usize| o + (rows - 1) * rs + (cols - 1) * cs;
+    if oa.iter().any(|&o| last(o, m, k, ars, acs) >= a.len()) || ob.iter().any(|&o| last(o, k, n, brs, bcs) >= b.len()) {
+        candle_core::bail!("wam-batch-matmul: a layout addresses past its storage");
     }
     out.par_chunks_mut(m * n).zip(oa.par_iter().zip(&ob)).for_each(|(o, (&pa, &pb))| {
         // SAFETY: the bounds of every matrix were checked above; each task owns its output.
