@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Reproduces the model files shipped in assets/ on a 2-core CPU, in order: the data, the frame
 # autoencoder, the pretrained WAM, the meta-trained WAM and the baselines. Every step is seeded.
-# Wall times measured on this machine (2 cores) are in the comments; about 6.7 h in all.
+# Wall times measured on this machine (2 cores) are in the comments; about 6.6 h in all.
 # Usage: scripts/train-default.sh [PRETRAIN_STEPS]   (wam-pretrain's steps; default 12000)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -50,7 +50,8 @@ $W meta-train --data data/train --init out/wam-variant-at-ttt.safetensors --step
 # the KVM term dropped, so the inner step is the L_vg step alone (`--vg first-order`; with
 # `--vg off` and λ = 0 it would write nothing, results §14's N0), and without the variant
 # teacher (its term pulls the read-out of the memory the KVM step writes). 3 000 steps,
-# NK_TIME.
+# 3 675 s (61 min, 1.22 s a step, the machine shared with evaluations part of the time; the
+# shipped file is this line's run, session 28, fingerprint 158ef4fe5358e24c).
 $W meta-train --data data/train --init out/wam-variant-at-ttt.safetensors --steps 3000 --seed 0 \
   --eta 1 --lambda 0 --vg first-order --human-clips 4 --qk-norm --early-frac 0.5 --lr 1e-4 --ttt-lr-scale 10 \
   --out assets/wam-no-kvm.safetensors --log out/meta-train-no-kvm.jsonl
@@ -67,8 +68,10 @@ $W pretrain --oracle --motion-history --data data/train --steps 12000 --early-fr
   --out assets/wam-oracle.safetensors --log out/train-oracle.jsonl
 # The paper's other baselines, from wam-pretrain with wam's meta-training settings: 3 000 steps,
 # half the examples from the first 16 steps, the WAM at 1e-4 (lora's adapter, in the TTT branch,
-# 10× faster; docs/results.md §22). cotrain 14 min (0.28 s a step), icl 35 min (0.71 s a step),
-# lora 17 min (0.33 s a step).
+# 10× faster; docs/results.md §22, §33). The shipped cotrain and lora are these lines' runs
+# (session 28; the machine shared with evaluations): cotrain 919 s (15 min), lora 1 319 s (22 min).
+# The shipped icl is not yet: it was trained from the previous wam-pretrain, the same recipe
+# without `--motion-history` (session 17, fingerprint 56b50b49f68e1673, 35 min, 0.71 s a step).
 for m in cotrain icl lora; do
   $W train-baseline $m --data data/train --init assets/wam-pretrain.safetensors --steps 3000 --seed 0 \
     --early-frac 0.5 --lr 1e-4 --ttt-lr-scale 10 --out assets/wam-$m.safetensors --log out/train-$m.jsonl

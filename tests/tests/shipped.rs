@@ -22,11 +22,10 @@ fn shipped_models_load_and_fit_together() {
     let afp = ae.fingerprint.clone().unwrap();
     assert_eq!(pre.ae_fingerprint, afp);
     assert_eq!(wam.ae_fingerprint, afp);
-    // The no-kvm baseline is wam's meta-training with λ = 0, so its inner step is the L_vg step
-    // alone (first-order): the same model and inner loop otherwise (results §20), from wam's
-    // previous backbone, which did not read the arms' path (results §31).
-    let wam_without_path = wam_core::model::wam::WamConfig { motion_history: false, ..wam.wam.cfg.clone() };
-    assert_eq!((no_kvm.ae_fingerprint.as_str(), no_kvm.stage.as_str(), &no_kvm.wam.cfg), (afp.as_str(), "meta-train", &wam_without_path));
+    // The no-kvm baseline is wam's meta-training with λ = 0 from the same backbone, so its inner
+    // step is the L_vg step alone (first-order): the same model and inner loop otherwise
+    // (results §20, §33).
+    assert_eq!((no_kvm.ae_fingerprint.as_str(), no_kvm.stage.as_str(), &no_kvm.wam.cfg), (afp.as_str(), "meta-train", &wam.wam.cfg));
     let nk = no_kvm.inner.expect("no-kvm records its inner loop");
     assert_eq!((nk.eta, nk.lambda, nk.vg, nk.human_clips), (1.0, 0.0, wam_core::model::meta::VgGrad::FirstOrder, 4));
     assert!(wam.wam.cfg.state_norm.is_some(), "the shipped WAM standardises its proprioception");
@@ -45,10 +44,10 @@ fn shipped_models_load_and_fit_together() {
     // Meta-trained from a policy pretrained with the variant at the TTT blocks (results §12–§13),
     // whose variant vectors were dropped: the conditioning names the task only, as
     // wam-pretrain's does, the TTT layers normalise their keys and queries, and the policy reads
-    // the arms' recent path (results §31).
+    // the arms' recent path as wam-pretrain's does (results §31, §33).
     let mut ttt = pre.wam.cfg.ttt.clone().unwrap();
     ttt.0.qk_norm = true;
-    assert_eq!(wam.wam.cfg, wam_core::model::wam::WamConfig { ttt: Some(ttt), motion_history: true, ..pre.wam.cfg.clone() });
+    assert_eq!(wam.wam.cfg, wam_core::model::wam::WamConfig { ttt: Some(ttt), ..pre.wam.cfg.clone() });
     assert!(!wam.wam.cfg.variant_at_ttt && !wam.wam.cfg.variant_goals);
     assert!(!wam.wam.ttt_blocks().is_empty());
     // The oracle diagnostic: pretrained on the same frames, one goal per task × variant.
@@ -57,14 +56,16 @@ fn shipped_models_load_and_fit_together() {
     // It reads the arms' recent path (results §30), as scripts/train-default.sh trains it.
     assert!(oracle.wam.cfg.variant_goals && !oracle.wam.cfg.variant_at_ttt && oracle.wam.cfg.motion_history);
     assert_eq!(oracle.wam.cfg.goals, wam_core::model::samples::variant_goal_count());
-    // cotrain, icl and lora are trained from the shipped wam-pretrain (results §22): its model,
-    // with icl's clips in context, and lora's rank-4 adapters in place of the TTT memory,
-    // written at test time as in its meta-training (η 0.1, no KVM term, the L_vg step).
+    // cotrain and lora are trained from the shipped wam-pretrain (results §22, §33): its model,
+    // and lora's rank-4 adapters in place of the TTT memory, written at test time as in its
+    // meta-training (η 0.1, no KVM term, the L_vg step). icl is not yet retrained on the arms'
+    // path (results §33): its model is wam-pretrain's without it, with two clips in context.
     let cotrain = TrainedWam::load(&asset("wam-cotrain.safetensors"), &dev).expect("assets/wam-cotrain.safetensors");
     assert_eq!((cotrain.ae_fingerprint.as_str(), cotrain.stage.as_str(), &cotrain.wam.cfg), (afp.as_str(), "cotrain", &pre.wam.cfg));
     let icl = TrainedWam::load(&asset("wam-icl.safetensors"), &dev).expect("assets/wam-icl.safetensors");
     assert_eq!((icl.ae_fingerprint.as_str(), icl.stage.as_str()), (afp.as_str(), "icl-train"));
-    assert_eq!(icl.wam.cfg, wam_core::model::wam::WamConfig { icl_clips: 2, ..pre.wam.cfg.clone() });
+    assert_eq!(icl.wam.cfg, wam_core::model::wam::WamConfig { icl_clips: 2, motion_history: false, ..pre.wam.cfg.clone() });
+    assert!(pre.wam.cfg.motion_history, "wam-pretrain reads the arms' path (results §31, §33)");
     let lora = TrainedWam::load(&asset("wam-lora.safetensors"), &dev).expect("assets/wam-lora.safetensors");
     let mut adapter = pre.wam.cfg.ttt.clone().unwrap();
     (adapter.0.kind, adapter.0.fast_hidden) = (wam_core::model::ttt::FastKind::LowRank, 4);
