@@ -16,6 +16,7 @@
 //! GELU is our fused kernel ([`super::kernels`]), differentiable twice; the LayerNorm is written
 //! with tensor ops so its analytic gradient is differentiable too.
 
+use super::kernels::bmm;
 use candle_core::{DType, Result, Tensor, D};
 use candle_nn::{Init, VarBuilder};
 
@@ -132,7 +133,6 @@ impl FastWeights {
     }
 }
 
-use super::kernels::bmm;
 /// GELU (tanh form), fused ([`super::kernels`]).
 pub use super::kernels::{gelu, gelu_grad};
 
