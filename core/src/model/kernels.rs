@@ -105,7 +105,7 @@ fn gelu_chunk_f32(o: &mut [f32], x: &[f32], order: Order) {
 }
 
 /// [`gelu_chunk_f32`] compiled for AVX2 and FMA (8 lanes instead of SSE's 4). Rust does not
-/// contract `a * b + c` into an FMA by itself, so both versions give the same bits.
+/// contract `a * b + c` into an FMA by itself, so both versions do the same arithmetic.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn gelu_chunk_f32_avx2(o: &mut [f32], x: &[f32], order: Order) {
