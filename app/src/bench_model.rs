@@ -168,11 +168,7 @@ fn measure(o: &ModelBench) -> Result<Value> {
             let teacher_goal = Tensor::new((0..b).map(|i| (i % rows) as u32).collect::<Vec<_>>().as_slice(), &dev)?;
             let teacher = (cfg.teacher_weight > 0.0).then(|| VariantTeacher { vectors: &vectors, goal: &teacher_goal });
             let t = time(o.reps, &mut || {
-                let l = meta_loss(&m.wam, &human, &fb, &cfg, teacher.as_ref(), &mut r)?;
-                match &l.teacher {
-                    Some(tl) => (&l.outer + (tl * cfg.teacher_weight)?)?.backward()?,
-                    None => l.outer.backward()?,
-                };
+                meta_loss(&m.wam, &human, &fb, &cfg, teacher.as_ref(), &mut r)?.with_teacher(cfg.teacher_weight)?.backward()?;
                 Ok(())
             })?;
             put(&mut out, "meta_step_recipe_b16", t, 0.0);

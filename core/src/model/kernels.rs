@@ -276,9 +276,17 @@ macro_rules! ln_dx {
 
 fn slices<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> Result<CpuSlice<'a>> {
     let Some((a, b)) = l.contiguous_offsets() else { candle_core::bail!("{what}: the input must be contiguous") };
+    Ok(match cpu_values(s, what)? {
+        CpuSlice::F32(v) => CpuSlice::F32(&v[a..b]),
+        CpuSlice::F64(v) => CpuSlice::F64(&v[a..b]),
+    })
+}
+
+/// The whole f32 or f64 storage (a strided kernel reads it through its layout).
+fn cpu_values<'a>(s: &'a CpuStorage, what: &str) -> Result<CpuSlice<'a>> {
     match s {
-        CpuStorage::F32(v) => Ok(CpuSlice::F32(&v[a..b])),
-        CpuStorage::F64(v) => Ok(CpuSlice::F64(&v[a..b])),
+        CpuStorage::F32(v) => Ok(CpuSlice::F32(v)),
+        CpuStorage::F64(v) => Ok(CpuSlice::F64(v)),
         _ => candle_core::bail!("{what}: only f32 and f64 are supported"),
     }
 }
@@ -944,14 +952,6 @@ fn bmm_impl<T: 'static + Copy + Send + Sync + Default>(a: &[T], la: &Layout, b: 
     Ok(out)
 }
 
-fn cpu_values<'a>(s: &'a CpuStorage, what: &str) -> Result<CpuSlice<'a>> {
-    match s {
-        CpuStorage::F32(v) => Ok(CpuSlice::F32(v)),
-        CpuStorage::F64(v) => Ok(CpuSlice::F64(v)),
-        _ => candle_core::bail!("{what}: only f32 and f64 are supported"),
-    }
-}
-
 impl CustomOp2 for BatchMatmul {
     fn name(&self) -> &'static str {
         "wam-batch-matmul"
@@ -987,7 +987,7 @@ pub fn bmm(a: &Tensor, b: &Tensor) -> Result<Tensor> {
     let lead: Vec<usize> = da[..ra - 2].iter().zip(&db[..ra - 2]).map(|(&x, &y)| x.max(y)).collect();
     let count: usize = lead.iter().product();
     let (m, k, n) = (da[ra - 2], da[ra - 1], db[ra - 1]);
-    if count < 2 * rayon::current_num_threads() && m * k * n >= 48 * 48 * 256 {
+    if count < 2 * rayon::current_num_threads() && m * k * n >= gemm::get_threading_threshold() {
         return a.broadcast_matmul(b);
     }
     let widen = |t: &Tensor, d: &[usize]| -> Result<Tensor> {

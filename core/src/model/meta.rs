@@ -101,6 +101,17 @@ pub struct MetaLoss {
     pub teacher: Option<Tensor>,
 }
 
+impl MetaLoss {
+    /// What meta-training descends: the outer loss, plus the variant teacher's term at its
+    /// weight when there is one.
+    pub fn with_teacher(&self, weight: f64) -> Result<Tensor> {
+        match &self.teacher {
+            Some(t) => &self.outer + (t * weight)?,
+            None => Ok(self.outer.clone()),
+        }
+    }
+}
+
 fn scalar(t: &Tensor) -> Result<f64> {
     t.to_dtype(candle_core::DType::F64)?.to_scalar::<f64>()
 }

@@ -267,10 +267,9 @@ pub fn train_stage(
                     None => None,
                 };
                 let m = meta_loss(&model.wam, human, &fb, meta, teacher.as_ref(), &mut rng)?;
-                let mut loss = (&m.outer + (&m.action_loss * (opts.action_weight - 1.0))?)?;
+                let loss = (m.with_teacher(meta.teacher_weight)? + (&m.action_loss * (opts.action_weight - 1.0))?)?;
                 if let Some(t) = &m.teacher {
                     teacher_term = scalar(t)?;
-                    loss = (loss + (t * meta.teacher_weight)?)?;
                 }
                 (loss, (m.video, m.action, m.inner_vg, m.inner_kvm, m.inner_kvm_after))
             }
