@@ -217,7 +217,7 @@ fn measure(o: &ModelBench) -> Result<Value> {
             let spec = SceneSpec { task: Task::DeliverDrink, setting: Setting::New, embodiment: Embodiment::Human, seed: 7, resolution: DEFAULT_RESOLUTION };
             let ep = human_episode(spec, 0, 7, RecordOptions::default()).map_err(|e| anyhow::anyhow!("{e}"))?;
             let frames: Vec<_> = ep.steps.into_iter().filter_map(|s| s.image).collect();
-            let pol = Policy { wam: w, ae, fast: None, context: None, stride: c.frame_stride, ode_steps: 8, goal: 0, samples: 1, combine: Combine::Mean, temperature: 1.0 };
+            let pol = Policy { wam: w, ae, fast: None, context: None, stride: c.frame_stride, ode_steps: 8, goal: 0, samples: 1, combine: Combine::Mean, temperature: 1.0, guidance: 1.0 };
             let videos = [frames];
             if has_ttt {
                 let t = time(o.reps, &mut || {
@@ -261,7 +261,19 @@ fn measure(o: &ModelBench) -> Result<Value> {
         Some(a) => a,
         None => TrainedAe::new(AeConfig::cpu_small(), &dev, 0)?.frozen(&dev)?,
     };
-    let policy = Policy { wam: w, ae: &ae, fast: has_ttt.then(|| mem.clone()), context: None, stride: c.frame_stride, ode_steps: 8, goal: 0, samples: 1, combine: Combine::Mean, temperature: 1.0 };
+    let policy = Policy {
+        wam: w,
+        ae: &ae,
+        fast: has_ttt.then(|| mem.clone()),
+        context: None,
+        stride: c.frame_stride,
+        ode_steps: 8,
+        goal: 0,
+        samples: 1,
+        combine: Combine::Mean,
+        temperature: 1.0,
+        guidance: 1.0,
+    };
     let frame = randn(&[c.latent_grid, c.latent_grid, c.latent_channels], &mut r, &dev)?;
     let history = vec![frame; 8];
     let st: Vec<f32> = vec![0.0; c.state_dim];

@@ -64,6 +64,13 @@ pub struct EvalArgs {
     /// flow from the noise's centre, one deterministic chunk per call).
     #[arg(long, default_value_t = 1.0)]
     temperature: f64,
+    /// Memory guidance weight w: every Euler step also runs the model with the unwritten
+    /// memory W_init and follows v_init + w·(v_memory − v_init), so w > 1 pushes the actions
+    /// further the way the human video's memory pushes them (classifier-free guidance with the
+    /// memory as the condition; twice the model passes). 1: the paper's sampler. Methods
+    /// without a memory ignore it.
+    #[arg(long, default_value_t = 1.0)]
+    guidance: f64,
     /// Inner TTT steps N.
     #[arg(long, default_value_t = 1)]
     steps: usize,
@@ -126,6 +133,14 @@ pub fn check_temperature(t: f64) -> Result<()> {
     Ok(())
 }
 
+/// The memory guidance weight, as `eval` and `rollout` take it: 0 to 10.
+pub fn check_guidance(w: f64) -> Result<()> {
+    if !(w.is_finite() && (0.0..=10.0).contains(&w)) {
+        anyhow::bail!("--guidance wants a weight between 0 and 10 (1: no guidance), got {w}");
+    }
+    Ok(())
+}
+
 pub fn eval(mut a: EvalArgs) -> Result<()> {
     if a.quick {
         a.settings = "new".into();
@@ -142,6 +157,7 @@ pub fn eval(mut a: EvalArgs) -> Result<()> {
         .map(|d| d.trim().parse::<usize>().ok().filter(|n| *n > 0).ok_or_else(|| anyhow::anyhow!("--demos wants counts ≥ 1 separated by commas, got {:?}", a.demos)))
         .collect::<Result<_>>()?;
     check_temperature(a.temperature)?;
+    check_guidance(a.guidance)?;
     if a.execute == 0 || a.execute > 8 || a.samples == 0 || a.ode_steps == 0 {
         anyhow::bail!("--execute wants 1 to 8 actions of each chunk, --samples and --ode-steps at least 1 (got {}, {} and {})", a.execute, a.samples, a.ode_steps);
     }
@@ -153,6 +169,7 @@ pub fn eval(mut a: EvalArgs) -> Result<()> {
         samples: a.samples,
         combine: a.combine,
         temperature: a.temperature,
+        guidance: a.guidance,
         steps: a.steps,
         eta: a.eta,
         lambda: a.lambda,
@@ -287,7 +304,7 @@ fn report(a: &EvalArgs, cfg: &EvalConfig, all: &[TrialResult], missing: &[(Metho
     let mut md = String::new();
     md += "# Evaluation report\n\n";
     md += &format!(
-        "Command: `wam eval --methods {} --tasks {} --settings {} --trials {} --seed {} --demos {} --steps {}{}{}{}{}{}{}{}{}{}{}{}{}`  \n",
+        "Command: `wam eval --methods {} --tasks {} --settings {} --trials {} --seed {} --demos {} --steps {}{}{}{}{}{}{}{}{}{}{}{}{}{}`  \n",
         a.methods,
         a.tasks,
         a.settings,
@@ -306,6 +323,7 @@ fn report(a: &EvalArgs, cfg: &EvalConfig, all: &[TrialResult], missing: &[(Metho
         if a.combine != Combine::Mean { format!(" --combine {}", a.combine.name()) } else { String::new() },
         if a.ode_steps != 8 { format!(" --ode-steps {}", a.ode_steps) } else { String::new() },
         if a.temperature != 1.0 { format!(" --temperature {}", a.temperature) } else { String::new() },
+        if a.guidance != 1.0 { format!(" --guidance {}", a.guidance) } else { String::new() },
         if a.quick { " --quick" } else { "" }
     );
     if let Some(n) = a.expert_prefix {

@@ -230,13 +230,24 @@ pub struct PolicyArgs {
     /// Euler steps of the sampler.
     #[arg(long, default_value_t = 8)]
     ode_steps: usize,
+    /// Memory guidance weight w (1: the paper's sampler): each Euler step also runs the model
+    /// with the unwritten memory and follows v_init + w·(v_memory − v_init). Needs --memory.
+    #[arg(long, default_value_t = 1.0)]
+    guidance: f64,
     #[command(flatten)]
     rerun: crate::rerun_log::RerunArgs,
 }
 
 impl PolicyArgs {
     fn session(&self) -> Result<Workstation> {
-        let ws = session(&self.model, &self.library, |o| o.ode_steps = self.ode_steps)?;
+        crate::eval_cmd::check_guidance(self.guidance)?;
+        if self.guidance != 1.0 && self.memory.is_none() {
+            anyhow::bail!("--guidance {} guides the policy by its memory: give one with --memory", self.guidance);
+        }
+        let ws = session(&self.model, &self.library, |o| {
+            o.ode_steps = self.ode_steps;
+            o.guidance = self.guidance;
+        })?;
         if let Some(m) = &self.memory {
             let as_file = Path::new(m);
             let meta = if m.ends_with(".safetensors") || m.contains('/') { ws.apply_memory_file(as_file).with_context(|| format!("loading the memory file {m}"))? } else { ws.apply_memory(m)? };
@@ -314,8 +325,9 @@ pub struct RolloutArgs {
     #[arg(long)]
     video: Option<PathBuf>,
     /// Write every control step of every episode to this JSON-lines file: episode, seed, step,
-    /// progress, proprioception (`observation.state`), the action executed and each object's
-    /// position (the bodies named `obj_*`), to see where a rollout goes wrong.
+    /// progress, proprioception (`observation.state`), the action executed, each object's
+    /// position (the bodies named `obj_*`) and each fixture's (`fix_*`: pads, marks, boxes), to
+    /// see where a rollout goes wrong.
     #[arg(long)]
     trace: Option<PathBuf>,
 }
@@ -397,10 +409,14 @@ type TraceStep = (std::sync::Arc<wam_core::sim::describe::PoseFrame>, f64, Vec<f
 
 /// Writes one episode's steps as JSON lines (see `RolloutArgs::trace`).
 fn write_trace(w: &mut impl std::io::Write, episode: usize, seed: u64, scene: &wam_core::sim::describe::SceneDescription, steps: &[TraceStep]) -> Result<()> {
-    let objects: Vec<(usize, &str)> = scene.bodies.iter().enumerate().filter_map(|(i, b)| b.name.strip_prefix("obj_").map(|n| (i, n))).collect();
+    let bodies = |prefix: &str| -> Vec<(usize, String)> { scene.bodies.iter().enumerate().filter_map(|(i, b)| b.name.strip_prefix(prefix).map(|n| (i, n.to_string()))).collect() };
+    let (objects, fixtures) = (bodies("obj_"), bodies("fix_"));
+    let positions = |poses: &wam_core::sim::describe::PoseFrame, named: &[(usize, String)]| -> serde_json::Map<String, serde_json::Value> {
+        named.iter().filter_map(|(i, n)| poses.poses.get(*i).map(|p| (n.clone(), serde_json::json!(p.pos)))).collect()
+    };
     for (poses, progress, state, action) in steps {
-        let pos: serde_json::Map<String, serde_json::Value> = objects.iter().filter_map(|&(i, n)| poses.poses.get(i).map(|p| (n.to_string(), serde_json::json!(p.pos)))).collect();
-        let line = serde_json::json!({"episode": episode, "seed": seed, "step": poses.step, "progress": progress, "state": state, "action": action, "objects": pos});
+        let line = serde_json::json!({"episode": episode, "seed": seed, "step": poses.step, "progress": progress, "state": state, "action": action,
+            "objects": positions(poses, &objects), "fixtures": positions(poses, &fixtures)});
         writeln!(w, "{line}")?;
     }
     Ok(())

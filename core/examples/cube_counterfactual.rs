@@ -51,6 +51,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 samples: 1,
                 combine: Combine::Mean,
                 temperature: 1.0,
+                guidance: 1.0,
             };
             let mut row = Vec::new();
             for (c, layout) in [start.clone(), staged].into_iter().enumerate() {

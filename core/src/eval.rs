@@ -191,6 +191,9 @@ pub struct EvalConfig {
     /// Scale of the sampler's starting noise (1: a draw from the learned distribution).
     #[serde(default = "unit")]
     pub temperature: f64,
+    /// Memory guidance weight (1: the plain sampler; [`crate::model::wam::Guidance`]).
+    #[serde(default = "unit")]
+    pub guidance: f64,
     /// TTT inner steps N and step size η.
     pub steps: usize,
     /// Step size η (`None`: each model's meta-training η).
@@ -227,6 +230,7 @@ impl EvalConfig {
             samples: 1,
             combine: Combine::Mean,
             temperature: 1.0,
+            guidance: 1.0,
             steps: 1,
             eta: None,
             lambda: None,
@@ -317,6 +321,7 @@ pub fn trial_memory(model: &Loaded, cfg: &EvalConfig, kvm: bool, task: Task, vid
         samples: 1,
         combine: Combine::Mean,
         temperature: 1.0,
+        guidance: 1.0,
     };
     let (acfg, clips) = trial_inner_loop(&model.wam, cfg, kvm);
     let adapted = memory_from_videos(&pol, videos, task, &AdaptConfig { seed, ..acfg }, clips, None, &mut |_| {}, &AtomicBool::new(false))?;
@@ -445,6 +450,7 @@ pub fn run_trial_observed(
         samples: cfg.samples,
         combine: cfg.combine,
         temperature: cfg.temperature,
+        guidance: cfg.guidance,
     };
     let t0 = std::time::Instant::now();
     let mut memory_bytes = 0;

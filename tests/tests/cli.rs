@@ -371,6 +371,8 @@ fn bad_input_fails_clearly_without_a_panic() {
         (vec!["render", "--task", "swap-place", "--variant", "green-first", "--step", "3"], "red-first"),
         (vec!["render", "--setting", "moon"], "orig, new"),
         (vec!["train-ae", "--data", "/nonexistent/dataset", "--detail=-1"], "--detail wants a weight"),
+        (vec!["eval", "--methods", "wam-ttt", "--guidance", "20"], "--guidance wants a weight"),
+        (vec!["rollout", "--task", "stamp-paper", "--guidance", "2"], "give one with --memory"),
     ] {
         let (ok, _, err) = wam(&args);
         assert!(!ok, "{args:?} should fail");

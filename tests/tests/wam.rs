@@ -69,6 +69,41 @@ fn the_sampler_temperature_scales_its_starting_noise() {
 }
 
 #[test]
+fn memory_guidance_extrapolates_from_the_unwritten_memory() {
+    use wam_core::model::wam::{sample, sample_guided, Guidance};
+    let (_, w) = model(3, true);
+    let c = w.cfg.clone();
+    let d = data(4);
+    let ctx = d.video.narrow(1, 0, c.context_frames * c.tokens_per_frame()).unwrap();
+    let init = w.init_fast(1).unwrap();
+    // A written memory: W_init moved by a fixed pattern (any change the read-out sees).
+    let written: Vec<FastWeights> = init.iter().map(|f| f.sgd(&FastWeights { w1: f.w1.ones_like().unwrap(), w2: f.w2.as_ref().map(|t| t.ones_like().unwrap()) }, 0.3).unwrap()).collect();
+    let run = |mem: &[FastWeights], weight: Option<f64>, steps: usize| {
+        let g = weight.map(|weight| Guidance { reference: &init, weight });
+        let (v, a) = sample_guided(&w, &ctx, None, Some(&d.state), &d.goal, Mode::Policy, Some(mem), g, steps, 1.0, &mut ChaCha8Rng::seed_from_u64(9)).unwrap();
+        (flat(&v), flat(&a.unwrap()))
+    };
+    // Weight 1 is the plain sampler, to the bit; weight 0 samples the reference's flow.
+    let plain = sample(&w, &ctx, None, Some(&d.state), &d.goal, Mode::Policy, Some(&written), 3, 1.0, &mut ChaCha8Rng::seed_from_u64(9)).unwrap();
+    assert_eq!(run(&written, Some(1.0), 3), (flat(&plain.0), flat(&plain.1.unwrap())));
+    let close = |x: &[f32], y: &[f32]| x.iter().zip(y).all(|(a, b)| (a - b).abs() < 1e-5);
+    let (r0, r) = (run(&written, Some(0.0), 3), run(&init, None, 3));
+    assert!(close(&r0.0, &r.0) && close(&r0.1, &r.1));
+    // One Euler step lands at x₀ + v_ref + w (v_mem − v_ref): affine in w, so w = 2 is as far
+    // beyond w = 1 as w = 1 is beyond w = 0 — and the memory does move the imagined frames (the
+    // tiny model's one TTT block is its last, so its chunk reads no memory).
+    let one = |weight| {
+        let (v, a) = run(&written, Some(weight), 1);
+        v.into_iter().chain(a).collect::<Vec<f32>>()
+    };
+    let (a0, a1, a2) = (one(0.0), one(1.0), one(2.0));
+    assert!(a0.iter().zip(&a1).any(|(x, y)| (x - y).abs() > 1e-3), "the written memory should change the sample");
+    for ((x0, x1), x2) in a0.iter().zip(&a1).zip(&a2) {
+        assert!((x2 - x1 - (x1 - x0)).abs() < 1e-4, "{x0} {x1} {x2}");
+    }
+}
+
+#[test]
 fn shapes_in_both_modes_and_patchify_round_trip() {
     let (_, w) = model(0, false);
     let c = w.cfg.clone();
@@ -556,7 +591,7 @@ fn a_demo_is_encoded_only_where_its_clips_read_it_and_the_clips_are_the_same() {
     // 16 clips of 4 frames read at most 64 of the 300 frames, sorted, each once.
     assert!(!used.is_empty() && used.len() <= clips * 4, "{} frames used", used.len());
     assert!(used.windows(2).all(|w| w[0] < w[1]));
-    let pol = Policy { wam: &wam.wam, ae: &ae, fast: None, context: None, stride, ode_steps: 2, goal: 0, samples: 1, combine: Combine::Mean, temperature: 1.0 };
+    let pol = Policy { wam: &wam.wam, ae: &ae, fast: None, context: None, stride, ode_steps: 2, goal: 0, samples: 1, combine: Combine::Mean, temperature: 1.0, guidance: 1.0 };
     let all = pol.encode_all(&frames).unwrap();
     let want = video_clips(&all, &cfg, stride, clips).unwrap();
     let got = pol.demo_clips(&frames, stride, clips).unwrap();
@@ -594,7 +629,7 @@ fn the_medoid_of_draws_is_the_draw_nearest_their_mean() {
     let wam = TrainedWam::new(cfg.clone(), &dev, 6, "").unwrap();
     let frame = Image { width: 16, height: 16, rgb: (0..16 * 16 * 3).map(|i| (i * 7 % 256) as u8).collect() };
     let act = |samples: usize, combine: Combine, seed: u64| {
-        let pol = Policy { wam: &wam.wam, ae: &ae, fast: None, context: None, stride: 1, ode_steps: 2, goal: 0, samples, combine, temperature: 1.0 };
+        let pol = Policy { wam: &wam.wam, ae: &ae, fast: None, context: None, stride: 1, ode_steps: 2, goal: 0, samples, combine, temperature: 1.0, guidance: 1.0 };
         let hist = vec![pol.encode(&frame).unwrap(); 2];
         pol.act(&hist, &[vec![0.1; cfg.state_dim]], 0.75, &mut ChaCha8Rng::seed_from_u64(seed)).unwrap().0
     };
@@ -670,7 +705,7 @@ fn a_clock_model_reads_the_step_and_starts_from_the_model_it_was_given_to() {
     let wam = TrainedWam::new(cfg.clone(), &dev, 6, "").unwrap();
     wam_core::model::seeded_init(&wam.varmap, 7, |_, _| 0.2).unwrap();
     let frame = Image { width: 16, height: 16, rgb: (0..16 * 16 * 3).map(|i| (i * 7 % 256) as u8).collect() };
-    let pol = Policy { wam: &wam.wam, ae: &ae, fast: None, context: None, stride: 1, ode_steps: 2, goal: 0, samples: 1, combine: Combine::Mean, temperature: 1.0 };
+    let pol = Policy { wam: &wam.wam, ae: &ae, fast: None, context: None, stride: 1, ode_steps: 2, goal: 0, samples: 1, combine: Combine::Mean, temperature: 1.0, guidance: 1.0 };
     let act = |steps: usize| {
         let hist = vec![pol.encode(&frame).unwrap(); steps];
         pol.act(&hist, &[vec![0.1; cfg.state_dim]], 0.75, &mut ChaCha8Rng::seed_from_u64(3)).unwrap().0
@@ -701,7 +736,7 @@ fn a_first_frame_model_keeps_the_episodes_first_frame_in_its_context() {
         let cfg = WamConfig { context_frames: 2, future_frames: 2, ..cfg.clone() };
         let wam = TrainedWam::new(cfg.clone(), &dev, 6, "").unwrap();
         wam_core::model::seeded_init(&wam.varmap, 7, |_, _| 0.2).unwrap();
-        let pol = Policy { wam: &wam.wam, ae: &ae, fast: None, context: None, stride: 1, ode_steps: 2, goal: 0, samples: 1, combine: Combine::Mean, temperature: 1.0 };
+        let pol = Policy { wam: &wam.wam, ae: &ae, fast: None, context: None, stride: 1, ode_steps: 2, goal: 0, samples: 1, combine: Combine::Mean, temperature: 1.0, guidance: 1.0 };
         let mut hist = vec![pol.encode(start).unwrap()];
         hist.extend(vec![pol.encode(&frame(7)).unwrap(); 9]);
         pol.act(&hist, &[vec![0.1; cfg.state_dim]], 0.75, &mut ChaCha8Rng::seed_from_u64(3)).unwrap().0
@@ -751,7 +786,7 @@ fn a_motion_history_model_reads_where_the_arms_have_been() {
     let act = |cfg: &WamConfig, states: &[Vec<f32>]| {
         let wam = TrainedWam::new(cfg.clone(), &dev, 6, "").unwrap();
         wam_core::model::seeded_init(&wam.varmap, 7, |_, _| 0.2).unwrap();
-        let pol = Policy { wam: &wam.wam, ae: &ae, fast: None, context: None, stride: 1, ode_steps: 2, goal: 0, samples: 1, combine: Combine::Mean, temperature: 1.0 };
+        let pol = Policy { wam: &wam.wam, ae: &ae, fast: None, context: None, stride: 1, ode_steps: 2, goal: 0, samples: 1, combine: Combine::Mean, temperature: 1.0, guidance: 1.0 };
         let hist = vec![pol.encode(&frame).unwrap(); states.len()];
         pol.act(&hist, states, 0.75, &mut ChaCha8Rng::seed_from_u64(3)).unwrap().0
     };

@@ -6,7 +6,7 @@
 use super::ae::{images_to_tensor, tensor_to_images, TrainedAe};
 use super::samples::{clip_frames, clips_from_used, denormalize_action};
 use super::ttt::FastWeights;
-use super::wam::{patchify, sample, unpatchify, Mode, Wam};
+use super::wam::{patchify, sample_guided, unpatchify, Guidance, Mode, Wam};
 use crate::sim::rubric::{Score, Tracker};
 use crate::sim::world::{Image, ACTION_DIM};
 use crate::sim::{SceneSpec, World};
@@ -118,6 +118,9 @@ pub struct Policy<'a> {
     pub combine: Combine,
     /// Scale of the sampler's starting noise (1: a draw from the learned distribution).
     pub temperature: f64,
+    /// Memory guidance weight ([`Guidance`], against the unwritten memory W_init; 1: the plain
+    /// sampler). Only a policy with a memory is guided.
+    pub guidance: f64,
 }
 
 impl Policy<'_> {
@@ -201,7 +204,12 @@ impl Policy<'_> {
         let st = rep(&Tensor::from_vec(input, (1, cfg.state_input_dim()), &dev)?)?;
         let goal = Tensor::new(vec![self.goal; k].as_slice(), &dev)?;
         let human = self.context.as_ref().map(rep).transpose()?;
-        let (fut, acts) = sample(self.wam, &ctx, human.as_ref(), Some(&st), &goal, Mode::Policy, self.fast.as_deref(), self.ode_steps, self.temperature, rng)?;
+        let reference = match &self.fast {
+            Some(_) if self.guidance != 1.0 => Some(self.wam.init_fast(1)?),
+            _ => None,
+        };
+        let guidance = reference.as_deref().map(|r| Guidance { reference: r, weight: self.guidance });
+        let (fut, acts) = sample_guided(self.wam, &ctx, human.as_ref(), Some(&st), &goal, Mode::Policy, self.fast.as_deref(), guidance, self.ode_steps, self.temperature, rng)?;
         let acts = acts.ok_or_else(|| candle_core::Error::Msg("no actions sampled".into()))?;
         let (pick, a) = match self.combine {
             Combine::Mean => (0, acts.mean(0)?.to_vec2::<f32>()?),

@@ -811,6 +811,38 @@ pub fn sample(
     temperature: f64,
     rng: &mut impl rand::Rng,
 ) -> Result<(Tensor, Option<Tensor>)> {
+    sample_guided(wam, context, human, state, goal, mode, fast, None, steps, temperature, rng)
+}
+
+/// Memory guidance, classifier-free guidance (Ho & Salimans 2022) with the memory as the
+/// condition: every Euler step also runs the model with `reference`, a memory nothing was
+/// written into (W_init), and follows v_ref + `weight` · (v_mem − v_ref). Weight 1 is the
+/// plain sampler; above 1 the flow moves further in the direction the written memory moves
+/// it, at the cost of a second forward pass a step. Not part of the paper's sampler.
+#[derive(Clone, Copy)]
+pub struct Guidance<'a> {
+    /// The reference memory (in block order, as `fast`).
+    pub reference: &'a [FastWeights],
+    /// The guidance weight w.
+    pub weight: f64,
+}
+
+/// [`sample`] with optional [`Guidance`] (`None`, or weight 1: exactly [`sample`]).
+#[allow(clippy::too_many_arguments)]
+pub fn sample_guided(
+    wam: &Wam,
+    context: &Tensor,
+    human: Option<&Tensor>,
+    state: Option<&Tensor>,
+    goal: &Tensor,
+    mode: Mode,
+    fast: Option<&[FastWeights]>,
+    guidance: Option<Guidance>,
+    steps: usize,
+    temperature: f64,
+    rng: &mut impl rand::Rng,
+) -> Result<(Tensor, Option<Tensor>)> {
+    let guidance = guidance.filter(|g| g.weight != 1.0);
     let cfg = &wam.cfg;
     let (b, _, td) = context.dims3()?;
     let lf = cfg.future_frames * cfg.tokens_per_frame();
@@ -833,7 +865,17 @@ pub fn sample(
     for i in 0..n {
         let t = Tensor::full(i as f32 / n as f32, b, context.device())?.to_dtype(context.dtype())?;
         let video = Tensor::cat(&[context, &x], 1)?;
-        let out = wam.forward(&WamInput { video: &video, state, actions: a.as_ref(), t: &t, goal, mode, context: human }, fast)?;
+        let inp = WamInput { video: &video, state, actions: a.as_ref(), t: &t, goal, mode, context: human };
+        let mut out = wam.forward(&inp, fast)?;
+        if let Some(g) = guidance {
+            let r = wam.forward(&inp, Some(g.reference))?;
+            let guide = |c: Tensor, r: Tensor| -> Result<Tensor> { &r + ((c - &r)? * g.weight)? };
+            out.video = guide(out.video, r.video)?;
+            out.actions = match (out.actions, r.actions) {
+                (Some(c), Some(r)) => Some(guide(c, r)?),
+                (c, _) => c,
+            };
+        }
         // Detached every step: nothing differentiates through the sampler, and a graph kept
         // across steps grows with steps × batch (a model loaded as variables records one).
         x = (x + (out.video / n as f64)?)?.detach();

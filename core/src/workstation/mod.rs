@@ -147,6 +147,8 @@ impl Model {
 pub struct Options {
     /// Euler steps of the sampler.
     pub ode_steps: usize,
+    /// Memory guidance weight (1: the paper's sampler; [`crate::model::wam::Guidance`]).
+    pub guidance: f64,
     /// Clips per demo at most, for adaptation (`None`: the model's own,
     /// [`crate::model::stages::TrainedWam::clips_per_video`]).
     pub max_clips: Option<usize>,
@@ -158,7 +160,7 @@ impl Options {
     /// Defaults, with recordings beside the library folder.
     pub fn for_library(library: &Path) -> Options {
         let recordings = library.parent().map(|p| p.join("recordings")).unwrap_or_else(|| PathBuf::from("recordings"));
-        Options { ode_steps: 8, max_clips: None, recordings }
+        Options { ode_steps: 8, guidance: 1.0, max_clips: None, recordings }
     }
 }
 
@@ -384,6 +386,7 @@ impl Shared {
             samples: 1,
             combine: Combine::Mean,
             temperature: 1.0,
+            guidance: self.options.guidance,
         }
     }
 
