@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Reproduces the model files shipped in assets/ on a 2-core CPU, in order: the data, the frame
 # autoencoder, the pretrained WAM, the meta-trained WAM and the baselines. Every step is seeded.
-# Wall times measured on this machine (2 cores) are in the comments; about 6.6 h in all.
+# Wall times measured on this machine (2 cores) are in the comments; about 6.7 h in all.
 # Usage: scripts/train-default.sh [PRETRAIN_STEPS]   (wam-pretrain's steps; default 12000)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -68,10 +68,9 @@ $W pretrain --oracle --motion-history --data data/train --steps 12000 --early-fr
   --out assets/wam-oracle.safetensors --log out/train-oracle.jsonl
 # The paper's other baselines, from wam-pretrain with wam's meta-training settings: 3 000 steps,
 # half the examples from the first 16 steps, the WAM at 1e-4 (lora's adapter, in the TTT branch,
-# 10× faster; docs/results.md §22, §33). The shipped cotrain and lora are these lines' runs
-# (session 28; the machine shared with evaluations): cotrain 919 s (15 min), lora 1 319 s (22 min).
-# The shipped icl is not yet: it was trained from the previous wam-pretrain, the same recipe
-# without `--motion-history` (session 17, fingerprint 56b50b49f68e1673, 35 min, 0.71 s a step).
+# 10× faster; docs/results.md §22, §33, §34). The shipped files are these lines' runs, the
+# machine shared with evaluations: cotrain 919 s (15 min) and lora 1 319 s (22 min) in session
+# 28, icl 2 415 s (40 min, 0.80 s a step) in session 29 (fingerprint ce130d49ad198fac).
 for m in cotrain icl lora; do
   $W train-baseline $m --data data/train --init assets/wam-pretrain.safetensors --steps 3000 --seed 0 \
     --early-frac 0.5 --lr 1e-4 --ttt-lr-scale 10 --out assets/wam-$m.safetensors --log out/train-$m.jsonl

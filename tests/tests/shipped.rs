@@ -58,13 +58,13 @@ fn shipped_models_load_and_fit_together() {
     assert_eq!(oracle.wam.cfg.goals, wam_core::model::samples::variant_goal_count());
     // cotrain and lora are trained from the shipped wam-pretrain (results §22, §33): its model,
     // and lora's rank-4 adapters in place of the TTT memory, written at test time as in its
-    // meta-training (η 0.1, no KVM term, the L_vg step). icl is not yet retrained on the arms'
-    // path (results §33): its model is wam-pretrain's without it, with two clips in context.
+    // meta-training (η 0.1, no KVM term, the L_vg step), and icl's model is wam-pretrain's
+    // with two human clips in context (results §34).
     let cotrain = TrainedWam::load(&asset("wam-cotrain.safetensors"), &dev).expect("assets/wam-cotrain.safetensors");
     assert_eq!((cotrain.ae_fingerprint.as_str(), cotrain.stage.as_str(), &cotrain.wam.cfg), (afp.as_str(), "cotrain", &pre.wam.cfg));
     let icl = TrainedWam::load(&asset("wam-icl.safetensors"), &dev).expect("assets/wam-icl.safetensors");
     assert_eq!((icl.ae_fingerprint.as_str(), icl.stage.as_str()), (afp.as_str(), "icl-train"));
-    assert_eq!(icl.wam.cfg, wam_core::model::wam::WamConfig { icl_clips: 2, motion_history: false, ..pre.wam.cfg.clone() });
+    assert_eq!(icl.wam.cfg, wam_core::model::wam::WamConfig { icl_clips: 2, ..pre.wam.cfg.clone() });
     assert!(pre.wam.cfg.motion_history, "wam-pretrain reads the arms' path (results §31, §33)");
     let lora = TrainedWam::load(&asset("wam-lora.safetensors"), &dev).expect("assets/wam-lora.safetensors");
     let mut adapter = pre.wam.cfg.ttt.clone().unwrap();
@@ -76,7 +76,19 @@ fn shipped_models_load_and_fit_together() {
     let spec = SceneSpec { task: Task::DeliverDrink, setting: Setting::New, embodiment: Embodiment::Robot, seed: 3, resolution: ae.ae.cfg.resolution as u32 };
     let mut world = World::new(spec).unwrap();
     let img = world.render().unwrap();
-    let pol = Policy { wam: &wam.wam, ae: &ae, fast: Some(wam.wam.init_fast(1).unwrap()), context: None, stride: 4, ode_steps: 4, goal: 2, samples: 1, combine: Combine::Mean, temperature: 1.0 };
+    let pol = Policy {
+        wam: &wam.wam,
+        ae: &ae,
+        fast: Some(wam.wam.init_fast(1).unwrap()),
+        context: None,
+        stride: 4,
+        ode_steps: 4,
+        goal: 2,
+        samples: 1,
+        combine: Combine::Mean,
+        temperature: 1.0,
+        guidance: 1.0,
+    };
     let hist = vec![pol.encode(&img).unwrap()];
     let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(0);
     let (chunk, imagined) = pol.act(&hist, &[world.proprio().to_vec()], world.layout().table_h, &mut rng).unwrap();
