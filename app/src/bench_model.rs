@@ -287,7 +287,7 @@ fn measure(o: &ModelBench) -> Result<Value> {
     let st1 = state.narrow(0, 0, 1)?;
     let g1 = Tensor::new(&[0u32], &dev)?;
     let t = time(o.reps, &mut || {
-        sample(w, &ctx, None, Some(&st1), &g1, Mode::Policy, policy.fast.as_deref(), 8, 1.0, &mut r)?;
+        sample(w, &ctx, None, Some(&st1), &g1, Mode::Policy, policy.fast.as_deref(), None, 8, 1.0, &mut r)?;
         Ok(())
     })?;
     put(&mut out, "policy_sample_only", t, 8.0 * forward_flops(&c, 1, lv, lf, la, has_ttt));
@@ -307,7 +307,7 @@ fn measure(o: &ModelBench) -> Result<Value> {
         if c.icl_clips > 0 {
             let human = randn(&[1, n * c.icl_clips * lv, c.token_dim()], &mut r, &dev)?;
             let p = time(o.reps, &mut || {
-                sample(w, &ctx, Some(&human), Some(&st1), &g1, Mode::Policy, None, 8, 1.0, &mut r)?;
+                sample(w, &ctx, Some(&human), Some(&st1), &g1, Mode::Policy, None, None, 8, 1.0, &mut r)?;
                 Ok(())
             })?;
             curve.push(json!({"demos": n, "memory_kib": c.context_bytes(n * c.icl_clips * lv) as f64 / 1024.0, "policy_step_ms": p * 1e3}));
@@ -320,7 +320,7 @@ fn measure(o: &ModelBench) -> Result<Value> {
                 Ok(())
             })?;
             let p = time(o.reps, &mut || {
-                sample(w, &ctx, None, Some(&st1), &g1, Mode::Policy, Some(&m), 8, 1.0, &mut r)?;
+                sample(w, &ctx, None, Some(&st1), &g1, Mode::Policy, Some(&m), None, 8, 1.0, &mut r)?;
                 Ok(())
             })?;
             curve.push(json!({"demos": n, "adapt_ms": a * 1e3, "memory_kib": m.iter().map(|f| f.bytes()).sum::<usize>() as f64 / 1024.0, "policy_step_ms": p * 1e3}));

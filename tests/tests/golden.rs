@@ -37,7 +37,7 @@ fn outputs() -> serde_json::Value {
     let g4 = Tensor::new(&[2u32; 4], &dev).unwrap();
     let cfg = AdaptConfig { steps: 1, eta: 0.01, lambda: 0.04, seed: 3, vg_weight: 1.0 };
     let (mem, trace) = adapt(w, &clips, &g4, &cfg, None, &mut |_| {}, &AtomicBool::new(false)).unwrap();
-    let (video, actions) = sample(w, &ctx, None, Some(&state), &goal, Mode::Policy, Some(&mem), 8, 1.0, &mut rand_chacha::ChaCha8Rng::seed_from_u64(7)).unwrap();
+    let (video, actions) = sample(w, &ctx, None, Some(&state), &goal, Mode::Policy, Some(&mem), None, 8, 1.0, &mut rand_chacha::ChaCha8Rng::seed_from_u64(7)).unwrap();
     // The adapted memory's change from W_init: what one step wrote (W itself is mostly W_init).
     let init = w.init_fast(1).unwrap();
     let delta: Vec<f64> = mem.iter().zip(&init).flat_map(|(a, b)| a.tensors().into_iter().zip(b.tensors()).flat_map(|(x, y)| flat(&(x - y).unwrap()))).collect();

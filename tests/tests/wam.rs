@@ -56,7 +56,7 @@ fn the_sampler_temperature_scales_its_starting_noise() {
     let d = data(4);
     let ctx = d.video.narrow(1, 0, c.context_frames * c.tokens_per_frame()).unwrap();
     let run = |temperature: f64, seed: u64| {
-        let (v, a) = sample(&w, &ctx, None, Some(&d.state), &d.goal, Mode::Policy, None, 3, temperature, &mut ChaCha8Rng::seed_from_u64(seed)).unwrap();
+        let (v, a) = sample(&w, &ctx, None, Some(&d.state), &d.goal, Mode::Policy, None, None, 3, temperature, &mut ChaCha8Rng::seed_from_u64(seed)).unwrap();
         (flat(&v), flat(&a.unwrap()))
     };
     // At 0 the flow starts at the noise's centre: one chunk whatever the seed; at 1 seeds differ.
@@ -70,7 +70,7 @@ fn the_sampler_temperature_scales_its_starting_noise() {
 
 #[test]
 fn memory_guidance_extrapolates_from_the_unwritten_memory() {
-    use wam_core::model::wam::{sample, sample_guided, Guidance};
+    use wam_core::model::wam::{sample, Guidance};
     let (_, w) = model(3, true);
     let c = w.cfg.clone();
     let d = data(4);
@@ -80,11 +80,11 @@ fn memory_guidance_extrapolates_from_the_unwritten_memory() {
     let written: Vec<FastWeights> = init.iter().map(|f| f.sgd(&FastWeights { w1: f.w1.ones_like().unwrap(), w2: f.w2.as_ref().map(|t| t.ones_like().unwrap()) }, 0.3).unwrap()).collect();
     let run = |mem: &[FastWeights], weight: Option<f64>, steps: usize| {
         let g = weight.map(|weight| Guidance { reference: &init, weight });
-        let (v, a) = sample_guided(&w, &ctx, None, Some(&d.state), &d.goal, Mode::Policy, Some(mem), g, steps, 1.0, &mut ChaCha8Rng::seed_from_u64(9)).unwrap();
+        let (v, a) = sample(&w, &ctx, None, Some(&d.state), &d.goal, Mode::Policy, Some(mem), g, steps, 1.0, &mut ChaCha8Rng::seed_from_u64(9)).unwrap();
         (flat(&v), flat(&a.unwrap()))
     };
     // Weight 1 is the plain sampler, to the bit; weight 0 samples the reference's flow.
-    let plain = sample(&w, &ctx, None, Some(&d.state), &d.goal, Mode::Policy, Some(&written), 3, 1.0, &mut ChaCha8Rng::seed_from_u64(9)).unwrap();
+    let plain = sample(&w, &ctx, None, Some(&d.state), &d.goal, Mode::Policy, Some(&written), None, 3, 1.0, &mut ChaCha8Rng::seed_from_u64(9)).unwrap();
     assert_eq!(run(&written, Some(1.0), 3), (flat(&plain.0), flat(&plain.1.unwrap())));
     let close = |x: &[f32], y: &[f32]| x.iter().zip(y).all(|(a, b)| (a - b).abs() < 1e-5);
     let (r0, r) = (run(&written, Some(0.0), 3), run(&init, None, 3));

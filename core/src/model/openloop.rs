@@ -135,7 +135,7 @@ fn predict(
             let mut r = noise.clone();
             let mut acts: Option<candle_core::Tensor> = None;
             for _ in 0..average.max(1) {
-                let (_, a) = sample(wam, &context, None, Some(&batch.state), &batch.goal, Mode::Policy, fast.as_deref(), ode_steps, temperature, &mut r)?;
+                let (_, a) = sample(wam, &context, None, Some(&batch.state), &batch.goal, Mode::Policy, fast.as_deref(), None, ode_steps, temperature, &mut r)?;
                 let a = a.ok_or_else(|| candle_core::Error::Msg("no actions sampled".into()))?;
                 acts = Some(match acts {
                     Some(s) => (s + a)?,

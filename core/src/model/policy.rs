@@ -6,7 +6,7 @@
 use super::ae::{images_to_tensor, tensor_to_images, TrainedAe};
 use super::samples::{clip_frames, clips_from_used, denormalize_action};
 use super::ttt::FastWeights;
-use super::wam::{patchify, sample_guided, unpatchify, Guidance, Mode, Wam};
+use super::wam::{patchify, sample, unpatchify, Guidance, Mode, Wam};
 use crate::sim::rubric::{Score, Tracker};
 use crate::sim::world::{Image, ACTION_DIM};
 use crate::sim::{SceneSpec, World};
@@ -209,7 +209,7 @@ impl Policy<'_> {
             _ => None,
         };
         let guidance = reference.as_deref().map(|r| Guidance { reference: r, weight: self.guidance });
-        let (fut, acts) = sample_guided(self.wam, &ctx, human.as_ref(), Some(&st), &goal, Mode::Policy, self.fast.as_deref(), guidance, self.ode_steps, self.temperature, rng)?;
+        let (fut, acts) = sample(self.wam, &ctx, human.as_ref(), Some(&st), &goal, Mode::Policy, self.fast.as_deref(), guidance, self.ode_steps, self.temperature, rng)?;
         let acts = acts.ok_or_else(|| candle_core::Error::Msg("no actions sampled".into()))?;
         let (pick, a) = match self.combine {
             Combine::Mean => (0, acts.mean(0)?.to_vec2::<f32>()?),

@@ -794,26 +794,6 @@ pub fn flow_loss_with_inputs(wam: &Wam, batch: &FlowBatch, mode: Mode, fast: Opt
     Ok((lv_loss, la, out.block_inputs))
 }
 
-/// Samples the future by Euler integration of the learned flow from noise (t = 0) to data
-/// (t = 1): the imagined future video tokens `[B, Lf, token_dim]` and, in policy mode, the
-/// action chunk `[B, k, action_dim]`, generated jointly. `human` are in-context clips
-/// (`icl` models).
-#[allow(clippy::too_many_arguments)]
-pub fn sample(
-    wam: &Wam,
-    context: &Tensor,
-    human: Option<&Tensor>,
-    state: Option<&Tensor>,
-    goal: &Tensor,
-    mode: Mode,
-    fast: Option<&[FastWeights]>,
-    steps: usize,
-    temperature: f64,
-    rng: &mut impl rand::Rng,
-) -> Result<(Tensor, Option<Tensor>)> {
-    sample_guided(wam, context, human, state, goal, mode, fast, None, steps, temperature, rng)
-}
-
 /// Memory guidance, classifier-free guidance (Ho & Salimans 2022) with the memory as the
 /// condition: every Euler step also runs the model with `reference`, a memory nothing was
 /// written into (W_init), and follows v_ref + `weight` · (v_mem − v_ref). Weight 1 is the
@@ -827,9 +807,12 @@ pub struct Guidance<'a> {
     pub weight: f64,
 }
 
-/// [`sample`] with optional [`Guidance`] (`None`, or weight 1: exactly [`sample`]).
+/// Samples the future by Euler integration of the learned flow from noise (t = 0) to data
+/// (t = 1): the imagined future video tokens `[B, Lf, token_dim]` and, in policy mode, the
+/// action chunk `[B, k, action_dim]`, generated jointly. `human` are in-context clips
+/// (`icl` models); `guidance` guides by the memory (`None`, or weight 1: the plain sampler).
 #[allow(clippy::too_many_arguments)]
-pub fn sample_guided(
+pub fn sample(
     wam: &Wam,
     context: &Tensor,
     human: Option<&Tensor>,
