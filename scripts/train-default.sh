@@ -56,15 +56,18 @@ $W meta-train --data data/train --init out/wam-variant-at-ttt.safetensors --step
   --eta 1 --lambda 0 --vg first-order --human-clips 4 --qk-norm --early-frac 0.5 --lr 1e-4 --ttt-lr-scale 10 \
   --out assets/wam-no-kvm.safetensors --log out/meta-train-no-kvm.jsonl
 # The oracle diagnostic (the variant in the goal; not a method of the paper): pretrained from
-# scratch with one goal per task × variant and half the examples from the first 16 steps of
-# their episode, where three of the five tasks are decided (a 600-step fine-tune of
-# wam-pretrain, `train-baseline oracle`, learns to ignore its goal: results §5). 12 000 steps
-# (docs/results.md §15: 3 000 left the policy undertrained). Its proprioception token also reads
-# the arms' path, where each hand was 8 to 128 steps ago (`--motion-history`, §30: stamp-paper
-# no longer puts the stamp back where it found it, and comes down at the shown mark). 2 952 s
-# (49 min) on this machine, 0.25 s a step, sharing it with evaluations part of the time; the
-# shipped file is this line's run (fingerprint 5c8139e1e030668b).
-$W pretrain --oracle --motion-history --data data/train --steps 12000 --early-frac 0.5 --seed 0 \
+# scratch with one goal per task × variant (a 600-step fine-tune of wam-pretrain,
+# `train-baseline oracle`, learns to ignore its goal: results §5). 12 000 steps (docs/results.md
+# §15: 3 000 left the policy undertrained). Its proprioception token also reads the arms' path,
+# where each hand was 8 to 128 steps ago (`--motion-history`, §30: stamp-paper no longer puts
+# the stamp back where it found it, and comes down at the shown mark). A quarter of its
+# examples come from the first 16 steps of their episode, where three of the five tasks are
+# decided, a quarter from the 16 steps from where the episode's variant parts from its task's
+# others (`--decision-frac`: stamp-paper's press, deliver-drink's pad, transfer-bottle's box),
+# and half uniformly (§34: the press at the mark and the ink both become precise). 2 739 s
+# (46 min) on this machine, 0.23 s a step, sharing it with evaluations part of the time; the
+# shipped file is this line's run (session 29, fingerprint 4437878b0a024ded).
+$W pretrain --oracle --motion-history --data data/train --steps 12000 --early-frac 0.25 --decision-frac 0.25 --seed 0 \
   --out assets/wam-oracle.safetensors --log out/train-oracle.jsonl
 # The paper's other baselines, from wam-pretrain with wam's meta-training settings: 3 000 steps,
 # half the examples from the first 16 steps, the WAM at 1e-4 (lora's adapter, in the TTT branch,
