@@ -48,13 +48,18 @@ fn input<'a>(d: &'a Data, t: &'a Tensor, mode: Mode) -> WamInput<'a> {
     WamInput { video: &d.video, state: Some(&d.state), actions: Some(&d.actions), t, goal: &d.goal, mode, context: None }
 }
 
+/// A randomly initialised tiny model, a batch of inputs, and its context frames' tokens.
+fn sampler_inputs() -> (Wam, Data, Tensor) {
+    let (_, w) = model(3, true);
+    let d = data(4);
+    let ctx = d.video.narrow(1, 0, w.cfg.context_frames * w.cfg.tokens_per_frame()).unwrap();
+    (w, d, ctx)
+}
+
 #[test]
 fn the_sampler_temperature_scales_its_starting_noise() {
     use wam_core::model::wam::sample;
-    let (_, w) = model(3, true);
-    let c = w.cfg.clone();
-    let d = data(4);
-    let ctx = d.video.narrow(1, 0, c.context_frames * c.tokens_per_frame()).unwrap();
+    let (w, d, ctx) = sampler_inputs();
     let run = |temperature: f64, seed: u64| {
         let (v, a) = sample(&w, &ctx, None, Some(&d.state), &d.goal, Mode::Policy, None, None, 3, temperature, &mut ChaCha8Rng::seed_from_u64(seed)).unwrap();
         (flat(&v), flat(&a.unwrap()))
@@ -71,10 +76,7 @@ fn the_sampler_temperature_scales_its_starting_noise() {
 #[test]
 fn memory_guidance_extrapolates_from_the_unwritten_memory() {
     use wam_core::model::wam::{sample, Guidance};
-    let (_, w) = model(3, true);
-    let c = w.cfg.clone();
-    let d = data(4);
-    let ctx = d.video.narrow(1, 0, c.context_frames * c.tokens_per_frame()).unwrap();
+    let (w, d, ctx) = sampler_inputs();
     let init = w.init_fast(1).unwrap();
     // A written memory: W_init moved by a fixed pattern (any change the read-out sees).
     let written: Vec<FastWeights> = init.iter().map(|f| f.sgd(&FastWeights { w1: f.w1.ones_like().unwrap(), w2: f.w2.as_ref().map(|t| t.ones_like().unwrap()) }, 0.3).unwrap()).collect();
