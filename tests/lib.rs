@@ -16,6 +16,23 @@ pub fn wam_bin() -> PathBuf {
     bin
 }
 
+/// Whether the calling test must stop here because it ran in a child process that takes
+/// second-order gradients: candle keeps a backward pass differentiable only when
+/// CANDLE_GRAD_DO_NOT_DETACH=1 is set when a thread starts, so a test of the exact path re-runs
+/// itself (this test binary, only `test`) with it and asserts that the child passed. In the
+/// child it returns false and the test goes on.
+pub fn ran_with_second_order(test: &str) -> bool {
+    if wam_core::model::meta::second_order_enabled() {
+        return false;
+    }
+    let exe = std::env::current_exe().expect("test executable path");
+    let out = std::process::Command::new(exe).args(["--exact", test, "--nocapture", "--test-threads", "1"]).env("CANDLE_GRAD_DO_NOT_DETACH", "1").output().expect("running the test binary again");
+    let text = String::from_utf8_lossy(&out.stdout).to_string() + &String::from_utf8_lossy(&out.stderr);
+    println!("{text}");
+    assert!(out.status.success() && text.contains("1 passed"), "the second-order run of {test} failed:\n{text}");
+    true
+}
+
 /// A hand-built rubric frame: both end effectors, grippers, and object positions (upright).
 pub fn frame(ee: [V3; 2], grip: [f64; 2], objects: &[V3]) -> Frame {
     Frame { ee, grip, objects: objects.iter().map(|p| Pose { pos: *p, quat: [1.0, 0.0, 0.0, 0.0] }).collect() }

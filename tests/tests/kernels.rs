@@ -1,7 +1,8 @@
 //! Our fused kernels against candle's composed ops. GELU: value, first derivative (its
 //! backward) and second derivative (the backward of its derivative, which the exact
 //! meta-gradient uses), the last against central finite differences. LayerNorm + modulation and
-//! the scaled softmax: value and gradients.
+//! the scaled softmax: value and gradients. The bias add, the gated residual and the AdaLN
+//! modulation also on the second-order path: their Hessian-vector products equal candle's.
 use wam_core::model::candle_core::{DType, Device, Tensor, Var};
 use wam_core::model::kernels::{gelu, gelu_composed, gelu_grad};
 
@@ -215,4 +216,50 @@ fn the_kernels_exponential_is_within_f32_rounding_of_libm_over_its_range() {
     assert!(worst < 4e-7, "worst relative error {worst:e}");
     // Clamped outside, so GELU's tanh and the softmax saturate instead of overflowing.
     assert!(exp_f32(1e4).is_finite() && exp_f32(-1e4) > 0.0 && exp_f32(-1e4) < 1e-37);
+}
+
+#[test]
+fn fused_ops_of_the_second_order_path_match_the_composed_ops_in_hessian_vector_products() {
+    use wam_core::model::kernels::{bias_add, gate_mul, gated_add, ln_modulate, ln_modulate_composed, sum_mid_keepdim};
+    if wam_tests::ran_with_second_order("fused_ops_of_the_second_order_path_match_the_composed_ops_in_hessian_vector_products") {
+        return;
+    }
+    let dev = Device::Cpu;
+    let mut r = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(8);
+    let mut t = |shape: &[usize]| Var::from_tensor(&(wam_core::model::wam::randn(shape, &mut r, &dev).unwrap() * 0.5).unwrap().to_dtype(DType::F64).unwrap()).unwrap();
+    // Sizes above the fused kernels' grain, so the fused forms run.
+    let (x, y, gate, shift) = (t(&[3, 700, 40]), t(&[3, 700, 40]), t(&[3, 1, 40]), t(&[3, 1, 40]));
+    let (rows, bias) = (t(&[2100, 40]), t(&[40]));
+    let (w, v) = (t(&[3, 700, 40]), t(&[3, 700, 40]));
+    // L = Σ w · GELU(op(inputs)); the Hessian-vector product ∂/∂inputs Σ_i ⟨v_i, ∂L/∂input_i⟩,
+    // with each v_i a slice of `v` in the input's shape, through the op's backward pass.
+    let like = |t: &Var, dims: &[usize]| t.as_tensor().flatten_all().unwrap().narrow(0, 0, dims.iter().product()).unwrap().reshape(dims).unwrap();
+    let hvp = |out: &Tensor, inputs: &[&Var]| -> Vec<Vec<f64>> {
+        let l = (gelu(out).unwrap() * like(&w, out.dims())).unwrap().sum_all().unwrap();
+        let g = l.backward().unwrap();
+        let mut dot: Option<Tensor> = None;
+        for x in inputs {
+            let gi = g.get(x.as_tensor()).unwrap();
+            let term = (gi * like(&v, gi.dims())).unwrap().sum_all().unwrap();
+            dot = Some(match dot {
+                Some(d) => (d + term).unwrap(),
+                None => term,
+            });
+        }
+        let h = dot.unwrap().backward().unwrap();
+        inputs.iter().map(|x| flat(h.get(x.as_tensor()).expect("a second-order gradient"))).collect()
+    };
+    let check = |what: &str, fused: Vec<Vec<f64>>, composed: Vec<Vec<f64>>| {
+        for (i, (a, b)) in fused.iter().zip(&composed).enumerate() {
+            let scale = b.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+            assert!(scale > 0.0, "{what}: input {i} has no second-order gradient");
+            assert!(max_diff(a, b) < 1e-10 * (1.0 + scale), "{what}: input {i}, {} against {scale}", max_diff(a, b));
+        }
+    };
+    let (xs, ys, gs, ss) = (x.as_tensor(), y.as_tensor(), gate.as_tensor(), shift.as_tensor());
+    check("gated_add", hvp(&gated_add(xs, ys, gs).unwrap(), &[&x, &y, &gate]), hvp(&(xs + ys.broadcast_mul(gs).unwrap()).unwrap(), &[&x, &y, &gate]));
+    check("bias_add", hvp(&bias_add(rows.as_tensor(), bias.as_tensor()).unwrap(), &[&rows, &bias]), hvp(&rows.as_tensor().broadcast_add(bias.as_tensor()).unwrap(), &[&rows, &bias]));
+    check("ln_modulate", hvp(&ln_modulate(xs, ss, gs).unwrap(), &[&x, &gate, &shift]), hvp(&ln_modulate_composed(xs, ss, gs).unwrap(), &[&x, &gate, &shift]));
+    check("gate_mul", hvp(&gate_mul(ys, gs).unwrap(), &[&y, &gate]), hvp(&ys.broadcast_mul(gs).unwrap(), &[&y, &gate]));
+    check("sum_mid_keepdim", hvp(&sum_mid_keepdim(xs, Some(ys)).unwrap(), &[&x, &y]), hvp(&(xs * ys).unwrap().sum_keepdim(1).unwrap(), &[&x, &y]));
 }

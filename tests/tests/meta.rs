@@ -5,7 +5,6 @@
 //! when a thread starts, so the exact checks re-run this test binary with it.
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use std::process::Command;
 use wam_core::model::candle_core::{DType, Device, Tensor};
 use wam_core::model::candle_nn::{VarBuilder, VarMap};
 use wam_core::model::meta::{meta_loss, second_order_enabled, MetaConfig, VgGrad};
@@ -71,17 +70,7 @@ fn exact_path_needs_second_order_autodiff() {
 
 #[test]
 fn outer_gradient_through_the_inner_update_matches_finite_differences() {
-    if !second_order_enabled() {
-        // Re-run just this test in a process where candle keeps second-order graphs.
-        let exe = std::env::current_exe().unwrap();
-        let out = Command::new(exe)
-            .args(["--exact", "outer_gradient_through_the_inner_update_matches_finite_differences", "--nocapture", "--test-threads", "1"])
-            .env("CANDLE_GRAD_DO_NOT_DETACH", "1")
-            .output()
-            .unwrap();
-        let text = String::from_utf8_lossy(&out.stdout).to_string() + &String::from_utf8_lossy(&out.stderr);
-        println!("{text}");
-        assert!(out.status.success() && text.contains("1 passed"), "the second-order run failed:\n{text}");
+    if wam_tests::ran_with_second_order("outer_gradient_through_the_inner_update_matches_finite_differences") {
         return;
     }
     let s = setup();

@@ -203,7 +203,8 @@ pub fn gelu_composed(x: &Tensor) -> Result<Tensor> {
 // `[B, 1, D]` (per example). Composed from primitive ops it is nine single-threaded passes
 // forward and some twenty-five backward; fused, one pass each way. The fused backward is not
 // itself differentiable, so when this process computes second-order gradients
-// (`CANDLE_GRAD_DO_NOT_DETACH=1`, the exact meta-gradient) the composed form runs instead.
+// (`CANDLE_GRAD_DO_NOT_DETACH=1`, the exact meta-gradient) the LayerNorm runs composed and the
+// modulation fused ([`scale_shift`], whose backward is differentiable).
 //
 // With x̂ = (x − μ) r, r = 1 / √(var + ε), g = dy · (1 + scale):
 //   dx = r (g − mean(g) − x̂ · mean(g x̂)),  dscale = Σ_L dy x̂,  dshift = Σ_L dy.
@@ -345,12 +346,16 @@ impl CustomOp3 for ModulateDx {
     }
 }
 
-/// LN(x) · (1 + scale) + shift for x `[B, L, D]`, scale and shift `[B, 1, D]`: fused, or
-/// composed from primitive ops when this process takes second-order gradients.
+/// LN(x) · (1 + scale) + shift for x `[B, L, D]`, scale and shift `[B, 1, D]`: fused, or, when
+/// this process takes second-order gradients, the LayerNorm from primitive ops followed by the
+/// fused (and differentiable) modulation [`scale_shift`].
 pub fn ln_modulate(x: &Tensor, shift: &Tensor, scale: &Tensor) -> Result<Tensor> {
     let (b, _, d) = x.dims3()?;
-    if super::meta::second_order_enabled() || scale.dims() != [b, 1, d] || shift.dims() != [b, 1, d] {
+    if scale.dims() != [b, 1, d] || shift.dims() != [b, 1, d] {
         return ln_modulate_composed(x, shift, scale);
+    }
+    if super::meta::second_order_enabled() {
+        return scale_shift(&layer_norm_composed(x)?, &(scale + 1.0)?, shift);
     }
     x.contiguous()?.apply_op3(&scale.contiguous()?, &shift.contiguous()?, Modulate)
 }
@@ -495,12 +500,17 @@ pub fn softmax_scaled_composed(x: &Tensor, s: f64) -> Result<Tensor> {
 // (`perf` on a real pretraining run). Here the sums over an axis of `[B, L, D]` run in fixed
 // chunks of rows, in parallel, and are added in chunk order, so results do not depend on how the
 // threads split the work. The forward passes compute `x + b` and `z + (y · gate)` element by
-// element exactly as candle's composed ops do (bit-identical values). The fused backward passes
-// are not themselves differentiable: processes that take second-order gradients run the
-// composed forms.
+// element exactly as candle's composed ops do (bit-identical values). Their backward passes are
+// made of these sums and of `g · gate`, which are differentiable ops themselves, so processes
+// that take second-order gradients (the exact meta-gradient differentiates the backward pass of
+// the human clips' L_vg) run the fused forms too: on that path candle's reduction was a fifth
+// of a meta-training step (`perf`, session 30).
 //
-//   out = x + b:          dx = g,  db = Σ_N g
-//   out = z + y · gate:   dz = g,  dy = g · gate,  dgate = Σ_L g · y
+//   out = x + b:                  dx = g,  db = Σ_N g
+//   out = z + y · gate:           dz = g,  dy = g · gate,  dgate = Σ_L g · y
+//   out = Σ_L a · c:              da = out′ · c,  dc = out′ · a   (out′ spread over L)
+//   out = y · gate:               dy = g · gate,  dgate = Σ_L g · y
+//   out = x · (1 + scale) + shift: dx = g · (1 + scale),  dscale = Σ_L g · x,  dshift = Σ_L g
 
 trait Elem: Copy + Send + Sync + Default + std::ops::Add<Output = Self> + std::ops::Mul<Output = Self> {}
 impl Elem for f32 {}
@@ -572,15 +582,33 @@ impl CustomOp2 for SumMid {
         };
         Ok((out, Shape::from((b, 1, d))))
     }
+    fn bwd(&self, a: &Tensor, c: &Tensor, _res: &Tensor, g: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        if !self.product {
+            // `c` is `a` again (a placeholder operand): one gradient.
+            return Ok((Some(g.broadcast_as(a.shape())?.contiguous()?), None));
+        }
+        Ok((Some(gate_mul(&in_backward(c), g)?), Some(gate_mul(&in_backward(a), g)?)))
+    }
 }
 
 /// Σ over axis 1 of `[B, L, D]` (times `b` element by element, if given), keeping the axis:
-/// fused and parallel, not differentiable (for gradients).
+/// fused, parallel and differentiable.
 pub fn sum_mid_keepdim(a: &Tensor, b: Option<&Tensor>) -> Result<Tensor> {
     let a = a.contiguous()?;
     match b {
-        Some(b) => a.apply_op2_no_bwd(&b.contiguous()?, &SumMid { product: true }),
-        None => a.apply_op2_no_bwd(&a, &SumMid { product: false }),
+        Some(b) => a.apply_op2(&b.contiguous()?, SumMid { product: true }),
+        None => a.apply_op2(&a, SumMid { product: false }),
+    }
+}
+
+/// A forward operand as it enters a backward kernel: kept in the graph when this process takes
+/// second-order gradients, cut from it otherwise, so a first-order backward pass records no
+/// graph of its own.
+fn in_backward(t: &Tensor) -> Tensor {
+    if super::meta::second_order_enabled() {
+        t.clone()
+    } else {
+        t.detach()
     }
 }
 
@@ -623,10 +651,10 @@ fn bias_rows<T: Elem>(x: &[T], b: &[T]) -> Vec<T> {
     out
 }
 
-/// `x + b` for `x` `[…, O]` and a bias `b` `[O]`: fused, or candle's broadcast add when this
-/// process takes second-order gradients.
+/// `x + b` for `x` `[…, O]` and a bias `b` `[O]`: fused, or candle's broadcast add for small or
+/// odd shapes.
 pub fn bias_add(x: &Tensor, b: &Tensor) -> Result<Tensor> {
-    if super::meta::second_order_enabled() || x.elem_count() < GRAIN || b.rank() != 1 || x.dims().last() != Some(&b.elem_count()) {
+    if x.elem_count() < GRAIN || b.rank() != 1 || x.dims().last() != Some(&b.elem_count()) {
         return x.broadcast_add(b);
     }
     x.contiguous()?.apply_op2(&b.contiguous()?, BiasAdd)
@@ -635,7 +663,8 @@ pub fn bias_add(x: &Tensor, b: &Tensor) -> Result<Tensor> {
 /// `z + y · gate` for `[B, L, D]` tokens and a gate `[B, 1, D]`.
 struct GatedAdd;
 
-/// `g · gate`: the gradient of [`GatedAdd`] with respect to `y` (not differentiable).
+/// `y · gate` for `[B, L, D]` and a gate `[B, 1, D]`: the gradient of [`GatedAdd`] with
+/// respect to `y`, and of [`SumMid`].
 struct GateMul;
 
 impl CustomOp3 for GatedAdd {
@@ -653,8 +682,8 @@ impl CustomOp3 for GatedAdd {
     }
     fn bwd(&self, _z: &Tensor, y: &Tensor, gate: &Tensor, _res: &Tensor, g: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let g = g.contiguous()?;
-        let dy = g.apply_op2_no_bwd(gate, &GateMul)?;
-        let dgate = sum_mid_keepdim(&g, Some(y))?;
+        let dy = gate_mul(&g, &in_backward(gate))?;
+        let dgate = sum_mid_keepdim(&g, Some(&in_backward(y)))?;
         Ok((Some(g), Some(dy), Some(dgate)))
     }
 }
@@ -672,14 +701,73 @@ impl CustomOp2 for GateMul {
         };
         Ok((out, l1.shape().clone()))
     }
+    fn bwd(&self, y: &Tensor, gate: &Tensor, _res: &Tensor, g: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let g = g.contiguous()?;
+        Ok((Some(gate_mul(&g, &in_backward(gate))?), Some(sum_mid_keepdim(&g, Some(&in_backward(y)))?)))
+    }
+}
+
+/// `y · gate` for `y` `[B, L, D]` and a gate `[B, 1, D]`, fused and differentiable.
+pub fn gate_mul(y: &Tensor, gate: &Tensor) -> Result<Tensor> {
+    let (b, _, d) = y.dims3()?;
+    if gate.dims() != [b, 1, d] {
+        candle_core::bail!("gate_mul: a gate of {:?} does not fit tokens of {:?}", gate.dims(), y.dims());
+    }
+    y.contiguous()?.apply_op2(&gate.contiguous()?, GateMul)
+}
+
+/// `x · gate + shift` for `[B, L, D]` with `gate` and `shift` `[B, 1, D]`.
+struct ScaleShift;
+
+fn scale_shift_rows<T: Elem>(x: &[T], gate: &[T], shift: &[T], l: usize, d: usize) -> Vec<T> {
+    let mut out = vec![T::default(); x.len()];
+    let rows = (GRAIN / d.max(1)).max(1);
+    out.par_chunks_mut(rows * d).enumerate().for_each(|(ci, o)| {
+        for (ri, o) in o.chunks_mut(d).enumerate() {
+            let row = ci * rows + ri;
+            let (at, b) = (row * d, batch_of(row, l) * d);
+            o.iter_mut().zip(&x[at..at + d]).zip(&gate[b..b + d]).zip(&shift[b..b + d]).for_each(|(((o, &x), &g), &s)| *o = x * g + s);
+        }
+    });
+    out
+}
+
+impl CustomOp3 for ScaleShift {
+    fn name(&self) -> &'static str {
+        "wam-scale-shift"
+    }
+    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout, s3: &CpuStorage, l3: &Layout) -> Result<(CpuStorage, Shape)> {
+        let (_, l, d) = dims_bld(l1)?;
+        let out = match (slices(s1, l1, self.name())?, slices(s2, l2, self.name())?, slices(s3, l3, self.name())?) {
+            (CpuSlice::F32(x), CpuSlice::F32(g), CpuSlice::F32(sh)) => CpuStorage::F32(scale_shift_rows(x, g, sh, l, d)),
+            (CpuSlice::F64(x), CpuSlice::F64(g), CpuSlice::F64(sh)) => CpuStorage::F64(scale_shift_rows(x, g, sh, l, d)),
+            _ => candle_core::bail!("{}: mixed dtypes", self.name()),
+        };
+        Ok((out, l1.shape().clone()))
+    }
+    fn bwd(&self, x: &Tensor, gate: &Tensor, _shift: &Tensor, _res: &Tensor, g: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let g = g.contiguous()?;
+        let dx = gate_mul(&g, &in_backward(gate))?;
+        Ok((Some(dx), Some(sum_mid_keepdim(&g, Some(&in_backward(x)))?), Some(sum_mid_keepdim(&g, None)?)))
+    }
+}
+
+/// `x · gate + shift` for tokens `x` `[B, L, D]` with `gate` and `shift` `[B, 1, D]` (the AdaLN
+/// modulation after a LayerNorm, with gate = 1 + scale): fused and differentiable, the same
+/// values as candle's broadcast ops.
+pub fn scale_shift(x: &Tensor, gate: &Tensor, shift: &Tensor) -> Result<Tensor> {
+    let (b, _, d) = x.dims3()?;
+    if gate.dims() != [b, 1, d] || shift.dims() != [b, 1, d] {
+        candle_core::bail!("scale_shift: a gate of {:?} and a shift of {:?} do not fit tokens of {:?}", gate.dims(), shift.dims(), x.dims());
+    }
+    x.contiguous()?.apply_op3(&gate.contiguous()?, &shift.contiguous()?, ScaleShift)
 }
 
 /// `z + y · gate` for tokens `z`, `y` `[B, L, D]` and a gate `[B, 1, D]` (a gated residual):
-/// fused, or composed from candle's broadcast ops when this process takes second-order
-/// gradients.
+/// fused, or composed from candle's broadcast ops for small or odd shapes.
 pub fn gated_add(z: &Tensor, y: &Tensor, gate: &Tensor) -> Result<Tensor> {
     let (b, _, d) = z.dims3()?;
-    if super::meta::second_order_enabled() || z.elem_count() < GRAIN || gate.dims() != [b, 1, d] || y.dims() != z.dims() {
+    if z.elem_count() < GRAIN || gate.dims() != [b, 1, d] || y.dims() != z.dims() {
         return z + y.broadcast_mul(gate)?;
     }
     z.contiguous()?.apply_op3(&y.contiguous()?, &gate.contiguous()?, GatedAdd)

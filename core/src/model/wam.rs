@@ -335,10 +335,11 @@ impl Lin {
 }
 
 /// LayerNorm without affine parameters (candle's fused one has no backward), fused for
-/// `[B, L, D]` inputs ([`super::kernels::ln_modulate`] with no modulation).
+/// `[B, L, D]` inputs ([`super::kernels::ln_modulate`] with no modulation) in processes that
+/// take first-order gradients only.
 pub fn layer_norm(x: &Tensor) -> Result<Tensor> {
     match x.dims() {
-        &[b, _, d] => {
+        &[b, _, d] if !super::meta::second_order_enabled() => {
             let zero = Tensor::zeros((b, 1, d), x.dtype(), x.device())?;
             super::kernels::ln_modulate(x, &zero, &zero)
         }
