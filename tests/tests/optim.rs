@@ -42,6 +42,31 @@ fn adam_takes_candles_adamw_steps() {
     assert_eq!(c.as_tensor().to_vec1::<f32>().unwrap(), init.to_vec1::<f32>().unwrap());
 }
 
+#[test]
+fn the_fused_update_is_the_composed_one_to_the_bit() {
+    use wam_core::model::candle_core::DType;
+    for dtype in [DType::F32, DType::F64] {
+        // Larger than one parallel chunk, with exact zeros among the gradients.
+        let init = (Tensor::randn(0f32, 1.0, (300, 170), &Device::Cpu).unwrap() * 0.1).unwrap().to_dtype(dtype).unwrap();
+        let (a, b) = (Var::from_tensor(&init).unwrap(), Var::from_tensor(&init).unwrap());
+        let p = AdamParams { lr: 3e-3, weight_decay: 0.01, ..Default::default() };
+        let mut fused = Adam::new(vec![("w".into(), a.clone())], p, |_| 10.0).unwrap();
+        let mut composed = Adam::new(vec![("w".into(), b.clone())], p, |_| 10.0).unwrap();
+        let loss = |x: &Var| (x.as_tensor().relu().unwrap().sqr().unwrap().sum_all().unwrap() + x.as_tensor().sum_all().unwrap()).unwrap();
+        for _ in 0..5 {
+            fused.step(&loss(&a).backward().unwrap()).unwrap();
+            composed.step_composed(&loss(&b).backward().unwrap()).unwrap();
+        }
+        let bits = |t: &Tensor| t.flatten_all().unwrap().to_dtype(DType::F64).unwrap().to_vec1::<f64>().unwrap().iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(a.as_tensor()), bits(b.as_tensor()), "{dtype:?} weights");
+        let (sa, sb) = (fused.state().unwrap(), composed.state().unwrap());
+        for k in ["m.w", "v.w"] {
+            assert_eq!(bits(&sa[k]), bits(&sb[k]), "{dtype:?} {k}");
+        }
+        assert_ne!(bits(a.as_tensor()), bits(&init), "the weights moved");
+    }
+}
+
 fn episodes(cfg: &WamConfig) -> Vec<EncodedEpisode> {
     (0..3)
         .map(|i| {

@@ -6,7 +6,8 @@
 //! θ ← θ(1 − lr·wd) − lr · m̂ / (√v̂ + ε), m̂ = m / (1−β₁ᵗ), v̂ = v / (1−β₂ᵗ).
 
 use candle_core::backprop::GradStore;
-use candle_core::{Result, Tensor, Var};
+use candle_core::{DType, Result, Tensor, Var};
+use rayon::prelude::*;
 use std::collections::HashMap;
 
 /// Hyperparameters (candle's defaults: β₁ 0.9, β₂ 0.999, ε 1e-8).
@@ -63,8 +64,44 @@ impl Adam {
         Ok(Adam { slots, t: 0, params })
     }
 
-    /// One update from `grads` (variables without a gradient are left alone).
+    /// One update from `grads` (variables without a gradient are left alone): per variable one
+    /// parallel pass over its elements ([`update`]), the same arithmetic as
+    /// [`Adam::step_composed`]'s candle ops, bit for bit. Composed, the update was fourteen
+    /// single-threaded tensor ops a variable, 4.7 % of a pretraining step (`perf`, session 30).
     pub fn step(&mut self, grads: &GradStore) -> Result<()> {
+        self.t += 1;
+        let p = self.params;
+        let c1 = 1.0 - p.beta1.powi(self.t as i32);
+        let c2 = 1.0 - p.beta2.powi(self.t as i32);
+        for s in &mut self.slots {
+            let Some(g) = grads.get(s.var.as_tensor()) else { continue };
+            let k = Consts::new(&p, p.lr * s.lr_scale, c1, c2);
+            let shape = s.var.shape().clone();
+            let dev = s.var.device().clone();
+            let flat = |t: &Tensor| t.flatten_all()?.to_dtype(s.var.dtype());
+            let (g, m, v, theta) = (flat(g)?, flat(&s.m)?, flat(&s.v)?, flat(s.var.as_tensor())?);
+            let (theta, m, v) = match s.var.dtype() {
+                DType::F32 => {
+                    let (mut th, mut m, mut v) = (theta.to_vec1::<f32>()?, m.to_vec1::<f32>()?, v.to_vec1::<f32>()?);
+                    update(&mut th, &mut m, &mut v, &g.to_vec1::<f32>()?, &k.cast(|x| x as f32));
+                    (Tensor::from_vec(th, &shape, &dev)?, Tensor::from_vec(m, &shape, &dev)?, Tensor::from_vec(v, &shape, &dev)?)
+                }
+                DType::F64 => {
+                    let (mut th, mut m, mut v) = (theta.to_vec1::<f64>()?, m.to_vec1::<f64>()?, v.to_vec1::<f64>()?);
+                    update(&mut th, &mut m, &mut v, &g.to_vec1::<f64>()?, &k);
+                    (Tensor::from_vec(th, &shape, &dev)?, Tensor::from_vec(m, &shape, &dev)?, Tensor::from_vec(v, &shape, &dev)?)
+                }
+                d => candle_core::bail!("AdamW: {} is {d:?}; only f32 and f64 variables are trained", s.name),
+            };
+            s.m = m;
+            s.v = v;
+            s.var.set(&theta)?;
+        }
+        Ok(())
+    }
+
+    /// [`Adam::step`] from candle's tensor ops: the reference its test compares against.
+    pub fn step_composed(&mut self, grads: &GradStore) -> Result<()> {
         self.t += 1;
         let p = self.params;
         let c1 = 1.0 - p.beta1.powi(self.t as i32);
@@ -120,4 +157,79 @@ impl Adam {
         self.t = t;
         Ok(())
     }
+}
+
+/// The constants of one variable's update, each rounded to the element type once, as candle
+/// rounds the scalar of an affine op (`x * mul + add`, both converted from f64).
+#[derive(Clone, Copy)]
+struct Consts<T> {
+    beta1: T,
+    one_minus_beta1: T,
+    beta2: T,
+    one_minus_beta2: T,
+    inv_c1: T,
+    inv_c2: T,
+    eps: T,
+    decay: T,
+    lr: T,
+}
+
+impl Consts<f64> {
+    fn new(p: &AdamParams, lr: f64, c1: f64, c2: f64) -> Self {
+        Consts { beta1: p.beta1, one_minus_beta1: 1.0 - p.beta1, beta2: p.beta2, one_minus_beta2: 1.0 - p.beta2, inv_c1: 1.0 / c1, inv_c2: 1.0 / c2, eps: p.eps, decay: 1.0 - lr * p.weight_decay, lr }
+    }
+    fn cast<T>(&self, f: impl Fn(f64) -> T) -> Consts<T> {
+        Consts {
+            beta1: f(self.beta1),
+            one_minus_beta1: f(self.one_minus_beta1),
+            beta2: f(self.beta2),
+            one_minus_beta2: f(self.one_minus_beta2),
+            inv_c1: f(self.inv_c1),
+            inv_c2: f(self.inv_c2),
+            eps: f(self.eps),
+            decay: f(self.decay),
+            lr: f(self.lr),
+        }
+    }
+}
+
+trait Real: Copy + Send + Sync + std::ops::Add<Output = Self> + std::ops::Sub<Output = Self> + std::ops::Mul<Output = Self> + std::ops::Div<Output = Self> {
+    const ONE: Self;
+    const ZERO: Self;
+    fn sqrt(self) -> Self;
+}
+
+impl Real for f32 {
+    const ONE: Self = 1.0;
+    const ZERO: Self = 0.0;
+    fn sqrt(self) -> Self {
+        f32::sqrt(self)
+    }
+}
+
+impl Real for f64 {
+    const ONE: Self = 1.0;
+    const ZERO: Self = 0.0;
+    fn sqrt(self) -> Self {
+        f64::sqrt(self)
+    }
+}
+
+/// AdamW on one variable's elements in place, in parallel chunks. Each line is one of the
+/// composed update's ops with its rounding: an affine op is `x * mul + add` (its `+ 0` turns a
+/// −0 into +0, as candle's does).
+fn update<T: Real>(theta: &mut [T], m: &mut [T], v: &mut [T], g: &[T], k: &Consts<T>) {
+    const CHUNK: usize = 1 << 14;
+    let z = T::ZERO;
+    theta.par_chunks_mut(CHUNK).zip(m.par_chunks_mut(CHUNK)).zip(v.par_chunks_mut(CHUNK)).zip(g.par_chunks(CHUNK)).for_each(|(((th, m), v), g)| {
+        for i in 0..th.len() {
+            let gi = g[i];
+            m[i] = (m[i] * k.beta1 + z) + (gi * k.one_minus_beta1 + z);
+            v[i] = (v[i] * k.beta2 + z) + ((gi * gi) * k.one_minus_beta2 + z);
+            let m_hat = m[i] * k.inv_c1 + z;
+            let v_hat = v[i] * k.inv_c2 + z;
+            let update = m_hat / (v_hat.sqrt() * T::ONE + k.eps);
+            th[i] = (th[i] * k.decay + z) - (update * k.lr + z);
+        }
+    });
 }
