@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Reproduces the model files shipped in assets/ on a 2-core CPU, in order: the data, the frame
 # autoencoder, the pretrained WAM, the meta-trained WAM and the baselines. Every step is seeded.
-# Wall times measured on this machine (2 cores) are in the comments; about 6.7 h in all.
+# Wall times measured on this machine (2 cores) are in the comments; about 7.1 h in all.
 # Usage: scripts/train-default.sh [PRETRAIN_STEPS]   (wam-pretrain's steps; default 12000)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -25,34 +25,39 @@ $W pretrain --motion-history --data data/train --steps "$PRE" --early-frac 0.5 -
 # a memory's read-out enters (`--variant-at-ttt`: a learned vector per task × variant added to the
 # video tokens after each TTT block; privileged labels in pretraining only — the paper's
 # pretraining has none; this intermediate is not shipped), 12 000 steps (§15: 3 000 left the
-# policy undertrained), 0.155 s a step, 31 min (45 with the machine shared). Then meta-training
-# (algorithm 1) from it with the vectors dropped, so only the memory, written from the human
-# video, can tell the policy what they told it: the inner loop the memory is written with at test
-# time too (the checkpoint records it): N = 1, η = 1, λ = 10, no L_vg step, 4 clips spread over
-# the paired human video, normalised keys and queries; the WAM outside the TTT branch learns at
-# 1e-4, the branch 10× faster. The policy's proprioception token also reads the arms' path,
-# where each hand was 8 to 128 steps ago (`--motion-history`, results §30–§31; it carries over
-# into meta-training). The dropped vectors still teach (`--variant-teacher`, results §32): a
-# training-only term, weight 0.1, pulls each TTT block's read-out of the adapted memory on the
-# robot clip towards the vector of the variant the example performs, on the TTT branch alone; at
-# test time the memory is written from the human video alone. The shipped file's pretraining
-# ran in two parts, 3 000 steps and then `--resume` to 12 000 (the first run, left going, logged
-# the same losses to the bit over the 1 574 steps both ran), about 50 min with the machine
-# shared part of the time; its meta-training 3 531 s (59 min, 1.18 s a step, the machine shared
-# with evaluations part of the time); fingerprint 8c8bfad3080cae7c.
-$W pretrain --oracle --variant-at-ttt --motion-history --data data/train --steps 12000 --early-frac 0.5 --seed 0 \
+# policy undertrained), with the oracle's draws (§34–§35): a quarter of the examples from the first
+# 16 steps of their episode, a quarter from the 16 steps from where the variants part
+# (`--decision-frac`), half uniform. 2 835 s (47 min) here, fingerprint 216c3912160a80dc. Then
+# meta-training (algorithm 1) from it with the vectors dropped, so only the memory, written from
+# the human video, can tell the policy what they told it: the inner loop the memory is written
+# with at test time too (the checkpoint records it): N = 1, η = 1, λ = 10, no L_vg step, 4 clips
+# spread over the paired human video, normalised keys and queries; the WAM outside the TTT branch
+# learns at 1e-4, the branch 10× faster; the same draws. The policy's proprioception token also
+# reads the arms' path, where each hand was 8 to 128 steps ago (`--motion-history`, results
+# §30–§31; it carries over into meta-training). The dropped vectors still teach
+# (`--variant-teacher`, results §32): a training-only term, weight 0.1, pulls each TTT block's
+# read-out of the adapted memory on the robot clip towards the vector of the variant the example
+# performs, on the TTT branch alone; at test time the memory is written from the human video
+# alone. 2 183 s (36 min) here; the shipped file is this line's run (session 30, fingerprint
+# 003871045adfee26).
+$W pretrain --oracle --variant-at-ttt --motion-history --data data/train --steps 12000 --early-frac 0.25 --decision-frac 0.25 --seed 0 \
   --out out/wam-variant-at-ttt.safetensors --log out/pretrain-variant-at-ttt.jsonl
 $W meta-train --data data/train --init out/wam-variant-at-ttt.safetensors --steps 3000 --seed 0 \
-  --eta 1 --lambda 10 --vg off --human-clips 4 --qk-norm --early-frac 0.5 --lr 1e-4 --ttt-lr-scale 10 \
+  --eta 1 --lambda 10 --vg off --human-clips 4 --qk-norm --early-frac 0.25 --decision-frac 0.25 --lr 1e-4 --ttt-lr-scale 10 \
   --variant-teacher out/wam-variant-at-ttt.safetensors --teacher-weight 0.1 \
   --out assets/wam.safetensors --log out/meta-train.jsonl
-# The no-kvm baseline (paper Table 2, λ = 0): wam's meta-training from the same backbone, with
-# the KVM term dropped, so the inner step is the L_vg step alone (`--vg first-order`; with
+# The shipped no-kvm was meta-trained from wam's previous backbone, the line above with
+# `--early-frac 0.5` and no decision draws (session 25, fingerprint 41f9b6a7df11e020; 45 min).
+# Its retraining from the new backbone is still to do (docs/results.md §35).
+$W pretrain --oracle --variant-at-ttt --motion-history --data data/train --steps 12000 --early-frac 0.5 --seed 0 \
+  --out out/wam-variant-at-ttt-s25.safetensors --log out/pretrain-variant-at-ttt-s25.jsonl
+# The no-kvm baseline (paper Table 2, λ = 0): wam's meta-training from wam's previous backbone
+# (above), with the KVM term dropped, so the inner step is the L_vg step alone (`--vg first-order`; with
 # `--vg off` and λ = 0 it would write nothing, results §14's N0), and without the variant
 # teacher (its term pulls the read-out of the memory the KVM step writes). 3 000 steps,
 # 3 675 s (61 min, 1.22 s a step, the machine shared with evaluations part of the time; the
 # shipped file is this line's run, session 28, fingerprint 158ef4fe5358e24c).
-$W meta-train --data data/train --init out/wam-variant-at-ttt.safetensors --steps 3000 --seed 0 \
+$W meta-train --data data/train --init out/wam-variant-at-ttt-s25.safetensors --steps 3000 --seed 0 \
   --eta 1 --lambda 0 --vg first-order --human-clips 4 --qk-norm --early-frac 0.5 --lr 1e-4 --ttt-lr-scale 10 \
   --out assets/wam-no-kvm.safetensors --log out/meta-train-no-kvm.jsonl
 # The oracle diagnostic (the variant in the goal; not a method of the paper): pretrained from
