@@ -64,15 +64,19 @@ impl Adam {
         Ok(Adam { slots, t: 0, params })
     }
 
+    /// Counts a step: the hyperparameters and the bias corrections 1 − β₁ᵗ, 1 − β₂ᵗ.
+    fn next_step(&mut self) -> (AdamParams, f64, f64) {
+        self.t += 1;
+        let p = self.params;
+        (p, 1.0 - p.beta1.powi(self.t as i32), 1.0 - p.beta2.powi(self.t as i32))
+    }
+
     /// One update from `grads` (variables without a gradient are left alone): per variable one
     /// parallel pass over its elements ([`update`]), the same arithmetic as
     /// [`Adam::step_composed`]'s candle ops, bit for bit. Composed, the update was fourteen
     /// single-threaded tensor ops a variable, 4.7 % of a pretraining step (`perf`, session 30).
     pub fn step(&mut self, grads: &GradStore) -> Result<()> {
-        self.t += 1;
-        let p = self.params;
-        let c1 = 1.0 - p.beta1.powi(self.t as i32);
-        let c2 = 1.0 - p.beta2.powi(self.t as i32);
+        let (p, c1, c2) = self.next_step();
         for s in &mut self.slots {
             let Some(g) = grads.get(s.var.as_tensor()) else { continue };
             let k = Consts::new(&p, p.lr * s.lr_scale, c1, c2);
@@ -102,10 +106,7 @@ impl Adam {
 
     /// [`Adam::step`] from candle's tensor ops: the reference its test compares against.
     pub fn step_composed(&mut self, grads: &GradStore) -> Result<()> {
-        self.t += 1;
-        let p = self.params;
-        let c1 = 1.0 - p.beta1.powi(self.t as i32);
-        let c2 = 1.0 - p.beta2.powi(self.t as i32);
+        let (p, c1, c2) = self.next_step();
         for s in &mut self.slots {
             let Some(g) = grads.get(s.var.as_tensor()) else { continue };
             let lr = p.lr * s.lr_scale;
