@@ -292,6 +292,23 @@ fn cpu_values<'a>(s: &'a CpuStorage, what: &str) -> Result<CpuSlice<'a>> {
     }
 }
 
+/// A kernel of three operands of one dtype, f32 or f64, each contiguous: its f32 or f64 version
+/// on their values.
+fn map3(
+    what: &str,
+    (s1, l1): (&CpuStorage, &Layout),
+    (s2, l2): (&CpuStorage, &Layout),
+    (s3, l3): (&CpuStorage, &Layout),
+    f32: impl Fn(&[f32], &[f32], &[f32]) -> Vec<f32>,
+    f64: impl Fn(&[f64], &[f64], &[f64]) -> Vec<f64>,
+) -> Result<CpuStorage> {
+    Ok(match (slices(s1, l1, what)?, slices(s2, l2, what)?, slices(s3, l3, what)?) {
+        (CpuSlice::F32(a), CpuSlice::F32(b), CpuSlice::F32(c)) => CpuStorage::F32(f32(a, b, c)),
+        (CpuSlice::F64(a), CpuSlice::F64(b), CpuSlice::F64(c)) => CpuStorage::F64(f64(a, b, c)),
+        _ => candle_core::bail!("{what}: mixed dtypes"),
+    })
+}
+
 enum CpuSlice<'a> {
     F32(&'a [f32]),
     F64(&'a [f64]),
@@ -313,11 +330,7 @@ impl CustomOp3 for Modulate {
     }
     fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout, s3: &CpuStorage, l3: &Layout) -> Result<(CpuStorage, Shape)> {
         let (_, l, d) = dims_bld(l1)?;
-        let out = match (slices(s1, l1, self.name())?, slices(s2, l2, self.name())?, slices(s3, l3, self.name())?) {
-            (CpuSlice::F32(x), CpuSlice::F32(sc), CpuSlice::F32(sh)) => CpuStorage::F32(ln_fwd_f32(x, sc, sh, l, d)),
-            (CpuSlice::F64(x), CpuSlice::F64(sc), CpuSlice::F64(sh)) => CpuStorage::F64(ln_fwd_f64(x, sc, sh, l, d)),
-            _ => candle_core::bail!("{}: mixed dtypes", self.name()),
-        };
+        let out = map3(self.name(), (s1, l1), (s2, l2), (s3, l3), |x, sc, sh| ln_fwd_f32(x, sc, sh, l, d), |x, sc, sh| ln_fwd_f64(x, sc, sh, l, d))?;
         Ok((out, l1.shape().clone()))
     }
     fn bwd(&self, x: &Tensor, scale: &Tensor, _shift: &Tensor, _res: &Tensor, dy: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
@@ -337,11 +350,7 @@ impl CustomOp3 for ModulateDx {
     }
     fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout, s3: &CpuStorage, l3: &Layout) -> Result<(CpuStorage, Shape)> {
         let (_, l, d) = dims_bld(l1)?;
-        let out = match (slices(s1, l1, self.name())?, slices(s2, l2, self.name())?, slices(s3, l3, self.name())?) {
-            (CpuSlice::F32(x), CpuSlice::F32(sc), CpuSlice::F32(dy)) => CpuStorage::F32(ln_dx!(f32, x, sc, dy, l, d)),
-            (CpuSlice::F64(x), CpuSlice::F64(sc), CpuSlice::F64(dy)) => CpuStorage::F64(ln_dx!(f64, x, sc, dy, l, d)),
-            _ => candle_core::bail!("{}: mixed dtypes", self.name()),
-        };
+        let out = map3(self.name(), (s1, l1), (s2, l2), (s3, l3), |x, sc, dy| ln_dx!(f32, x, sc, dy, l, d), |x, sc, dy| ln_dx!(f64, x, sc, dy, l, d))?;
         Ok((out, l1.shape().clone()))
     }
 }
@@ -673,11 +682,7 @@ impl CustomOp3 for GatedAdd {
     }
     fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout, s3: &CpuStorage, l3: &Layout) -> Result<(CpuStorage, Shape)> {
         let (_, l, d) = dims_bld(l1)?;
-        let out = match (slices(s1, l1, self.name())?, slices(s2, l2, self.name())?, slices(s3, l3, self.name())?) {
-            (CpuSlice::F32(z), CpuSlice::F32(y), CpuSlice::F32(g)) => CpuStorage::F32(gated(Some(z), y, g, l, d)),
-            (CpuSlice::F64(z), CpuSlice::F64(y), CpuSlice::F64(g)) => CpuStorage::F64(gated(Some(z), y, g, l, d)),
-            _ => candle_core::bail!("{}: mixed dtypes", self.name()),
-        };
+        let out = map3(self.name(), (s1, l1), (s2, l2), (s3, l3), |z, y, g| gated(Some(z), y, g, l, d), |z, y, g| gated(Some(z), y, g, l, d))?;
         Ok((out, l1.shape().clone()))
     }
     fn bwd(&self, _z: &Tensor, y: &Tensor, gate: &Tensor, _res: &Tensor, g: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
@@ -738,11 +743,7 @@ impl CustomOp3 for ScaleShift {
     }
     fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout, s3: &CpuStorage, l3: &Layout) -> Result<(CpuStorage, Shape)> {
         let (_, l, d) = dims_bld(l1)?;
-        let out = match (slices(s1, l1, self.name())?, slices(s2, l2, self.name())?, slices(s3, l3, self.name())?) {
-            (CpuSlice::F32(x), CpuSlice::F32(g), CpuSlice::F32(sh)) => CpuStorage::F32(scale_shift_rows(x, g, sh, l, d)),
-            (CpuSlice::F64(x), CpuSlice::F64(g), CpuSlice::F64(sh)) => CpuStorage::F64(scale_shift_rows(x, g, sh, l, d)),
-            _ => candle_core::bail!("{}: mixed dtypes", self.name()),
-        };
+        let out = map3(self.name(), (s1, l1), (s2, l2), (s3, l3), |x, g, sh| scale_shift_rows(x, g, sh, l, d), |x, g, sh| scale_shift_rows(x, g, sh, l, d))?;
         Ok((out, l1.shape().clone()))
     }
     fn bwd(&self, x: &Tensor, gate: &Tensor, _shift: &Tensor, _res: &Tensor, g: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
