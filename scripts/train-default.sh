@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Reproduces the model files shipped in assets/ on a 2-core CPU, in order: the data, the frame
 # autoencoder, the pretrained WAM, the meta-trained WAM and the baselines. Every step is seeded.
-# Wall times measured on this machine (2 cores) are in the comments; about 7.1 h in all.
+# Wall times measured on this machine (2 cores) are in the comments; about 6.6 h in all.
 # Usage: scripts/train-default.sh [PRETRAIN_STEPS]   (wam-pretrain's steps; default 12000)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -46,19 +46,16 @@ $W meta-train --data data/train --init out/wam-variant-at-ttt.safetensors --step
   --eta 1 --lambda 10 --vg off --human-clips 4 --qk-norm --early-frac 0.25 --decision-frac 0.25 --lr 1e-4 --ttt-lr-scale 10 \
   --variant-teacher out/wam-variant-at-ttt.safetensors --teacher-weight 0.1 \
   --out assets/wam.safetensors --log out/meta-train.jsonl
-# The shipped no-kvm was meta-trained from wam's previous backbone, the line above with
-# `--early-frac 0.5` and no decision draws (session 25, fingerprint 41f9b6a7df11e020; 45 min).
-# Its retraining from the new backbone is still to do (docs/results.md §35).
-$W pretrain --oracle --variant-at-ttt --motion-history --data data/train --steps 12000 --early-frac 0.5 --seed 0 \
-  --out out/wam-variant-at-ttt-s25.safetensors --log out/pretrain-variant-at-ttt-s25.jsonl
-# The no-kvm baseline (paper Table 2, λ = 0): wam's meta-training from wam's previous backbone
-# (above), with the KVM term dropped, so the inner step is the L_vg step alone (`--vg first-order`; with
+# The no-kvm baseline (paper Table 2, λ = 0): wam's meta-training from wam's backbone (above), with
+# the KVM term dropped, so the inner step is the L_vg step alone (`--vg first-order`; with
 # `--vg off` and λ = 0 it would write nothing, results §14's N0), and without the variant
-# teacher (its term pulls the read-out of the memory the KVM step writes). 3 000 steps,
-# 3 675 s (61 min, 1.22 s a step, the machine shared with evaluations part of the time; the
-# shipped file is this line's run, session 28, fingerprint 158ef4fe5358e24c).
-$W meta-train --data data/train --init out/wam-variant-at-ttt-s25.safetensors --steps 3000 --seed 0 \
-  --eta 1 --lambda 0 --vg first-order --human-clips 4 --qk-norm --early-frac 0.5 --lr 1e-4 --ttt-lr-scale 10 \
+# teacher (its term pulls the read-out of the memory the KVM step writes). 3 000 steps with
+# wam's draws: 85 min at 1.7 s a step with the machine shared with evaluations and another
+# training run throughout, in two parts (resumed at step 500 with --resume; each step's batch
+# and noise come from the seed and the step). The shipped file is this line's run (session 31,
+# fingerprint c5db49cb557a9c55).
+$W meta-train --data data/train --init out/wam-variant-at-ttt.safetensors --steps 3000 --seed 0 \
+  --eta 1 --lambda 0 --vg first-order --human-clips 4 --qk-norm --early-frac 0.25 --decision-frac 0.25 --lr 1e-4 --ttt-lr-scale 10 \
   --out assets/wam-no-kvm.safetensors --log out/meta-train-no-kvm.jsonl
 # The oracle diagnostic (the variant in the goal; not a method of the paper): pretrained from
 # scratch with one goal per task × variant (a 600-step fine-tune of wam-pretrain,

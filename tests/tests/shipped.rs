@@ -24,7 +24,7 @@ fn shipped_models_load_and_fit_together() {
     assert_eq!(wam.ae_fingerprint, afp);
     // The no-kvm baseline is wam's meta-training with λ = 0 from the same backbone, so its inner
     // step is the L_vg step alone (first-order): the same model and inner loop otherwise
-    // (results §20, §33).
+    // (results §20, §33, §36).
     assert_eq!((no_kvm.ae_fingerprint.as_str(), no_kvm.stage.as_str(), &no_kvm.wam.cfg), (afp.as_str(), "meta-train", &wam.wam.cfg));
     let nk = no_kvm.inner.expect("no-kvm records its inner loop");
     assert_eq!((nk.eta, nk.lambda, nk.vg, nk.human_clips), (1.0, 0.0, wam_core::model::meta::VgGrad::FirstOrder, 4));
